@@ -1,0 +1,138 @@
+"""The simulated quadrotor: eq. 3 integrated on the fine plant grid, with eq. 13-14's disturbance.
+
+The plant takes **motor speeds** (rad/s), as a real vehicle's ESCs do; the controllers' mixer
+(:func:`plant.model.motor_speeds`) turns their ``(F, tau)`` into those. Commands outside
+``[0, omega_max]`` are saturated and counted.
+
+Disturbance reading (docs/conventions.md): ``sigma`` is the **standard deviation in rad/s^2**
+of the angular-acceleration disturbance ``v`` of eq. 13-14; a fresh sample ``v ~ N(0, sigma^2 I)``
+is drawn every plant step from a generator seeded by ``seed`` and held over that step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+from plant import model
+from quadcascade.config import Airframe, Sim
+
+
+class PlantError(RuntimeError):
+    """The plant was given something it cannot integrate (NaN input, diverged state...)."""
+
+
+class Plant(Protocol):
+    """What the co-simulation needs of a plant: integer-tick stepping on motor speeds."""
+
+    tick: int
+    dt: float
+
+    @property
+    def state(self) -> np.ndarray: ...
+
+    def reset(self, x0: np.ndarray, seed: int) -> np.ndarray: ...
+
+    def step(self, omega: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass
+class PlantStats:
+    """What the plant counted during a run."""
+
+    saturated_commands: int = 0  #: motor commands outside [0, omega_max] (saturated)
+    steps: int = 0
+    notes: list[str] = field(default_factory=list)
+
+
+def check_state(x: np.ndarray, what: str = "state") -> np.ndarray:
+    """Return ``x`` as a float array of 13, or raise a one-line error naming the bad entry."""
+    arr = np.asarray(x, dtype=float).reshape(-1)
+    if arr.shape != (model.NX,):
+        raise PlantError(f"{what} has {arr.size} entries, expected {model.NX} (p, v, q, Omega)")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        names = ["px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz"]
+        raise PlantError(f"{what} entry {names[bad[0]]} is {arr[bad[0]]} (not finite)")
+    return arr
+
+
+class Disturbance:
+    """Eq. 13: ``v ~ N(0, sigma^2 I)`` in rad/s^2, a fresh seeded sample every plant step.
+
+    Every plant (built-in or FMU) draws from this one class, so the same seed gives the same
+    disturbance sequence whatever integrates the model.
+    """
+
+    def __init__(self, sigma: float = 0.0, seed: int = 0) -> None:
+        if not np.isfinite(sigma) or sigma < 0:
+            raise PlantError(f"disturbance sigma = {sigma!r} rad/s^2 must be finite and >= 0")
+        self.sigma = float(sigma)
+        self.reset(seed)
+
+    def reset(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def sample(self) -> np.ndarray:
+        """This step's angular-acceleration disturbance (rad/s^2, body frame)."""
+        if self.sigma == 0.0:
+            return np.zeros(model.ND)
+        return self._rng.normal(0.0, self.sigma, model.ND)
+
+
+def check_motor_command(omega: np.ndarray, omega_max: float, stats: PlantStats) -> np.ndarray:
+    """Validate 4 motor speeds (rad/s); saturate to [0, omega_max] and count if outside."""
+    w = np.asarray(omega, dtype=float).reshape(-1)
+    if w.shape != (4,) or not np.all(np.isfinite(w)):
+        raise PlantError(f"motor command {w!r} is not 4 finite motor speeds")
+    if np.any(w < 0.0) or np.any(w > omega_max):
+        stats.saturated_commands += 1
+        w = np.clip(w, 0.0, omega_max)
+    return w
+
+
+class BuiltinPlant:
+    """Eq. 3 integrated by RK4 on ``sim.dt`` (``sim.substeps`` sub-steps), |q| renormalised."""
+
+    def __init__(self, airframe: Airframe, sim: Sim, sigma: float = 0.0) -> None:
+        self.airframe = airframe
+        self.dt = sim.dt
+        self.disturbance = Disturbance(sigma)
+        f = model.dynamics(airframe)
+        step = model.rk4(f, sim.dt, sim.substeps, name="plant_step")
+        x = ca.SX.sym("x", model.NX)
+        omega = ca.SX.sym("omega", 4)
+        d = ca.SX.sym("d", model.ND)
+        u = ca.mtimes(ca.DM(model.drive_map(airframe)), omega * omega)
+        self._step_fn = ca.Function("plant_motor_step", [x, omega, d], [step(x, u, d)])
+        self._omega_max = airframe.omega_max
+        self.tick = 0
+        self._x = model.hover_state()
+        self.stats = PlantStats()
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._x.copy()
+
+    def reset(self, x0: np.ndarray, seed: int) -> np.ndarray:
+        """Back to tick 0 at state ``x0`` with a fresh disturbance generator."""
+        self._x = check_state(x0, "initial state").copy()
+        self._x[model.Q] /= np.linalg.norm(self._x[model.Q])
+        self.disturbance.reset(seed)
+        self.tick = 0
+        self.stats = PlantStats()
+        return self.state
+
+    def step(self, omega: np.ndarray) -> np.ndarray:
+        """Hold motor speeds ``omega`` (rad/s) for one tick; return the new state."""
+        w = check_motor_command(omega, self._omega_max, self.stats)
+        d = self.disturbance.sample()
+        x = np.asarray(self._step_fn(self._x, w, d)).reshape(-1)
+        x[model.Q] /= np.linalg.norm(x[model.Q])
+        self._x = check_state(x, f"plant state at tick {self.tick + 1}")
+        self.tick += 1
+        self.stats.steps += 1
+        return self.state

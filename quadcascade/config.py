@@ -1,0 +1,298 @@
+"""Every tunable parameter of quadcascade, declared once, typed, with units and ranges.
+
+Each section is a frozen dataclass whose fields carry their unit, allowed range and a
+one-line description in the field metadata. Values are validated on construction: a bad
+value raises :class:`ConfigError` naming the section, the field and the allowed range.
+
+Table 1 of the paper (Schlagenhauf et al.) is the default airframe and controller tuning.
+
+A TOML file may override any subset of fields::
+
+    [airframe]
+    mass = 1.65          # kg
+
+    [position]
+    h = 0.2              # s, must be a multiple of [sim] dt
+
+Time in the simulation is counted in integer ticks of ``sim.dt``; ``h_a`` and ``h_p`` must be
+integer multiples of it (checked here), and :meth:`Config.ticks_a` / :meth:`Config.ticks_p`
+give those multiples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, of the wrong type or out of range."""
+
+
+def param(
+    default: Any,
+    *,
+    unit: str,
+    doc: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    length: int | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    """Declare a parameter: default, unit, description, allowed range (inclusive unless lo_open)."""
+    meta = {"unit": unit, "doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "length": length,
+            "choices": choices}
+    if isinstance(default, tuple):
+        return field(default=default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    if meta["choices"]:
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta["lo"], meta["hi"]
+    left = "(" if meta["lo_open"] else "["
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    text = f"{left}{lo_s}, {hi_s}]"
+    if meta["length"]:
+        text = f"{meta['length']} values in {text}"
+    return text
+
+
+def _check_scalar(section: str, name: str, value: Any, meta: Mapping[str, Any], kind: type) -> Any:
+    where = f"[{section}] {name}"
+    if kind is str:
+        if not isinstance(value, str) or (meta["choices"] and value not in meta["choices"]):
+            raise ConfigError(f"{where} = {value!r} is invalid: allowed {_range_text(meta)}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} = {value!r} is not a number ({meta['unit']}); "
+                          f"allowed {_range_text(meta)}")
+    if kind is int:
+        if float(value) != int(value):
+            raise ConfigError(f"{where} = {value!r} must be a whole number; allowed {_range_text(meta)}")
+        value = int(value)
+    else:
+        value = float(value)
+    lo, hi = meta["lo"], meta["hi"]
+    bad = not math.isfinite(value)
+    if lo is not None:
+        bad = bad or (value <= lo if meta["lo_open"] else value < lo)
+    if hi is not None:
+        bad = bad or value > hi
+    if bad:
+        raise ConfigError(f"{where} = {value!r} is out of range: allowed {_range_text(meta)} "
+                          f"{meta['unit']}".rstrip())
+    return value
+
+
+def _validate(obj: Any, section: str) -> None:
+    for f in dataclasses.fields(obj):
+        meta = f.metadata
+        if "unit" not in meta:
+            continue
+        value = getattr(obj, f.name)
+        kind = type(f.default) if f.default is not dataclasses.MISSING else float
+        if meta["length"] is not None:
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+                raise ConfigError(f"[{section}] {f.name} = {value!r} must be a list of "
+                                  f"{_range_text(meta)}")
+            if len(value) != meta["length"]:
+                raise ConfigError(f"[{section}] {f.name} has {len(value)} values, expected "
+                                  f"{_range_text(meta)}")
+            checked = tuple(_check_scalar(section, f"{f.name}[{i}]", v, meta, float)
+                            for i, v in enumerate(value))
+            object.__setattr__(obj, f.name, checked)
+        else:
+            object.__setattr__(obj, f.name, _check_scalar(section, f.name, value, meta, kind))
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """Rigid-body quadrotor of eq. 1-3 (Table 1 defaults).
+
+    Convention (see docs/conventions.md): the thrust F = a * sum(omega_i^2) >= 0 acts along
+    the body's -z axis (z points down, NED-like world), so M's first row is +a, not the
+    paper's -a.
+    """
+
+    mass: float = param(1.5, unit="kg", doc="vehicle mass m", lo=0.0, lo_open=True)
+    inertia: tuple[float, float, float] = param(
+        (0.014, 0.014, 0.024), unit="kg m^2", doc="principal moments of inertia I = diag(Ixx, Iyy, Izz)",
+        lo=0.0, lo_open=True, length=3)
+    a: float = param(1.086e-5, unit="N s^2 rad^-2", doc="thrust coefficient: F = a sum(omega^2)",
+                     lo=0.0, lo_open=True)
+    b: float = param(1.738e-6, unit="N m s^2 rad^-2", doc="roll/pitch torque coefficient",
+                     lo=0.0, lo_open=True)
+    c: float = param(1.515e-7, unit="N m s^2 rad^-2", doc="yaw (drag) torque coefficient",
+                     lo=0.0, lo_open=True)
+    omega_max: float = param(1000.0, unit="rad/s", doc="maximum motor speed", lo=0.0, lo_open=True)
+    g: float = param(9.81, unit="m/s^2", doc="gravitational acceleration (world +z, down)", lo=0.0)
+
+    def __post_init__(self) -> None:
+        _validate(self, "airframe")
+        hover = self.mass * self.g / (4.0 * self.a)
+        if hover > self.omega_max**2:
+            raise ConfigError(f"[airframe] cannot hover: needs omega = {math.sqrt(hover):.0f} rad/s "
+                              f"per motor but omega_max = {self.omega_max:g} rad/s")
+
+    @property
+    def hover_thrust(self) -> float:
+        """Thrust that balances gravity, N."""
+        return self.mass * self.g
+
+
+@dataclass(frozen=True)
+class PositionStage:
+    """Position stage NMPC, eq. 5-7 (Table 1 defaults).
+
+    ``Q`` has ten entries and weighs the error vector
+    ``[p - p_ref (3), q_ref^-1 * q as (w, x, y, z) (4), Omega - Omega_ref (3)]``; the w entry
+    is weighted 0 (it is ~1 at zero error), exactly as the attitude stage's 4x4 ``Q_a``.
+    With Table 1 this weighs x, y by 1, z by 100, yaw (the quaternion's z) by 1, roll/pitch
+    errors by 0 and angular rates by 0.05.
+    """
+
+    N: int = param(30, unit="", doc="prediction steps N_p", lo=1, hi=500)
+    h: float = param(0.3, unit="s", doc="sampling time h_p", lo=0.0, lo_open=True, hi=10.0)
+    Q: tuple[float, ...] = param((1.0, 1.0, 100.0, 0.0, 0.0, 0.0, 1.0, 0.05, 0.05, 0.05), unit="",
+                                 doc="stage weights on [p, q (w,x,y,z), Omega] errors", lo=0.0,
+                                 length=10)
+    Q_N: tuple[float, ...] = param((0.1, 0.1, 0.1), unit="", doc="terminal weight on Omega",
+                                   lo=0.0, length=3)
+    R: tuple[float, ...] = param((1e-5, 1e-5, 1e-5, 1e-5), unit="", doc="weights on (F, tau) error",
+                                 lo=0.0, lo_open=True, length=4)
+    solver: str = param("ipopt", unit="", doc="NLP solver", choices=("ipopt", "fatrop"))
+    max_iter: int = param(200, unit="", doc="solver iteration limit per sample", lo=1, hi=10000)
+    tol: float = param(1e-8, unit="", doc="solver convergence tolerance", lo=0.0, lo_open=True, hi=1.0)
+
+    def __post_init__(self) -> None:
+        _validate(self, "position")
+
+
+@dataclass(frozen=True)
+class AttitudeStage:
+    """Attitude stage NMPC, eq. 9-11, solved by the real-time iteration (Table 1 defaults).
+
+    ``Q`` weighs ``q_ref^-1 * q`` as (w, x, y, z); ``R`` weighs (F, tau) - (F_ref, tau_ref).
+    """
+
+    N: int = param(5, unit="", doc="prediction steps N_a", lo=1, hi=200)
+    h: float = param(0.002, unit="s", doc="sampling time h_a", lo=0.0, lo_open=True, hi=1.0)
+    Q: tuple[float, ...] = param((0.0, 5.0, 5.0, 5.0), unit="", doc="weights on q error (w,x,y,z)",
+                                 lo=0.0, length=4)
+    R: tuple[float, ...] = param((1e-3, 1e-3, 1e-3, 1e-3), unit="", doc="weights on (F, tau) error",
+                                 lo=0.0, lo_open=True, length=4)
+
+    def __post_init__(self) -> None:
+        _validate(self, "attitude")
+
+
+@dataclass(frozen=True)
+class Sim:
+    """The co-simulation clock and the plant's integrator."""
+
+    dt: float = param(0.001, unit="s", doc="plant step = one tick", lo=1e-6, hi=1.0)
+    substeps: int = param(1, unit="", doc="RK4 sub-steps per plant step", lo=1, hi=1000)
+
+    def __post_init__(self) -> None:
+        _validate(self, "sim")
+
+    @property
+    def dt_us(self) -> int:
+        """Tick length in whole microseconds."""
+        return round(self.dt * 1e6)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration: airframe, both stages and the simulation clock."""
+
+    airframe: Airframe = field(default_factory=Airframe)
+    position: PositionStage = field(default_factory=PositionStage)
+    attitude: AttitudeStage = field(default_factory=AttitudeStage)
+    sim: Sim = field(default_factory=Sim)
+
+    def __post_init__(self) -> None:
+        if abs(self.sim.dt * 1e6 - self.sim.dt_us) > 1e-6:
+            raise ConfigError(f"[sim] dt = {self.sim.dt!r} must be a whole number of microseconds")
+        for section, h in (("attitude", self.attitude.h), ("position", self.position.h)):
+            ratio = h / self.sim.dt
+            if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+                raise ConfigError(f"[{section}] h = {h!r} s must be a whole multiple of "
+                                  f"[sim] dt = {self.sim.dt!r} s")
+
+    @property
+    def ticks_a(self) -> int:
+        """Plant ticks per attitude sample."""
+        return round(self.attitude.h / self.sim.dt)
+
+    @property
+    def ticks_p(self) -> int:
+        """Plant ticks per position sample."""
+        return round(self.position.h / self.sim.dt)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain-data form (for metadata in result files)."""
+        return {s: {k: (list(v) if isinstance(v, tuple) else v)
+                    for k, v in dataclasses.asdict(getattr(self, s)).items()}
+                for s in ("airframe", "position", "attitude", "sim")}
+
+    def replace(self, **sections: Mapping[str, Any]) -> Config:
+        """A copy with some fields of some sections overridden, validated."""
+        return from_dict({**self.to_dict(), **{k: {**self.to_dict()[k], **v} for k, v in sections.items()}})
+
+
+_SECTIONS: dict[str, type] = {"airframe": Airframe, "position": PositionStage,
+                              "attitude": AttitudeStage, "sim": Sim}
+
+
+def from_dict(data: Mapping[str, Any]) -> Config:
+    """Build a validated :class:`Config` from nested plain data (e.g. parsed TOML)."""
+    sections: dict[str, Any] = {}
+    for name, values in data.items():
+        if name not in _SECTIONS:
+            raise ConfigError(f"unknown config section [{name}]; allowed: {', '.join(_SECTIONS)}")
+        cls = _SECTIONS[name]
+        if not isinstance(values, Mapping):
+            raise ConfigError(f"[{name}] must be a table of values")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"[{name}] has unknown field {unknown[0]!r}; known: {', '.join(sorted(known))}")
+        try:
+            sections[name] = cls(**values)
+        except TypeError as exc:  # pragma: no cover - guarded by the unknown-field check
+            raise ConfigError(f"[{name}] {exc}") from None
+    return Config(**sections)
+
+
+def load(path: str | Path | None) -> Config:
+    """Load a TOML config file over the defaults; ``None`` gives the defaults (Table 1)."""
+    if path is None:
+        return Config()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(p)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
+    return from_dict(data)
+
+
+def describe() -> str:
+    """A table of every parameter: section, name, default, unit, range, description."""
+    lines = []
+    for section, cls in _SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            lines.append(f"[{section}] {f.name:10s} = {f.default!s:42s} {m['unit']:16s} "
+                         f"{_range_text(m):28s} {m['doc']}")
+    return "\n".join(lines)
