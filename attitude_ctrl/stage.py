@@ -1,0 +1,71 @@
+"""The attitude stage as a steppable component: state and latest reference in, control out.
+
+``AttitudeController.set_reference(traj)`` takes a position-stage prediction (resampled
+lazily, eq. 8); ``step(tick, x)`` runs one RTI step on the window of the resampled reference
+that starts at ``tick`` and returns the control to hold for h_a. If the reference is older
+than one position sample (lost or late messages), the window simply slides further along the
+old prediction; beyond its end the last predicted state is held. No transport here.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from attitude_ctrl.resample import Resampler
+from attitude_ctrl.rti import AttitudeRTI, AttitudeSolution
+from plant import model
+from quadcascade.config import Config
+
+
+class ReferenceLike(Protocol):
+    """What the attitude stage needs of a position-stage prediction (duck-typed)."""
+
+    tick: int
+    X: np.ndarray
+    U: np.ndarray
+
+
+class AttitudeController:
+    """Resampling (eq. 8) + RTI (eq. 9-11)."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.rti = AttitudeRTI(cfg.airframe, cfg.attitude)
+        ratio, rem = divmod(cfg.ticks_p, cfg.ticks_a)
+        if rem:
+            raise ValueError(f"[position] h = {cfg.position.h} s must be a whole multiple of "
+                             f"[attitude] h = {cfg.attitude.h} s")
+        self.resampler = Resampler(cfg.airframe, cfg.attitude.h, ratio)
+        self.ref_tick: int | None = None
+        self.last: AttitudeSolution | None = None
+
+    def reset(self) -> None:
+        self.rti.reset()
+        self.ref_tick = None
+        self.last = None
+
+    def set_reference(self, traj: ReferenceLike) -> None:
+        """Use the prediction ``traj`` (computed from the state at ``traj.tick``) from now on."""
+        self.resampler.set_trajectory(traj.X, traj.U)
+        self.ref_tick = traj.tick
+
+    def reference_window(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
+        """Attitude reference ``(X_ref (N+1, 7), U_ref (N, 4))`` for a step at ``tick``."""
+        if self.ref_tick is None:
+            raise RuntimeError("attitude stage has no reference yet")
+        j0, rem = divmod(tick - self.ref_tick, self.cfg.ticks_a)
+        if rem or j0 < 0:
+            raise ValueError(f"attitude step at tick {tick} is not on the h_a grid of the reference "
+                             f"computed at tick {self.ref_tick}")
+        N = self.cfg.attitude.N
+        xs, us = self.resampler.window(j0, N + 1)
+        return xs[:, model.ATT], us[:N]
+
+    def step(self, tick: int, x: np.ndarray) -> AttitudeSolution:
+        """One RTI step from the plant state ``x`` (13) at ``tick``."""
+        X_ref, U_ref = self.reference_window(tick)
+        sol = self.rti.step(np.asarray(x, dtype=float)[model.ATT], X_ref, U_ref)
+        self.last = sol
+        return sol

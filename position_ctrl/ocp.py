@@ -1,0 +1,162 @@
+"""The position stage: the NMPC of eq. 5-7 over the full model, on the slow grid h_p.
+
+Multiple shooting with RK4 (step h_p) of :func:`plant.model.dynamics`; decision variables
+``X (N+1 x 13)`` and ``U (N x 4)``; motor box ``0 <= M^-1 u / omega_max^2 <= 1`` (eq. 5d,
+scaled); stage cost eq. 7 with the 10-entry ``Q_p`` read as weights on
+``[p - p_ref, q_ref^-1 q (w, x, y, z), Omega - Omega_ref]`` (see
+:class:`quadcascade.config.PositionStage`); terminal cost ``Omega_N' Q_pN Omega_N``.
+
+Solved by IPOPT (MUMPS) as in the paper, warm-started from the previous solution shifted by
+one sample. This module imports no transport: :meth:`PositionOCP.step` is a pure function of
+the state and the reference (plus the warm start it keeps).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from plant import model
+from quadcascade.config import Airframe, PositionStage
+
+
+class SolverError(RuntimeError):
+    """A stage could not produce a control (non-finite input, solver breakdown)."""
+
+
+@dataclass(frozen=True)
+class PositionSolution:
+    """One solve of the position stage."""
+
+    X: np.ndarray  #: (N+1, 13) predicted states on the h_p grid, X[0] = x0
+    U: np.ndarray  #: (N, 4) predicted controls (F N, tau N m)
+    h: float  #: sample time of X and U, s
+    status: str  #: solver return status
+    iterations: int
+    solve_ms: float  #: wall time of the solve, ms
+    success: bool
+
+
+class PositionOCP:
+    """Eq. 5-7 solved by IPOPT; ``step(x0, X_ref, U_ref)`` returns the optimal trajectory."""
+
+    def __init__(self, airframe: Airframe, cfg: PositionStage) -> None:
+        self.airframe = airframe
+        self.cfg = cfg
+        N, nx, nu = cfg.N, model.NX, model.NU
+        self.N = N
+        f = model.dynamics(airframe)
+        fd = model.rk4(f, cfg.h, 1, name="position_rk4")
+        x_sym = ca.SX.sym("x", nx)
+        u_sym = ca.SX.sym("u", nu)
+        step = ca.Function("f_p", [x_sym, u_sym], [fd(x_sym, u_sym, ca.SX.zeros(model.ND))])
+
+        X = ca.SX.sym("X", nx, N + 1)
+        U = ca.SX.sym("U", nu, N)
+        x0 = ca.SX.sym("x0", nx)
+        Xr = ca.SX.sym("Xr", nx, N + 1)
+        Ur = ca.SX.sym("Ur", nu, N)
+
+        Qw = ca.DM(cfg.Q)
+        Rw = ca.DM(cfg.R)
+        QN = ca.DM(cfg.Q_N)
+        minv = ca.DM(model.inverse_drive_map(airframe) / airframe.omega_max**2)
+
+        cost = 0
+        g = [X[:, 0] - x0]
+        for k in range(N):
+            xk, xr = X[:, k], Xr[:, k]
+            e = ca.vertcat(xk[model.P] - xr[model.P], model.quat_error(xk[model.Q], xr[model.Q]),
+                           xk[model.W] - xr[model.W])
+            du = U[:, k] - Ur[:, k]
+            cost += ca.sumsqr(ca.sqrt(Qw) * e) + ca.sumsqr(ca.sqrt(Rw) * du)
+            g.append(step(xk, U[:, k]) - X[:, k + 1])
+        cost += ca.sumsqr(ca.sqrt(QN) * X[model.W, N])
+        g_dyn = ca.vertcat(*g)
+        g_motor = ca.vec(ca.mtimes(minv, U))
+        self._n_dyn = g_dyn.numel()
+        nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "p": ca.vertcat(x0, ca.vec(Xr), ca.vec(Ur)),
+               "f": cost, "g": ca.vertcat(g_dyn, g_motor)}
+        opts = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.tol": cfg.tol,
+            "ipopt.max_iter": cfg.max_iter,
+            "ipopt.linear_solver": "mumps",
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.mu_init": 1e-3,
+            "ipopt.bound_relax_factor": 0.0,
+        } if cfg.solver == "ipopt" else {
+            "print_time": False,
+            "structure_detection": "auto",
+            "fatrop.print_level": 0,
+            "fatrop.tol": cfg.tol,
+            "fatrop.max_iter": cfg.max_iter,
+        }
+        self._solver = ca.nlpsol("position_ocp", cfg.solver, nlp, opts)
+        n_motor = g_motor.numel()
+        self._lbg = np.concatenate([np.zeros(self._n_dyn), np.zeros(n_motor)])
+        self._ubg = np.concatenate([np.zeros(self._n_dyn), np.ones(n_motor)])
+        self._nx_total = nx * (N + 1) + nu * N
+        self._w0: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the warm start (the next solve starts from the reference)."""
+        self._w0 = self._lam_g = self._lam_x = None
+
+    def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nx, nu, N = model.NX, model.NU, self.N
+        X = w[: nx * (N + 1)].reshape(N + 1, nx)
+        U = w[nx * (N + 1):].reshape(N, nu)
+        return X, U
+
+    def _shifted_guess(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
+        if self._w0 is None:
+            X = X_ref.copy()
+            X[0] = x0
+            return np.concatenate([X.reshape(-1), U_ref.reshape(-1)])
+        X, U = self._split(self._w0)
+        Xs = np.vstack([X[1:], X[-1:]])
+        Us = np.vstack([U[1:], U[-1:]])
+        Xs[0] = x0
+        return np.concatenate([Xs.reshape(-1), Us.reshape(-1)])
+
+    def step(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray) -> PositionSolution:
+        """Solve eq. 5 from state ``x0`` for the reference ``(X_ref (N+1, 13), U_ref (N, 4))``."""
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if x0.shape != (model.NX,) or not np.all(np.isfinite(x0)):
+            raise SolverError(f"position stage: state {x0!r} is not 13 finite numbers")
+        if X_ref.shape != (self.N + 1, model.NX) or U_ref.shape != (self.N, model.NU):
+            raise SolverError(f"position stage: reference shapes {X_ref.shape}, {U_ref.shape} do not match "
+                              f"N = {self.N}")
+        if not (np.all(np.isfinite(X_ref)) and np.all(np.isfinite(U_ref))):
+            raise SolverError("position stage: reference is not finite")
+        w0 = self._shifted_guess(x0, X_ref, U_ref)
+        p = np.concatenate([x0, X_ref.reshape(-1), U_ref.reshape(-1)])
+        args: dict[str, np.ndarray] = {"x0": w0, "p": p, "lbg": self._lbg, "ubg": self._ubg}
+        if self._lam_g is not None and self._lam_x is not None:
+            args["lam_g0"] = self._lam_g
+            args["lam_x0"] = self._lam_x
+        t0 = time.perf_counter()
+        sol = self._solver(**args)
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        stats = self._solver.stats()
+        w = np.asarray(sol["x"]).reshape(-1)
+        if not np.all(np.isfinite(w)):
+            self.reset()
+            raise SolverError(f"position stage: solver returned non-finite values ({stats['return_status']})")
+        self._w0 = w
+        self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
+        self._lam_x = np.asarray(sol["lam_x"]).reshape(-1)
+        X, U = self._split(w)
+        return PositionSolution(X=X, U=U, h=self.cfg.h, status=str(stats["return_status"]),
+                                iterations=int(stats.get("iter_count", -1)), solve_ms=solve_ms,
+                                success=bool(stats["success"]))

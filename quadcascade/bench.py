@@ -1,0 +1,95 @@
+"""The paper's experiments that are measured, not asserted: Table 2 and the disturbance study.
+
+These print figures; they are not tests (the machines are shared and noisy).
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+
+from quadcascade import cosim, metrics, scenarios
+from quadcascade.config import Config
+
+#: Table 2 of the paper, ms: median, Q1, Q3, min, max
+PAPER_TABLE2 = {
+    "monolithic": (32.959, 29.812, 40.220, 28.251, 570.317),
+    "cascade position": (32.555, 28.614, 39.924, 28.058, 452.575),
+    "cascade attitude": (0.801, 0.793, 0.823, 0.775, 8.295),
+}
+
+
+def table2(cfg: Config, runs: int, progress: bool = False) -> dict[str, Any]:
+    """Compute time per iteration over ``runs`` disturbance-free step simulations per controller."""
+    step = scenarios.get("step")
+    times: dict[str, list[float]] = {k: [] for k in PAPER_TABLE2}
+    mse: dict[str, list[float]] = {"monolithic": [], "cascade": []}
+    for i in range(runs):
+        for controller in ("monolithic", "cascade"):
+            r = cosim.run(cfg, step, controller)  # type: ignore[arg-type]
+            mse[controller].append(metrics.mse_cm2(r.X[:, 0:3], r.P_ref))
+            if controller == "monolithic":
+                times["monolithic"] += r.solve_ms["position"]
+            else:
+                times["cascade position"] += r.solve_ms["position"]
+                times["cascade attitude"] += r.solve_ms["attitude"]
+        if progress:
+            print(f"bench: run {i + 1}/{runs}", file=sys.stderr, flush=True)
+    stats = {k: metrics.timing_stats(v) for k, v in times.items()}
+    ratio = stats["cascade position"]["median"] / stats["monolithic"]["median"]
+    return {"runs": runs, "solve_ms": stats, "paper_ms": {k: dict(zip(("median", "q1", "q3", "min", "max"), v,
+                                                                      strict=True))
+                                                         for k, v in PAPER_TABLE2.items()},
+            "ratio_cascade_position_to_monolithic": ratio,
+            "mse_cm2": {k: float(np.median(v)) for k, v in mse.items()}}
+
+
+def format_table2(res: dict[str, Any]) -> str:
+    lines = [f"Table 2 on this machine: compute time per control-loop iteration [ms], "
+             f"{res['runs']} disturbance-free step runs per controller",
+             f"{'':18s} {'median':>8s} {'Q1':>8s} {'Q3':>8s} {'min':>8s} {'max':>8s} {'n':>6s}   "
+             f"paper: median / max"]
+    for k, s in res["solve_ms"].items():
+        p = res["paper_ms"][k]
+        lines.append(f"{k:18s} {s['median']:8.3f} {s['q1']:8.3f} {s['q3']:8.3f} {s['min']:8.3f} "
+                     f"{s['max']:8.3f} {s['n']:6d}   {p['median']:7.3f} / {p['max']:.3f}")
+    lines.append(f"cascade position / monolithic median: {res['ratio_cascade_position_to_monolithic']:.3f}")
+    lines.append(f"median MSE: monolithic {res['mse_cm2']['monolithic']:.2f} cm², "
+                 f"cascade {res['mse_cm2']['cascade']:.2f} cm²")
+    return "\n".join(lines)
+
+
+def disturbance_study(cfg: Config, sigmas: list[float], seeds: int, progress: bool = False,
+                      duration: float | None = None) -> dict[str, Any]:
+    """Step runs for every sigma and seed with both controllers: MSE distributions (Fig. 7)."""
+    step = scenarios.get("step")
+    rows = []
+    for sigma in sigmas:
+        row: dict[str, Any] = {"sigma": sigma}
+        for controller in ("monolithic", "cascade"):
+            values = []
+            for seed in range(seeds):
+                r = cosim.run(cfg, step, controller, sigma=sigma, seed=seed,  # type: ignore[arg-type]
+                              duration=duration)
+                values.append(metrics.mse_cm2(r.X[:, 0:3], r.P_ref))
+            q1, med, q3 = np.percentile(values, [25, 50, 75])
+            row[controller] = {"median": float(med), "q1": float(q1), "q3": float(q3),
+                               "min": float(min(values)), "max": float(max(values)), "values": values}
+        if progress:
+            print(f"study: sigma {sigma:g} done", file=sys.stderr, flush=True)
+        rows.append(row)
+    return {"seeds": seeds, "rows": rows}
+
+
+def format_study(res: dict[str, Any]) -> str:
+    lines = [f"Step MSE [cm²] over {res['seeds']} seeds (eq. 12, all samples x 3 axes)",
+             f"{'sigma rad/s²':>12s} {'mono median':>12s} {'[Q1, Q3]':>20s} {'casc median':>12s} "
+             f"{'[Q1, Q3]':>20s} {'mono/casc':>10s}"]
+    for row in res["rows"]:
+        m, c = row["monolithic"], row["cascade"]
+        lines.append(f"{row['sigma']:12g} {m['median']:12.2f} {f'[{m['q1']:.1f}, {m['q3']:.1f}]':>20s} "
+                     f"{c['median']:12.2f} {f'[{c['q1']:.1f}, {c['q3']:.1f}]':>20s} "
+                     f"{m['median'] / c['median']:10.2f}")
+    return "\n".join(lines)

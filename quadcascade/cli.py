@@ -1,0 +1,249 @@
+"""The ``quadcascade`` command line.
+
+Every subcommand turns bad input into one line on stderr and a non-zero exit code; results
+go to stdout (``--json``: exactly one JSON object), progress and native-library chatter to
+stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, TextIO
+
+from quadcascade import config as config_mod
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit code 2."""
+
+
+@contextlib.contextmanager
+def native_stdout_to_stderr() -> Iterator[TextIO]:
+    """Send everything written to fd 1 (qpOASES' banner, solver prints) to stderr.
+
+    Yields a text stream on the original stdout for the command's real output.
+    """
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    out = os.fdopen(os.dup(saved), "w")
+    try:
+        yield out
+    finally:
+        out.flush()
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+        out.close()
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (v >= 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
+    return v
+
+
+def _pos_float(text: str) -> float:
+    v = _nonneg_float(text)
+    if v == 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
+def _add_run_args(p: argparse.ArgumentParser, controller: bool = True) -> None:
+    from quadcascade.scenarios import SCENARIOS
+
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="step")
+    if controller:
+        p.add_argument("--controller", choices=("cascade", "monolithic"), default="cascade")
+    p.add_argument("--duration", type=_pos_float, help="seconds (default: the scenario's)")
+    p.add_argument("--disturbance", type=_nonneg_float, default=0.0, metavar="SIGMA",
+                   help="std. dev. of the angular-acceleration disturbance, rad/s^2 (eq. 13-14)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", type=Path, help="TOML file overriding Table 1's defaults")
+    p.add_argument("--no-preview", action="store_true",
+                   help="the position stage sees only the current set point, not the future ones")
+    p.add_argument("--plant", default="builtin", metavar="builtin|PATH.fmu",
+                   help="the built-in model or a plant FMU")
+    p.add_argument("--out", type=Path, help="folder for trajectory (.npz), metrics (.json) and plot (.png); "
+                   "default results/<scenario>-<controller>")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="quadcascade",
+                                     description="Cascaded NMPC for quadrotors (Schlagenhauf et al.).")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("sim", help="closed-loop simulation in one process (deterministic)")
+    _add_run_args(p)
+
+    p = sub.add_parser("compare", help="run cascade and monolithic on the same scenario")
+    _add_run_args(p, controller=False)
+
+    p = sub.add_parser("bench", help="Table 2: compute time per iteration over repeated step runs")
+    p.add_argument("--runs", type=int, default=5, help="step simulations per controller (paper: 200)")
+    p.add_argument("--config", type=Path)
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("study", help="Monte-Carlo disturbance study (paper Fig. 5/7)")
+    p.add_argument("--sigmas", type=_nonneg_float, nargs="+", default=[0.0, 2.0, 5.0])
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--config", type=Path)
+    p.add_argument("--json", action="store_true")
+
+    sub.add_parser("params", help="list every parameter with its default, unit and range")
+
+    p = sub.add_parser("fmu", help="build or check a plant FMU", add_help=False)
+    p.add_argument("fmu_args", nargs=argparse.REMAINDER)
+    return parser
+
+
+def _load_config(path: Path | None) -> config_mod.Config:
+    return config_mod.load(path)
+
+
+def _make_plant(spec: str, cfg: config_mod.Config, sigma: float) -> tuple[Any, str]:
+    from plant.simulator import BuiltinPlant
+
+    if spec == "builtin":
+        return BuiltinPlant(cfg.airframe, cfg.sim, sigma), "builtin"
+    try:
+        from plant.fmu_plant import FmuPlant
+    except ImportError:
+        raise CliError("FMU plants are not available in this build") from None
+    return FmuPlant(Path(spec), cfg.sim, sigma=sigma), Path(spec).name
+
+
+def _run_one(ns: argparse.Namespace, cfg: config_mod.Config, controller: str) -> Any:
+    from quadcascade import cosim, scenarios
+
+    scenario = scenarios.get(ns.scenario)
+    plant, plant_name = _make_plant(ns.plant, cfg, ns.disturbance)
+    progress = None if ns.quiet else cosim.stderr_progress(f"{scenario.name}/{controller}")
+    return cosim.run(cfg, scenario, controller,  # type: ignore[arg-type]
+                     duration=ns.duration, sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview,
+                     plant=plant, plant_name=plant_name, progress=progress)
+
+
+def cmd_sim(ns: argparse.Namespace, out: TextIO) -> int:
+    from quadcascade import metrics, report
+
+    cfg = _load_config(ns.config)
+    r = _run_one(ns, cfg, ns.controller)
+    m = metrics.summarize(r)
+    folder = ns.out or Path("results") / f"{r.scenario}-{r.controller}"
+    paths = report.write_run(r, m, folder)
+    m["files"] = [str(p) for p in paths]
+    if ns.json:
+        out.write(json.dumps(m) + "\n")
+    else:
+        out.write(report.table(m) + "\n")
+        out.write("  wrote " + ", ".join(str(p) for p in paths) + "\n")
+    return 0
+
+
+def cmd_compare(ns: argparse.Namespace, out: TextIO) -> int:
+    from quadcascade import metrics, report
+
+    cfg = _load_config(ns.config)
+    runs = {c: _run_one(ns, cfg, c) for c in ("cascade", "monolithic")}
+    ms = {c: metrics.summarize(r) for c, r in runs.items()}
+    folder = ns.out or Path("results") / f"{ns.scenario}-compare"
+    files: list[str] = []
+    for c, r in runs.items():
+        files += [str(p) for p in report.write_run(r, ms[c], folder)]
+    plot = folder / f"{ns.scenario}-compare.png"
+    report.plot_runs(list(runs.values()), plot, f"{ns.scenario}: cascade vs. monolithic")
+    files.append(str(plot))
+    diff = metrics.max_diff_cm(runs["cascade"], runs["monolithic"])
+    result = {"scenario": ns.scenario, "disturbance_sigma": ns.disturbance, "seed": ns.seed,
+              "mse_cm2": {c: m["mse_cm2"] for c, m in ms.items()}, "max_diff_cm": diff,
+              "cascade": ms["cascade"], "monolithic": ms["monolithic"], "files": files}
+    if ns.json:
+        out.write(json.dumps(result) + "\n")
+    else:
+        for m in ms.values():
+            out.write(report.table(m) + "\n")
+        out.write(f"max |p_mono - p_casc| = {diff:.4f} cm\n  wrote {', '.join(files)}\n")
+    return 0
+
+
+def cmd_bench(ns: argparse.Namespace, out: TextIO) -> int:
+    from quadcascade import bench
+
+    if ns.runs < 1:
+        raise CliError(f"--runs {ns.runs} must be >= 1")
+    result = bench.table2(_load_config(ns.config), ns.runs, progress=True)
+    out.write((json.dumps(result) if ns.json else bench.format_table2(result)) + "\n")
+    return 0
+
+
+def cmd_study(ns: argparse.Namespace, out: TextIO) -> int:
+    from quadcascade import bench
+
+    if ns.seeds < 1:
+        raise CliError(f"--seeds {ns.seeds} must be >= 1")
+    result = bench.disturbance_study(_load_config(ns.config), ns.sigmas, ns.seeds, progress=True)
+    out.write((json.dumps(result) if ns.json else bench.format_study(result)) + "\n")
+    return 0
+
+
+def cmd_params(ns: argparse.Namespace, out: TextIO) -> int:
+    out.write(config_mod.describe() + "\n")
+    return 0
+
+
+def cmd_fmu(ns: argparse.Namespace, out: TextIO) -> int:
+    try:
+        from plant.fmu import fmu_main
+    except ImportError:
+        raise CliError("FMU support is not available in this build") from None
+    return int(fmu_main(list(ns.fmu_args)))
+
+
+COMMANDS = {"sim": cmd_sim, "compare": cmd_compare, "bench": cmd_bench, "study": cmd_study,
+            "params": cmd_params, "fmu": cmd_fmu}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    from plant.simulator import PlantError
+    from position_ctrl.ocp import SolverError
+
+    expected: tuple[type[BaseException], ...] = (CliError, config_mod.ConfigError, PlantError, SolverError,
+                                                 ValueError, OSError)
+    try:
+        from plant.fmu_plant import FmuError
+        expected = (*expected, FmuError)
+    except ImportError:
+        pass
+    try:
+        with native_stdout_to_stderr() as out:
+            return COMMANDS[ns.command](ns, out)
+    except expected as exc:
+        if os.environ.get("QUADCASCADE_DEBUG"):
+            raise
+        print(f"quadcascade {ns.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"quadcascade {ns.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
