@@ -18,10 +18,8 @@ This module imports no transport.
 from __future__ import annotations
 
 import contextlib
-import os
-import sys
+import io
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import casadi as ca
@@ -97,21 +95,25 @@ class AttitudeRTI:
         su = ca.mtimes(ca.DM(A_con), ca.vec(Uh))
         qp_data = ca.Function("rti_qp_data", [xa0, Xh, Uh, Xr, Ur],
                               [ca.densify(H), g, -su, 1 - su, ca.horzcat(*S_list), ca.horzcat(*s_list)])
-        qp = ca.conic("rti_qp", "qpoases", {"h": ca.Sparsity.dense(nU, nU), "a": ca.Sparsity.dense(N * nu, nU)},
-                      {"printLevel": "none", "error_on_fail": False, "sparse": False})
+        # qpOASES prints its licence banner (through CasADi's output stream) when created
+        with contextlib.redirect_stdout(io.StringIO()):
+            qp = ca.conic("rti_qp", "qpoases",
+                          {"h": ca.Sparsity.dense(nU, nU), "a": ca.Sparsity.dense(N * nu, nU)},
+                          {"printLevel": "none", "error_on_fail": False, "sparse": False})
         # One MX function: QP data -> qpOASES -> new iterate.
         m_xa0, m_Xh, m_Uh = ca.MX.sym("xa0", nx), ca.MX.sym("Xh", nx, N + 1), ca.MX.sym("Uh", nu, N)
         m_Xr, m_Ur = ca.MX.sym("Xr", nx, N + 1), ca.MX.sym("Ur", nu, N)
         mH, mg, mlba, muba, mS, ms = qp_data(m_xa0, m_Xh, m_Uh, m_Xr, m_Ur)
         sol = qp(h=mH, g=mg, a=ca.DM(A_con), lba=mlba, uba=muba)
         dU = sol["x"]
-        Xnew = ca.horzcat(*[ms[:, k] + ca.mtimes(mS[:, k * nU:(k + 1) * nU], dU) for k in range(N + 1)]) + m_Xh
+        dX = [ms[:, k] + ca.mtimes(mS[:, k * nU:(k + 1) * nU], dU) for k in range(N + 1)]
+        Xnew = ca.horzcat(*dX) + m_Xh
         Unew = m_Uh + ca.reshape(dU, nu, N)
         self._rti = ca.Function("rti_step", [m_xa0, m_Xh, m_Uh, m_Xr, m_Ur], [Xnew, Unew])
         self._A_con = A_con
-        with _native_stdout_silenced():  # qpOASES prints its licence banner on first use
-            self._rti(np.r_[1.0, np.zeros(nx - 1)], ca.DM.zeros(nx, N + 1), ca.DM.zeros(nu, N),
-                      ca.DM.zeros(nx, N + 1), ca.DM.zeros(nu, N))
+        with contextlib.redirect_stdout(io.StringIO()):  # ... and again when its memory is made
+            self._rti(np.r_[1.0, np.zeros(nx - 1)], np.zeros((nx, N + 1)), np.zeros((nu, N)),
+                      np.zeros((nx, N + 1)), np.zeros((nu, N)))
         self._Xh: np.ndarray | None = None
         self._Uh: np.ndarray | None = None
         self._full: ca.Function | None = None
@@ -206,21 +208,6 @@ class AttitudeRTI:
         U = w[n_dyn:].reshape(N, nu)
         return AttitudeSolution(u=U[0].copy(), X=X, U=U, solve_ms=solve_ms,
                                 ok=bool(self._full.stats()["success"]))
-
-
-@contextlib.contextmanager
-def _native_stdout_silenced() -> Iterator[None]:
-    """Discard what native code writes to fd 1 inside the block (nothing else is affected)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
 
 
 def saturate(airframe: Airframe, u: np.ndarray) -> np.ndarray:

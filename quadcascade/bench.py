@@ -89,7 +89,8 @@ def format_study(res: dict[str, Any]) -> str:
              f"{'[Q1, Q3]':>20s} {'mono/casc':>10s}"]
     for row in res["rows"]:
         m, c = row["monolithic"], row["cascade"]
-        lines.append(f"{row['sigma']:12g} {m['median']:12.2f} {f'[{m['q1']:.1f}, {m['q3']:.1f}]':>20s} "
-                     f"{c['median']:12.2f} {f'[{c['q1']:.1f}, {c['q3']:.1f}]':>20s} "
+        m_iqr = "[{:.1f}, {:.1f}]".format(m["q1"], m["q3"])
+        c_iqr = "[{:.1f}, {:.1f}]".format(c["q1"], c["q3"])
+        lines.append(f"{row['sigma']:12g} {m['median']:12.2f} {m_iqr:>20s} {c['median']:12.2f} {c_iqr:>20s} "
                      f"{m['median'] / c['median']:10.2f}")
     return "\n".join(lines)

@@ -24,9 +24,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 
 class ConfigError(ValueError):
@@ -106,7 +107,8 @@ def _validate(obj: Any, section: str) -> None:
             if len(value) != meta["length"]:
                 raise ConfigError(f"[{section}] {f.name} has {len(value)} values, expected "
                                   f"{_range_text(meta)}")
-            checked = tuple(_check_scalar(section, f"{f.name}[{i}]", v, meta, float)
+            elem = {**meta, "length": None}
+            checked = tuple(_check_scalar(section, f"{f.name}[{i}]", v, elem, float)
                             for i, v in enumerate(value))
             object.__setattr__(obj, f.name, checked)
         else:

@@ -25,7 +25,8 @@ def metadata(r: RunResult) -> dict[str, Any]:
             "disturbance_sigma_rad_s2": r.sigma, "preview": r.preview, "config": r.config.to_dict(),
             "versions": versions(),
             "columns": {"X": ["px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz"],
-                        "U": ["F", "tau_x", "tau_y", "tau_z"], "omega": ["omega0", "omega1", "omega2", "omega3"],
+                        "U": ["F", "tau_x", "tau_y", "tau_z"],
+                        "omega": ["omega0", "omega1", "omega2", "omega3"],
                         "P_ref": ["px", "py", "pz"]},
             "units": {"t": "s", "X": "m, m/s, 1, rad/s (world NED / body FRD)", "U": "N, N m",
                       "omega": "rad/s", "P_ref": "m"}}

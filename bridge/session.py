@@ -1,0 +1,231 @@
+"""The one place that builds Zenoh configurations and opens Zenoh sessions (eclipse-zenoh 1.x).
+
+Every service adds the same command-line flags with :func:`add_zenoh_args`::
+
+    --mode {peer,client,router}   Zenoh mode (default peer)
+    --connect ENDPOINT            endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)
+    --listen ENDPOINT             endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)
+    --vehicle ID                  vehicle id of the key expressions (default uav0)
+    --zenoh-config FILE           a Zenoh JSON5 config file; the flags above override it
+    --multicast-scouting          turn multicast scouting on (it is off by default)
+
+and turns them into a ``zenoh.Config`` with :func:`config_from_args`, then uses
+:func:`open_session` (a context manager that always closes the session).
+
+Choices:
+
+* **Multicast scouting is off** (Docker networks carry no multicast): peers find each other
+  through explicit ``--connect`` endpoints. **Gossip scouting is left on** (the Zenoh
+  default): a peer that connects to any entry point (a router or another peer) learns the
+  other peers from it and connects to them directly.
+* There is no ``zenohd`` binary here: any service (or a tiny script) can be the router, since
+  the Python package opens sessions in ``router`` mode too. Typical deployment: one process in
+  ``--mode router --listen tcp/0.0.0.0:7447`` and all others ``--connect tcp/<host>:7447``.
+* ``client`` mode needs ``--connect`` and ``zenoh.open`` fails at once if no router answers;
+  ``peer`` mode opens even if the endpoint is not up yet and keeps retrying in the background
+  (useful when containers start in any order).
+* Opening a router, or a peer whose connect endpoints are not reachable yet, waits
+  ``scouting/delay`` (500 ms by default) before returning; pass ``scouting_delay_ms`` to
+  :func:`build_config` to shorten that (tests use 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+import zenoh
+
+from bridge.keys import DEFAULT_VEHICLE, KeyExprError, Keys, keys, validate_vehicle
+
+MODES: tuple[str, ...] = ("peer", "client", "router")  #: accepted Zenoh modes
+#: Zenoh link protocols accepted in endpoints (what the eclipse-zenoh wheel can be built with).
+PROTOCOLS: tuple[str, ...] = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe",
+                              "serial", "vsock")
+_ENDPOINT = re.compile(r"^(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^?#\s]+)(?:[?#]\S*)?$")
+
+
+class SessionConfigError(ValueError):
+    """A Zenoh mode, endpoint or config file is not usable."""
+
+
+class SessionOpenError(RuntimeError):
+    """``zenoh.open`` failed (e.g. client mode and no router reachable)."""
+
+
+def validate_endpoint(endpoint: str) -> str:
+    """Return ``endpoint`` if it looks like ``<protocol>/<address>``, else raise with a hint."""
+    m = _ENDPOINT.match(endpoint.strip()) if isinstance(endpoint, str) else None
+    if m is None:
+        hint = ""
+        if isinstance(endpoint, str) and re.match(r"^[\w.\-\[\]:]+:\d+$", endpoint.strip()):
+            hint = f" (did you mean 'tcp/{endpoint.strip()}'?)"
+        raise SessionConfigError(f"Zenoh endpoint {endpoint!r} must be <protocol>/<address>, e.g. "
+                                 f"tcp/127.0.0.1:7447{hint}")
+    if m["proto"] not in PROTOCOLS:
+        raise SessionConfigError(f"Zenoh endpoint {endpoint!r}: unknown protocol {m['proto']!r}; "
+                                 f"known: {', '.join(PROTOCOLS)}")
+    if m["proto"] in ("tcp", "udp", "tls", "quic") and not re.search(r":\d+$", m["addr"]):
+        raise SessionConfigError(f"Zenoh endpoint {endpoint!r} needs a port, e.g. {m['proto']}/"
+                                 f"{m['addr']}:7447")
+    return endpoint.strip()
+
+
+def _endpoints(values: Iterable[str] | None) -> list[str]:
+    """Flatten repeated and comma-separated endpoint lists and validate each."""
+    out: list[str] = []
+    for v in values or ():
+        out.extend(validate_endpoint(e) for e in v.split(",") if e.strip())
+    return out
+
+
+def _zerr(exc: BaseException) -> str:
+    """A Zenoh error message without the Rust source locations it carries."""
+    return re.sub(r"\s+at /\S+:\d+\.?", "", str(exc)).strip()
+
+
+def _insert(conf: zenoh.Config, key: str, value: Any) -> None:
+    try:
+        conf.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise SessionConfigError(f"Zenoh rejected {key} = {json.dumps(value)}: {_zerr(exc)}") from None
+
+
+def build_config(
+    mode: str | None = "peer",
+    connect: Sequence[str] = (),
+    listen: Sequence[str] | None = None,
+    *,
+    multicast_scouting: bool | None = False,
+    gossip: bool | None = None,
+    scouting_delay_ms: int | None = None,
+    base: zenoh.Config | None = None,
+) -> zenoh.Config:
+    """Build a ``zenoh.Config``.
+
+    ``None`` for any argument means "leave the value of ``base`` (or Zenoh's default)": e.g.
+    ``listen=None`` keeps Zenoh's default listener (router ``tcp/[::]:7447``, peer
+    ``tcp/[::]:0``), ``listen=[]`` listens nowhere. ``connect`` replaces the connect list when
+    non-empty. ``multicast_scouting`` defaults to off; ``gossip`` to Zenoh's default (on).
+    """
+    conf = base if base is not None else zenoh.Config()
+    if mode is not None:
+        if mode not in MODES:
+            raise SessionConfigError(f"Zenoh mode {mode!r} is invalid: allowed {', '.join(MODES)}")
+        _insert(conf, "mode", mode)
+    connect_l = _endpoints(connect)
+    if connect_l:
+        _insert(conf, "connect/endpoints", connect_l)
+    if listen is not None:
+        _insert(conf, "listen/endpoints", _endpoints(listen))
+    if multicast_scouting is not None:
+        _insert(conf, "scouting/multicast/enabled", bool(multicast_scouting))
+    if gossip is not None:
+        _insert(conf, "scouting/gossip/enabled", bool(gossip))
+    if scouting_delay_ms is not None:
+        if scouting_delay_ms < 0:
+            raise SessionConfigError(f"scouting delay {scouting_delay_ms} ms must be >= 0")
+        _insert(conf, "scouting/delay", int(scouting_delay_ms))
+    effective_mode = json.loads(conf.get_json("mode")) or "peer"
+    if effective_mode == "client" and not json.loads(conf.get_json("connect/endpoints")):
+        if not json.loads(conf.get_json("scouting/multicast/enabled") or "false"):
+            raise SessionConfigError("Zenoh client mode needs a router to connect to: give --connect "
+                                     "tcp/<router-host>:<port> (multicast scouting is off)")
+    return conf
+
+
+def _vehicle_arg(value: str) -> str:
+    try:
+        return validate_vehicle(value)
+    except KeyExprError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _endpoint_arg(value: str) -> str:
+    try:
+        _endpoints([value])
+    except SessionConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return value
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    """Add the shared Zenoh flags (``--mode --connect --listen --vehicle --zenoh-config
+    --multicast-scouting``) to ``parser``, in an argument group of their own."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", choices=MODES, default=None,
+                   help="Zenoh mode (default: peer, or the mode of --zenoh-config)")
+    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", type=_endpoint_arg,
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 "
+                        "(repeatable or comma-separated)")
+    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", type=_endpoint_arg,
+                   help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable or "
+                        "comma-separated; default: Zenoh's, router tcp/[::]:7447, peer tcp/[::]:0)")
+    g.add_argument("--vehicle", default=DEFAULT_VEHICLE, type=_vehicle_arg, metavar="ID",
+                   help=f"vehicle id used in the key expressions (default {DEFAULT_VEHICLE})")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="Zenoh JSON5 config file; --mode/--connect/--listen override it")
+    g.add_argument("--multicast-scouting", action="store_true", default=None,
+                   help="enable Zenoh multicast scouting (off by default; Docker has no multicast)")
+
+
+def config_from_args(ns: argparse.Namespace) -> zenoh.Config:
+    """The ``zenoh.Config`` described by the flags of :func:`add_zenoh_args`."""
+    base: zenoh.Config | None = None
+    path = getattr(ns, "zenoh_config", None)
+    if path:
+        try:
+            base = zenoh.Config.from_file(path)
+        except (zenoh.ZError, OSError) as exc:
+            raise SessionConfigError(f"cannot load Zenoh config file {path!r}: {_zerr(exc)}") from None
+    mode = getattr(ns, "mode", None)
+    multicast = getattr(ns, "multicast_scouting", None)
+    if base is None:
+        mode = mode or "peer"
+        multicast = bool(multicast)
+    return build_config(mode, getattr(ns, "connect", None) or (), getattr(ns, "listen", None),
+                        multicast_scouting=multicast, base=base)
+
+
+def keys_from_args(ns: argparse.Namespace) -> Keys:
+    """The :class:`bridge.keys.Keys` of ``--vehicle``."""
+    return keys(getattr(ns, "vehicle", DEFAULT_VEHICLE))
+
+
+def describe(conf: zenoh.Config) -> str:
+    """One line: mode, connect and listen endpoints, scouting (for start-up logs)."""
+    def get(key: str) -> Any:
+        return json.loads(conf.get_json(key))
+    return (f"zenoh mode={get('mode') or 'peer'} connect={get('connect/endpoints')} "
+            f"listen={get('listen/endpoints')} multicast={get('scouting/multicast/enabled')} "
+            f"gossip={get('scouting/gossip/enabled')}")
+
+
+@contextmanager
+def open_session(conf: zenoh.Config) -> Iterator[zenoh.Session]:
+    """Open a Zenoh session for the ``with`` block and close it afterwards, even on error."""
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise SessionOpenError(f"cannot open Zenoh session ({describe(conf)}): {_zerr(exc)}") from None
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def wait_for_remote(session: zenoh.Session, timeout: float = 5.0, poll: float = 0.01) -> bool:
+    """Wait until ``session`` is connected to at least one router or peer; False on timeout."""
+    deadline = time.monotonic() + timeout
+    while True:
+        info = session.info
+        if info.routers_zid() or info.peers_zid():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll)

@@ -1,0 +1,12 @@
+"""Shared fixtures: the default configuration (Table 1)."""
+
+from __future__ import annotations
+
+import pytest
+
+from quadcascade.config import Config
+
+
+@pytest.fixture(scope="session")
+def cfg() -> Config:
+    return Config()

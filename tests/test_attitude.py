@@ -1,0 +1,118 @@
+"""The attitude stage: RTI against the fully solved OCP, motor limits, resampling (eq. 8)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from attitude_ctrl.resample import Resampler
+from attitude_ctrl.rti import AttitudeRTI
+from plant import model
+from position_ctrl.ocp import PositionOCP
+from position_ctrl.reference import reference_trajectory
+from quadcascade.config import Config
+from quadcascade.scenarios import get
+
+
+@pytest.fixture(scope="module")
+def rti(cfg: Config) -> AttitudeRTI:
+    return AttitudeRTI(cfg.airframe, cfg.attitude)
+
+
+def tilted_problem(cfg: Config, angle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    N = cfg.attitude.N
+    X_ref = np.zeros((N + 1, 7))
+    X_ref[:, 0:4] = [np.cos(angle / 2), np.sin(angle / 2) * 0.6, np.sin(angle / 2) * 0.8, 0]
+    U_ref = np.tile(model.hover_control(cfg.airframe), (N, 1))
+    xa0 = np.r_[1.0, 0, 0, 0, 0.2, -0.1, 0.05]
+    return xa0, X_ref, U_ref
+
+
+@pytest.mark.parametrize("angle", [0.02, 0.3, 1.0])
+def test_rti_iterations_converge_to_the_full_solution(rti: AttitudeRTI, cfg: Config, angle: float) -> None:
+    xa0, X_ref, U_ref = tilted_problem(cfg, angle)
+    full = rti.solve_full(xa0, X_ref, U_ref)
+    assert full.ok
+    X, U = X_ref.copy(), U_ref.copy()
+    X[0] = xa0
+    for _ in range(40):
+        X, U = rti.iterate(xa0, X_ref, U_ref, X, U)
+    np.testing.assert_allclose(U, full.U, atol=1e-6 * np.abs(full.U).max())
+    np.testing.assert_allclose(X, full.X, atol=1e-8)
+
+
+def test_rti_respects_motor_limits_when_they_bind(rti: AttitudeRTI, cfg: Config) -> None:
+    rti.reset()
+    xa0, X_ref, U_ref = tilted_problem(cfg, 1.0)  # demands far more torque than the motors give
+    sol = rti.step(xa0, X_ref, U_ref)
+    assert sol.ok
+    s = model.inverse_drive_map(cfg.airframe) @ sol.u / cfg.airframe.omega_max**2
+    assert s.min() >= -1e-9 and s.max() <= 1 + 1e-9
+    assert s.max() > 0.999 or s.min() < 1e-3  # some motor is at a limit
+    full = rti.solve_full(xa0, X_ref, U_ref)
+    assert model.motor_limit_excess(cfg.airframe, full.u) < 1e-6
+    assert s.max() > 0.999  # the full solution uses the same saturated motor
+
+
+def test_rti_step_shifts_its_warm_start(rti: AttitudeRTI, cfg: Config) -> None:
+    rti.reset()
+    xa0, X_ref, U_ref = tilted_problem(cfg, 0.02)
+    first = rti.step(xa0, X_ref, U_ref)
+    second = rti.step(first.X[1], X_ref, U_ref)
+    assert first.ok and second.ok
+    # after the shift the linearisation point already matches; the new solution is close to the old tail
+    np.testing.assert_allclose(second.U[:-1], first.U[1:], atol=0.05)
+
+
+def test_rti_rejects_nan(rti: AttitudeRTI, cfg: Config) -> None:
+    xa0, X_ref, U_ref = tilted_problem(cfg, 0.02)
+    xa0[4] = np.nan
+    with pytest.raises(ValueError, match="not 7 finite numbers"):
+        rti.step(xa0, X_ref, U_ref)
+
+
+@pytest.fixture(scope="module")
+def step_solution(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    ocp = PositionOCP(cfg.airframe, cfg.position)
+    X_ref, U_ref = reference_trajectory(get("step").setpoint, 0.9, 30, 0.3, cfg.airframe)
+    sol = ocp.step(model.hover_state(), X_ref, U_ref)
+    return sol.X, sol.U
+
+
+def test_resampling_passes_through_every_node(cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
+    X, U = step_solution
+    ratio = cfg.ticks_p // cfg.ticks_a
+    rs = Resampler(cfg.airframe, cfg.attitude.h, ratio)
+    rs.set_trajectory(X, U)
+    xs, us = rs.window(0, 5 * ratio + 1)
+    for k in range(6):
+        np.testing.assert_array_equal(xs[k * ratio], X[k])
+        np.testing.assert_array_equal(us[min(k * ratio, 5 * ratio - 1)], U[min(k, 4)] if k < 5 else U[4])
+
+
+def test_resampling_reproduces_the_prediction_between_nodes(
+        cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
+    """Simulating node k for h_p on the fine grid lands on node k+1 (RK4 at h_p vs. at h_a)."""
+    X, U = step_solution
+    ratio = cfg.ticks_p // cfg.ticks_a
+    rs = Resampler(cfg.airframe, cfg.attitude.h, ratio)
+    rs.set_trajectory(X, U)
+    f_a = model.rk4(model.dynamics(cfg.airframe), cfg.attitude.h)
+    for k in range(10):
+        xs, _ = rs.window(k * ratio, ratio)
+        end = np.asarray(f_a(xs[-1], U[k], np.zeros(3))).ravel()
+        assert np.abs(end[model.P] - X[k + 1, model.P]).max() < 2e-3
+        assert np.abs(end[model.Q] - X[k + 1, model.Q]).max() < 2e-3
+    # with h_a = h_p the resampled trajectory is the prediction itself, to the bit
+    same = Resampler(cfg.airframe, cfg.position.h, 1)
+    same.set_trajectory(X, U)
+    np.testing.assert_array_equal(same.window(0, 31)[0], X)
+
+
+def test_resampled_quaternions_stay_unit(cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
+    X, U = step_solution
+    rs = Resampler(cfg.airframe, cfg.attitude.h, cfg.ticks_p // cfg.ticks_a)
+    rs.set_trajectory(X, U)
+    xs, _ = rs.window(0, 400)
+    # RK4 at h_p does not keep |q| = 1 exactly: the prediction drifts by ~1e-5, the fine grid adds nothing
+    assert np.abs(np.linalg.norm(xs[:, model.Q], axis=1) - 1).max() < 1e-4

@@ -1,0 +1,81 @@
+"""Parameters: Table 1 defaults, TOML overrides, and clear rejection of bad values."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from quadcascade import config as cm
+from quadcascade.config import Config, ConfigError
+
+
+def test_defaults_are_table_1(cfg: Config) -> None:
+    af, pos, att = cfg.airframe, cfg.position, cfg.attitude
+    assert (af.mass, af.inertia, af.omega_max) == (1.5, (0.014, 0.014, 0.024), 1000.0)
+    assert (af.a, af.b, af.c) == (1.086e-5, 1.738e-6, 1.515e-7)
+    assert (pos.N, pos.h, att.N, att.h) == (30, 0.3, 5, 0.002)
+    assert pos.Q == (1, 1, 100, 0, 0, 0, 1, 0.05, 0.05, 0.05)
+    assert pos.Q_N == (0.1, 0.1, 0.1) and pos.R == (1e-5,) * 4
+    assert att.Q == (0, 5, 5, 5) and att.R == (1e-3,) * 4
+    assert (cfg.ticks_a, cfg.ticks_p) == (2, 300)
+
+
+def test_toml_overrides_subset(tmp_path: Path) -> None:
+    p = tmp_path / "c.toml"
+    p.write_text("[airframe]\nmass = 1.65\n[position]\nh = 0.2\n")
+    c = cm.load(p)
+    assert c.airframe.mass == 1.65 and c.position.h == 0.2 and c.ticks_p == 200
+    assert c.airframe.a == 1.086e-5  # untouched fields keep Table 1
+
+
+@pytest.mark.parametrize(
+    ("toml", "needle"),
+    [
+        ("[airframe]\nmass = -1\n", "[airframe] mass = -1.0 is out of range: allowed (0, inf]"),
+        ("[airframe]\nmass = nan\n", "[airframe] mass = nan is out of range"),
+        ("[airframe]\nmass = 'heavy'\n", "[airframe] mass = 'heavy' is not a number"),
+        ("[airframe]\ninertia = [0.1, 0.1]\n", "[airframe] inertia has 2 values, expected 3 values"),
+        ("[airframe]\ninertia = [0.1, -0.1, 0.1]\n", "[airframe] inertia[1] = -0.1 is out of range"),
+        ("[airframe]\nomega_max = 100\n", "[airframe] cannot hover"),
+        ("[position]\nN = 2.5\n", "[position] N = 2.5 must be a whole number"),
+        ("[position]\nQ = [1, 1, 1]\n", "[position] Q has 3 values, expected 10 values"),
+        ("[position]\nsolver = 'snopt'\n", "[position] solver = 'snopt' is invalid: allowed one of 'ipopt'"),
+        ("[position]\nh = 0.0005\n", "[position] h = 0.0005 s must be a whole multiple of [sim] dt"),
+        ("[attitude]\nR = [0, 1, 1, 1]\n", "[attitude] R[0] = 0.0 is out of range: allowed (0, inf]"),
+        ("[sim]\nsubsteps = 0\n", "[sim] substeps = 0 is out of range: allowed [1, 1000]"),
+        ("[airframe]\nmas = 1\n", "[airframe] has unknown field 'mas'"),
+        ("[wind]\nspeed = 1\n", "unknown config section [wind]"),
+        ("[airframe\n", "is not valid TOML"),
+    ],
+)
+def test_bad_values_are_rejected_with_field_and_range(tmp_path: Path, toml: str, needle: str) -> None:
+    p = tmp_path / "bad.toml"
+    p.write_text(toml)
+    with pytest.raises(ConfigError) as exc:
+        cm.load(p)
+    assert needle in str(exc.value)
+
+
+def test_missing_file() -> None:
+    with pytest.raises(ConfigError, match="does not exist"):
+        cm.load("/nonexistent/quadcascade.toml")
+
+
+def test_cli_rejects_bad_config_in_one_line(tmp_path: Path) -> None:
+    p = tmp_path / "bad.toml"
+    p.write_text("[attitude]\nN = 0\n")
+    r = subprocess.run([sys.executable, "-m", "quadcascade", "sim", "--config", str(p), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stdout == ""
+    assert r.stderr.strip().splitlines() == [
+        "quadcascade sim: error: [attitude] N = 0 is out of range: allowed [1, 200]"]
+
+
+def test_replace_validates(cfg: Config) -> None:
+    assert cfg.replace(position={"h": 0.1}).ticks_p == 100
+    with pytest.raises(ConfigError):
+        cfg.replace(position={"h": -0.1})
