@@ -51,7 +51,8 @@ def test_rti_respects_motor_limits_when_they_bind(rti: AttitudeRTI, cfg: Config)
     assert s.max() > 0.999 or s.min() < 1e-3  # some motor is at a limit
     full = rti.solve_full(xa0, X_ref, U_ref)
     assert model.motor_limit_excess(cfg.airframe, full.u) < 1e-6
-    assert s.max() > 0.999  # the full solution uses the same saturated motor
+    s_full = model.inverse_drive_map(cfg.airframe) @ full.u / cfg.airframe.omega_max**2
+    assert s_full.max() > 0.999 or s_full.min() < 1e-6  # the fully solved OCP saturates a motor as well
 
 
 def test_rti_step_shifts_its_warm_start(rti: AttitudeRTI, cfg: Config) -> None:
