@@ -39,6 +39,18 @@ RUN set -eu; \
     rm -rf /tmp/deps
 
 # ---------------------------------------------------------------------------------------------
+# project: the project itself, installed with the pinned setuptools into a separate prefix that is
+# merged into the venv below. The context holds the wheelhouse too; this stage keeps it (and the
+# source tree) out of the final image.
+FROM deps AS project
+COPY . /tmp/src
+RUN set -eu; \
+    /opt/venv/bin/pip install --no-index --no-deps --no-build-isolation --no-warn-script-location \
+        --prefix /tmp/prefix /tmp/src; \
+    site="$(/opt/venv/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib", vars={"base": "/tmp/prefix"}))')"; \
+    PYTHONPATH="$site" /opt/venv/bin/python -c "import quadcascade"
+
+# ---------------------------------------------------------------------------------------------
 FROM ${BASE_IMAGE}
 ARG UID=1000
 ENV VIRTUAL_ENV=/opt/venv \
@@ -58,12 +70,9 @@ RUN set -eu; \
     fi; \
     useradd --create-home --uid "${UID}" --user-group --shell /bin/bash quad
 COPY --from=deps /opt/venv /opt/venv
-# The source tree (see .dockerignore); installed non-editable with the backend from the lock.
-COPY . /opt/quadcascade/src
-RUN set -eu; \
-    pip install --no-index --no-deps --no-build-isolation --root-user-action=ignore /opt/quadcascade/src; \
-    rm -rf /opt/quadcascade/src/build /opt/quadcascade/src/*.egg-info; \
-    python -c "import casadi, zenoh, pymavlink, fmpy, numpy, matplotlib, quadcascade"
 USER quad
 WORKDIR /home/quad
 CMD ["quadcascade", "--help"]
+# Last, so that a source change only redoes the "project" stage and this one small layer
+# (files are owned by root; the venv is read-only for "quad").
+COPY --from=project /tmp/prefix/ /opt/venv/

@@ -13,6 +13,8 @@ solution arrives. Nodes are therefore simulated lazily, ``h_p / h_a`` steps each
 those a query touches; in the cascade that is nodes 0 and 1 (``h_p/h_a + N_a`` samples).
 
 ``h_p`` must be a whole multiple of ``h_a`` (the two stages then sample synchronously).
+Beyond the end of the prediction (a reference that stopped coming) the last predicted state
+is held, with the last predicted control.
 """
 
 from __future__ import annotations
@@ -35,7 +37,6 @@ class Resampler:
         x = ca.SX.sym("x", model.NX)
         u = ca.SX.sym("u", model.NU)
         one = ca.Function("f_pa", [x, u], [step(x, u, ca.SX.zeros(model.ND))])
-        self._one = one
         # states after 1..ratio-1 steps from a node, as columns
         self._seq = one.mapaccum("resample_seq", max(ratio - 1, 1)) if ratio > 1 else None
         self._X = np.zeros((1, model.NX))
@@ -54,14 +55,11 @@ class Resampler:
         if cached is not None:
             return cached
         n_nodes = self._U.shape[0]
-        if k < n_nodes:
-            x0, u = self._X[k], self._U[k]
-        else:  # beyond the prediction: continue from its last state with its last control
-            u = self._U[-1]
-            if k == n_nodes:
-                x0 = self._X[-1]
-            else:
-                x0 = np.asarray(self._one(self._node(k - 1)[-1], u)).reshape(-1)
+        if k >= n_nodes:  # beyond the prediction: hold its last state
+            states = np.tile(self._X[-1], (self.ratio, 1))
+            self._nodes[k] = states
+            return states
+        x0, u = self._X[k], self._U[k]
         rows = [x0[None, :]]
         if self._seq is not None:
             seq = np.asarray(self._seq(x0, np.tile(u, (self.ratio - 1, 1)).T)).T

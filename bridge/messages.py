@@ -35,11 +35,12 @@ values (use :func:`validate` on the sending side if wanted), only shapes.
 
 from __future__ import annotations
 
+import math
 import operator
 import struct
 import threading
 from dataclasses import dataclass
-from typing import Any, TypeVar, overload
+from typing import Any, SupportsIndex, TypeVar, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -132,7 +133,7 @@ class StateMsg(_Msg):
     stamp_ns: int  # wall-clock send time, ns since the Unix epoch (time.time_ns()); 0 in lockstep
     x: np.ndarray  # (13,) [p m world NED, v m/s world NED, q (w,x,y,z) body->world, Omega rad/s body FRD]
 
-    def __init__(self, tick: int, stamp_ns: int, x: ArrayLike) -> None:
+    def __init__(self, tick: SupportsIndex, stamp_ns: SupportsIndex, x: ArrayLike) -> None:
         object.__setattr__(self, "tick", _int64("tick", tick))
         object.__setattr__(self, "stamp_ns", _int64("stamp_ns", stamp_ns))
         object.__setattr__(self, "x", _array("x", x, (NX,)))
@@ -174,8 +175,8 @@ class ReferenceMsg(_Msg):
     U: np.ndarray  # (N, 4) predicted controls (F N >= 0 along body -z, tau N m body FRD)
     solve_ms: float  # wall-clock solver time for this solution, ms, >= 0
 
-    def __init__(self, tick: int, stamp_ns: int, h: float, x0: ArrayLike, X: ArrayLike, U: ArrayLike,
-                 solve_ms: float) -> None:
+    def __init__(self, tick: SupportsIndex, stamp_ns: SupportsIndex, h: float, x0: ArrayLike, X: ArrayLike,
+                 U: ArrayLike, solve_ms: float) -> None:
         object.__setattr__(self, "tick", _int64("tick", tick))
         object.__setattr__(self, "stamp_ns", _int64("stamp_ns", stamp_ns))
         object.__setattr__(self, "h", float(h))
@@ -204,7 +205,8 @@ class ActuatorMsg(_Msg):
     omega: np.ndarray  # (4,) motor speeds, rad/s, in [0, omega_max] (motor order of plant.model.drive_map)
     u: np.ndarray  # (4,) (F N, tau N m body FRD) as computed by the controller, before motor saturation
 
-    def __init__(self, tick: int, stamp_ns: int, state_stamp_ns: int, omega: ArrayLike, u: ArrayLike) -> None:
+    def __init__(self, tick: SupportsIndex, stamp_ns: SupportsIndex, state_stamp_ns: SupportsIndex,
+                 omega: ArrayLike, u: ArrayLike) -> None:
         object.__setattr__(self, "tick", _int64("tick", tick))
         object.__setattr__(self, "stamp_ns", _int64("stamp_ns", stamp_ns))
         object.__setattr__(self, "state_stamp_ns", _int64("state_stamp_ns", state_stamp_ns))
@@ -252,19 +254,26 @@ def _floats(data: bytes, offset: int, count: int) -> np.ndarray:
 
 
 def _check_quaternions(name: str, xs: np.ndarray) -> None:
-    """``xs`` is (..., 13); check the quaternion rows of every state."""
-    norms = np.linalg.norm(xs[..., Q], axis=-1)
-    err = np.abs(np.atleast_1d(norms) - 1.0)
+    """``xs`` is (13,) or (n, 13); check the quaternion of every state."""
+    if xs.ndim == 1:
+        qa = xs[Q]
+        n = math.sqrt(float(qa @ qa))
+        if abs(n - 1.0) > QUAT_NORM_TOL:
+            raise MessageError("quaternion", f"{name} quaternion norm {n:.6g} is not within "
+                                             f"{QUAT_NORM_TOL:g} of 1")
+        return
+    qs = xs[:, Q]
+    norms = np.sqrt(np.einsum("ij,ij->i", qs, qs))
+    err = np.abs(norms - 1.0)
     if err.size and float(err.max()) > QUAT_NORM_TOL:
         i = int(err.argmax())
-        where = name if xs.ndim == 1 else f"{name}[{i}]"
-        raise MessageError("quaternion", f"{where} quaternion norm {float(np.atleast_1d(norms)[i]):.6g} "
-                                         f"is not within {QUAT_NORM_TOL:g} of 1")
+        raise MessageError("quaternion", f"{name}[{i}] quaternion norm {float(norms[i]):.6g} is not "
+                                         f"within {QUAT_NORM_TOL:g} of 1")
 
 
 def _check_finite(name: str, *arrays: np.ndarray | float) -> None:
     for a in arrays:
-        if not np.all(np.isfinite(a)):
+        if not (math.isfinite(a) if isinstance(a, float) else np.isfinite(a).all()):
             raise MessageError("nonfinite", f"{name} contains NaN or Inf")
 
 

@@ -111,7 +111,9 @@ def build_config(
     ``None`` for any argument means "leave the value of ``base`` (or Zenoh's default)": e.g.
     ``listen=None`` keeps Zenoh's default listener (router ``tcp/[::]:7447``, peer
     ``tcp/[::]:0``), ``listen=[]`` listens nowhere. ``connect`` replaces the connect list when
-    non-empty. ``multicast_scouting`` defaults to off; ``gossip`` to Zenoh's default (on).
+    non-empty. ``multicast_scouting`` defaults to off (``None`` keeps an explicit value of
+    ``base`` but still turns it off if ``base`` leaves it unset, where Zenoh would turn it on);
+    ``gossip`` defaults to Zenoh's default (on).
     """
     conf = base if base is not None else zenoh.Config()
     if mode is not None:
@@ -125,6 +127,8 @@ def build_config(
         _insert(conf, "listen/endpoints", _endpoints(listen))
     if multicast_scouting is not None:
         _insert(conf, "scouting/multicast/enabled", bool(multicast_scouting))
+    elif json.loads(conf.get_json("scouting/multicast/enabled")) is None:
+        _insert(conf, "scouting/multicast/enabled", False)  # unset in base: off, not Zenoh's "on"
     if gossip is not None:
         _insert(conf, "scouting/gossip/enabled", bool(gossip))
     if scouting_delay_ms is not None:
@@ -133,7 +137,7 @@ def build_config(
         _insert(conf, "scouting/delay", int(scouting_delay_ms))
     effective_mode = json.loads(conf.get_json("mode")) or "peer"
     if effective_mode == "client" and not json.loads(conf.get_json("connect/endpoints")):
-        if not json.loads(conf.get_json("scouting/multicast/enabled") or "false"):
+        if not json.loads(conf.get_json("scouting/multicast/enabled")):
             raise SessionConfigError("Zenoh client mode needs a router to connect to: give --connect "
                                      "tcp/<router-host>:<port> (multicast scouting is off)")
     return conf

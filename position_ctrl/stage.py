@@ -2,8 +2,8 @@
 
 ``PositionStage.step(tick, x)`` builds the reference over the horizon from the scenario's set
 points at ``t = tick * dt`` and solves eq. 5. The same object serves the cascade (its whole
-prediction goes to the attitude stage) and the monolithic baseline
-(:class:`MonolithicController`: the first control, held for h_p). No transport here.
+prediction goes to the attitude stage) and the monolithic baseline (its first control is
+passed through and held for h_p, see ``attitude_ctrl/handler.py``). No transport here.
 """
 
 from __future__ import annotations
@@ -52,21 +52,3 @@ class PositionStage:
         self.last = sol
         return Trajectory(tick=tick, h=sol.h, x0=np.array(x, dtype=float), X=sol.X, U=sol.U,
                           solve_ms=sol.solve_ms)
-
-
-class MonolithicController:
-    """The baseline: the position stage alone, its first control held for h_p."""
-
-    def __init__(self, stage: PositionStage) -> None:
-        self.stage = stage
-        self.ticks_p = stage.cfg.ticks_p
-        self._u: np.ndarray | None = None
-
-    def reset(self) -> None:
-        self.stage.reset()
-        self._u = None
-
-    def control(self, traj: Trajectory) -> np.ndarray:
-        """The control to hold until the next position sample."""
-        self._u = traj.U[0].copy()
-        return self._u

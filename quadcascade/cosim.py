@@ -1,6 +1,8 @@
 """The deterministic in-process co-simulation: plant, attitude and position stages on integer ticks.
 
-One tick is one plant step (``sim.dt``). At tick k, with ``x_k`` the plant state:
+It runs the very handlers the services run (``plant/handler.py``, ``attitude_ctrl/handler.py``,
+``position_ctrl/handler.py``) in lockstep, passing the encoded messages through memory. One
+tick is one plant step (``sim.dt``). At tick k, with ``x_k`` the plant state:
 
 * if ``k % ticks_p == 0`` the position stage solves from ``x_k`` (no computation delay in
   this runner);
@@ -23,10 +25,11 @@ from typing import Literal
 
 import numpy as np
 
-from attitude_ctrl.stage import AttitudeController
-from plant import model
+from attitude_ctrl.handler import AttitudeHandler
+from bridge.messages import M, StateMsg, decode, encode
+from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant, Plant
-from position_ctrl.stage import MonolithicController, PositionStage
+from position_ctrl.handler import PositionHandler
 from quadcascade.config import Config
 from quadcascade.scenarios import Scenario
 
@@ -67,60 +70,68 @@ def run(cfg: Config, scenario: Scenario, controller: ControllerName = "cascade",
         duration: float | None = None, sigma: float = 0.0, seed: int = 0, preview: bool = True,
         plant: Plant | None = None, plant_name: str = "builtin",
         progress: Callable[[float], None] | None = None) -> RunResult:
-    """Fly ``scenario`` with ``controller`` from hover at the origin; return the full record."""
+    """Fly ``scenario`` with ``controller`` from hover at the origin, in lockstep, in one process.
+
+    The three handlers are the ones the services run; here they exchange the same encoded
+    messages through memory instead of MAVLink and Zenoh (:class:`MemoryWire`).
+    """
     if controller not in ("cascade", "monolithic"):
         raise ValueError(f"unknown controller {controller!r}; use cascade or monolithic")
+    n = ticks_for(cfg, scenario, duration)
+    plant = make_plant(cfg, sigma) if plant is None else plant
+    plant_h = PlantHandler(cfg, plant, "lockstep", n, seed)
+    pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview)
+    att_h = AttitudeHandler(cfg, controller, "lockstep")
+    wire = MemoryWire()
+    wall0 = time.perf_counter()
+    next_report = wall0 + 1.0
+    state: StateMsg | None = plant_h.state_msg()
+    while state is not None:
+        ref = pos_h.on_state(wire.carry(state))  # plant -> bridge -> Zenoh -> position stage
+        cmd = att_h.on_reference(wire.carry(ref)) if ref is not None else None
+        cmd = att_h.on_state(wire.carry(state)) or cmd  # plant -> MAVLink -> attitude stage
+        if cmd is None:
+            raise RuntimeError(f"attitude stage gave no command for tick {state.tick}")
+        state = plant_h.on_actuator(wire.carry(cmd))
+        if progress is not None and time.perf_counter() >= next_report:
+            progress(plant_h.tick / n)
+            next_report += 1.0
+    return assemble(cfg, scenario, controller, seed, sigma, preview, plant_h, pos_h.solve_ms, att_h,
+                    time.perf_counter() - wall0, plant_name)
+
+
+def ticks_for(cfg: Config, scenario: Scenario, duration: float | None) -> int:
+    """Number of plant ticks of a run (the scenario's duration unless given)."""
     duration = scenario.duration if duration is None else duration
     n = round(duration / cfg.sim.dt)
     if n < 1:
         raise ValueError(f"duration {duration} s is shorter than one plant step")
-    plant = make_plant(cfg, sigma) if plant is None else plant
-    x0 = model.hover_state()
-    plant.reset(x0, seed)
-    pos = PositionStage(cfg, scenario.setpoint, preview)
-    att = AttitudeController(cfg) if controller == "cascade" else None
-    mono = MonolithicController(pos) if controller == "monolithic" else None
-    ticks_a, ticks_p = cfg.ticks_a, cfg.ticks_p
+    return n
 
-    X = np.empty((n + 1, model.NX))
-    U = np.empty((n, model.NU))
-    omega = np.empty((n, 4))
-    solve: dict[str, list[float]] = {"position": []}
-    if att is not None:
-        solve["attitude"] = []
-    result_qp_failures = 0
-    x = plant.state
-    X[0] = x
-    u = model.hover_control(cfg.airframe)
-    wall0 = time.perf_counter()
-    next_report = wall0 + 1.0
-    for k in range(n):
-        if k % ticks_p == 0:
-            traj = pos.step(k, x)
-            solve["position"].append(traj.solve_ms)
-            if att is not None:
-                att.set_reference(traj)
-            if mono is not None:
-                u = mono.control(traj)
-        if att is not None and k % ticks_a == 0:
-            sol = att.step(k, x)
-            solve["attitude"].append(sol.solve_ms)
-            result_qp_failures += 0 if sol.ok else 1
-            u = sol.u
-        U[k] = u
-        omega[k] = model.motor_speeds(cfg.airframe, u)
-        x = plant.step(omega[k])
-        X[k + 1] = x
-        if progress is not None and time.perf_counter() >= next_report:
-            progress((k + 1) / n)
-            next_report += 1.0
-    wall = time.perf_counter() - wall0
-    ticks = np.arange(n + 1)
+
+class MemoryWire:
+    """The in-memory transport: every message is encoded and decoded as on the real wires."""
+
+    def carry(self, msg: M) -> M:
+        return decode(encode(msg), type(msg))
+
+
+def assemble(cfg: Config, scenario: Scenario, controller: str, seed: int, sigma: float, preview: bool,
+             plant_h: PlantHandler, position_ms: list[float], att_h: AttitudeHandler | None, wall_s: float,
+             plant_name: str) -> RunResult:
+    """A :class:`RunResult` from the handlers' records."""
+    X, omega, U = plant_h.trajectory()
+    ticks = np.arange(len(X))
     t = ticks * cfg.sim.dt
     p_ref, _ = scenario.setpoint(t)
+    solve: dict[str, list[float]] = {"position": list(position_ms)}
+    qp_failures = 0
+    if att_h is not None and controller == "cascade":
+        solve["attitude"] = list(att_h.rec.solve_ms)
+        qp_failures = att_h.rec.qp_failures
     return RunResult(scenario=scenario.name, controller=controller, config=cfg, seed=seed, sigma=sigma,
                      preview=preview, ticks=ticks, t=t, X=X, P_ref=p_ref, U=U, omega=omega, solve_ms=solve,
-                     qp_failures=result_qp_failures, wall_s=wall, plant_name=plant_name)
+                     qp_failures=qp_failures, wall_s=wall_s, plant_name=plant_name)
 
 
 def stderr_progress(label: str) -> Callable[[float], None]:

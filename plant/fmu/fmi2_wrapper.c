@@ -543,18 +543,18 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicat
     k = (long long)llround(ratio);
     if (!(communicationStepSize > 0.0) || !isfinite(ratio) || k < 1 ||
         fabs((double)k * QC_H - communicationStepSize) > 1e-9 * QC_H * (double)k) {
-        QC_ERROR_LOG(c, "fmi2DoStep: communication step size %.17g s is not a whole multiple of the "
-                     "internal step %.17g s", communicationStepSize, QC_H);
+        QC_ERROR_LOG(c, "fmi2DoStep: communication step size %.15g s is not a whole multiple of the "
+                     "internal step %.15g s", communicationStepSize, QC_H);
         return fmi2Error;
     }
     t_fmu = c->start_time + (double)c->n * QC_H;
     if (fabs(currentCommunicationPoint - t_fmu) > 1e-6 * QC_H) {
-        QC_ERROR_LOG(c, "fmi2DoStep: currentCommunicationPoint %.17g s does not match the FMU's time "
-                     "%.17g s (after %lld internal steps)", currentCommunicationPoint, t_fmu, c->n);
+        QC_ERROR_LOG(c, "fmi2DoStep: currentCommunicationPoint %.15g s does not match the FMU's time "
+                     "%.15g s (after %lld internal steps)", currentCommunicationPoint, t_fmu, c->n);
         return fmi2Error;
     }
     if (c->stop_defined && t_fmu + communicationStepSize > c->stop_time + 1e-6 * QC_H) {
-        QC_ERROR_LOG(c, "fmi2DoStep: step to %.17g s goes past the stop time %.17g s",
+        QC_ERROR_LOG(c, "fmi2DoStep: step to %.15g s goes past the stop time %.15g s",
                      t_fmu + communicationStepSize, c->stop_time);
         return fmi2Error;
     }
@@ -565,14 +565,14 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicat
     c->res[0] = c->x_next;
     for (j = 0; j < k; j++) {
         if (qc_step(c->arg, c->res, c->iw, c->w, 0) != 0) {
-            QC_ERROR_LOG(c, "fmi2DoStep: the step function failed at t = %.17g s",
+            QC_ERROR_LOG(c, "fmi2DoStep: the step function failed at t = %.15g s",
                          c->start_time + (double)c->n * QC_H);
             c->mode = QC_ERROR;
             return fmi2Error;
         }
         for (i = 0; i < QC_NX; i++) {
             if (!isfinite(c->x_next[i])) {
-                QC_ERROR_LOG(c, "fmi2DoStep: state %s = %g is not finite after the step from t = %.17g s",
+                QC_ERROR_LOG(c, "fmi2DoStep: state %s = %g is not finite after the step from t = %.15g s",
                              qc_names[QC_VR_X + i], c->x_next[i], c->start_time + (double)c->n * QC_H);
                 c->mode = QC_ERROR;
                 return fmi2Error;
@@ -581,7 +581,7 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicat
         memcpy(c->r + QC_VR_X, c->x_next, sizeof c->x_next);
         c->n += 1;
     }
-    QC_TRACE(c, "fmi2DoStep: t = %.17g s, %lld internal step(s)", currentCommunicationPoint, k);
+    QC_TRACE(c, "fmi2DoStep: t = %.15g s, %lld internal step(s)", currentCommunicationPoint, k);
     return fmi2OK;
 }
 

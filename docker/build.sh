@@ -1,0 +1,74 @@
+#!/usr/bin/env bash
+# Registry-free build of the quadcascade image (only Debian's mirror and PyPI are needed):
+#   1. docker/build-base-image.sh   -> quadcascade-base:bookworm   (debootstrap + docker import)
+#   2. docker/make-wheelhouse.sh    -> wheelhouse/                 (wheels pinned in docker/requirements.lock)
+#   3. docker build --build-arg BASE_IMAGE=quadcascade-base:bookworm -t quadcascade:latest .
+#
+# Usage: docker/build.sh [--no-cache] [--force-base] [TAG]          (default TAG: quadcascade:latest)
+#
+#   --no-cache    pass --no-cache to docker build (cold build)
+#   --force-base  rebuild the base image (see build-base-image.sh --force)
+# Environment: BASE_IMAGE (default quadcascade-base:bookworm; set to e.g. python:3.11-slim-bookworm
+# to use a registry image instead, then step 1 is skipped), PYTHON (for make-wheelhouse.sh).
+# Steps 1 and 2 are skipped when their result is already there, step 3 uses Docker's layer cache.
+# As root, a missing debootstrap is installed with apt-get.
+set -euo pipefail
+
+HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+REPO="$(cd "$HERE/.." && pwd)"
+
+NO_CACHE=()
+FORCE_BASE=()
+TAG=""
+for arg in "$@"; do
+    case "$arg" in
+        --no-cache) NO_CACHE=(--no-cache) ;;
+        --force-base) FORCE_BASE=(--force) ;;
+        -h | --help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -*) echo "build: unknown option: $arg" >&2; exit 2 ;;
+        *) TAG="$arg" ;;
+    esac
+done
+TAG="${TAG:-quadcascade:latest}"
+BASE_IMAGE="${BASE_IMAGE:-quadcascade-base:bookworm}"
+
+die() { echo "build: error: $*" >&2; exit 1; }
+log() { echo "build: $*" >&2; }
+START=$SECONDS
+
+command -v docker >/dev/null 2>&1 || die "docker not found (install Docker Engine)"
+docker info >/dev/null 2>&1 || die "cannot talk to the Docker daemon"
+
+# 1. base image
+t0=$SECONDS
+if [[ $BASE_IMAGE == quadcascade-base:* ]]; then
+    if ! command -v debootstrap >/dev/null 2>&1 && ! docker image inspect "$BASE_IMAGE" >/dev/null 2>&1; then
+        [[ $(id -u) -eq 0 ]] || die "debootstrap not found (apt-get install -y debootstrap)"
+        log "installing debootstrap with apt-get"
+        { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq debootstrap; } >/dev/null \
+            || die "apt-get install debootstrap failed"
+    fi
+    "$HERE/build-base-image.sh" "${FORCE_BASE[@]}" "$BASE_IMAGE"
+fi
+t_base=$((SECONDS - t0))
+
+# 2. wheelhouse
+t0=$SECONDS
+"$HERE/make-wheelhouse.sh" "$REPO/wheelhouse"
+t_wheels=$((SECONDS - t0))
+
+# 3. image. The Dockerfile is plain (no BuildKit-only syntax); without the buildx plugin the
+# docker CLI cannot use BuildKit, so ask for the classic builder instead of failing.
+if [[ -z ${DOCKER_BUILDKIT:-} ]] && ! docker buildx version >/dev/null 2>&1; then
+    export DOCKER_BUILDKIT=0
+fi
+t0=$SECONDS
+docker build "${NO_CACHE[@]}" --build-arg BASE_IMAGE="$BASE_IMAGE" -t "$TAG" "$REPO"
+t_image=$((SECONDS - t0))
+
+docker run --rm "$TAG" python -c "import casadi, zenoh, pymavlink, fmpy, numpy, matplotlib" \
+    || die "import check in $TAG failed"
+
+size="$(docker image inspect -f '{{.Size}}' "$TAG" | awk '{printf "%.0f MB", $1/1e6}')"
+log "image $TAG: $size"
+log "times: base ${t_base} s, wheelhouse ${t_wheels} s, docker build ${t_image} s, total $((SECONDS - START)) s"

@@ -1,0 +1,569 @@
+"""Export the plant as an FMI 2.0 co-simulation FMU generated from the one model (plant.model).
+
+The FMU's model is a CasADi step function ``qc_step(x, u, d, p) -> x_next`` over one fixed
+internal step ``dt`` (``substeps`` RK4 sub-steps, quaternion renormalised at the end, exactly
+as :class:`plant.simulator.BuiltinPlant` does per tick). CasADi generates its C code; a hand
+written FMI 2 wrapper (``fmi2_wrapper.c``) and a generated ``qc_config.h`` turn it into an
+FMU. The physical parameters are inputs of the step function, so one compiled binary serves
+every parameter value; they are FMI parameters (``causality="parameter"``,
+``variability="tunable"``).
+
+Variables (value references in this order):
+
+* outputs: the state ``px py pz vx vy vz qw qx qy qz wx wy wz`` (plus ``omega_m0..3`` for the
+  ``motorlag_gyro`` variant), ``initial="calculated"``;
+* initial state: parameters ``<state>_start`` (``variability="fixed"``), the Modelica
+  convention; the start quaternion is renormalised when initialisation ends;
+* inputs: ``omega0..omega3`` (rad/s, ``inputs="motors"``) or ``F tau_x tau_y tau_z``
+  (``inputs="wrench"``), and the disturbance ``d_x d_y d_z`` (rad/s^2, eq. 14);
+* parameters: ``mass Ixx Iyy Izz a b c`` (plus ``tau_motor`` for ``motorlag_gyro``).
+
+``g`` is a build-time constant (taken from the airframe). The communication step size must
+be a whole multiple of ``dt``; otherwise ``fmi2DoStep`` returns ``fmi2Error`` and logs why.
+
+Builds are cached under ``~/.cache/quadcascade/fmu/<hash>/`` (``$XDG_CACHE_HOME`` honoured)
+by a hash of the generated sources and the compiler command, so an identical build does not
+run gcc again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+from xml.etree import ElementTree as ET
+
+import casadi as ca
+
+import quadcascade
+from plant import model
+from plant.fmu.mapping import (
+    AIRFRAME_PARAMS,
+    DISTURBANCE_INPUTS,
+    MOTOR_INPUTS,
+    STATE_NAMES,
+    WRENCH_INPUTS,
+    FmuError,
+)
+from quadcascade.config import Airframe
+
+Inputs = Literal["motors", "wrench"]
+
+#: The plant variants :func:`build_fmu` can export.
+VARIANTS: dict[str, str] = {
+    "nominal": "eq. 3 of the paper, the same model as the built-in plant",
+    "motorlag_gyro": "eq. 3 plus first-order motor dynamics (time constant tau_motor) and the "
+                     "gyroscopic torque -Omega x (I Omega)",
+}
+
+MOTOR_STATES = ("omega_m0", "omega_m1", "omega_m2", "omega_m3")
+START_SUFFIX = "_start"
+STEP_NAME = "qc_step"
+WRAPPER = Path(__file__).with_name("fmi2_wrapper.c")
+CFLAGS = ("-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-std=c99")
+PLATFORM = "linux64"
+
+_STATE_INFO: dict[str, tuple[str, str]] = {
+    "px": ("m", "position north (world x)"),
+    "py": ("m", "position east (world y)"),
+    "pz": ("m", "position down (world z)"),
+    "vx": ("m/s", "velocity north (world x)"),
+    "vy": ("m/s", "velocity east (world y)"),
+    "vz": ("m/s", "velocity down (world z)"),
+    "qw": ("1", "attitude quaternion body->world, w"),
+    "qx": ("1", "attitude quaternion body->world, x"),
+    "qy": ("1", "attitude quaternion body->world, y"),
+    "qz": ("1", "attitude quaternion body->world, z"),
+    "wx": ("rad/s", "body angular rate, roll"),
+    "wy": ("rad/s", "body angular rate, pitch"),
+    "wz": ("rad/s", "body angular rate, yaw"),
+    **{m: ("rad/s", f"actual speed of motor {i} (first-order lag)") for i, m in enumerate(MOTOR_STATES)},
+}
+
+_INPUT_INFO: dict[str, tuple[str, str]] = {
+    **{n: ("rad/s", f"commanded speed of motor {i}") for i, n in enumerate(MOTOR_INPUTS)},
+    "F": ("N", "total thrust (along body -z)"),
+    "tau_x": ("N.m", "body roll torque"),
+    "tau_y": ("N.m", "body pitch torque"),
+    "tau_z": ("N.m", "body yaw torque"),
+    "d_x": ("rad/s2", "angular-acceleration disturbance, body x (eq. 14)"),
+    "d_y": ("rad/s2", "angular-acceleration disturbance, body y (eq. 14)"),
+    "d_z": ("rad/s2", "angular-acceleration disturbance, body z (eq. 14)"),
+}
+
+_PARAM_INFO: dict[str, tuple[str, str]] = {
+    "mass": ("kg", "vehicle mass m"),
+    "Ixx": ("kg.m2", "moment of inertia about body x"),
+    "Iyy": ("kg.m2", "moment of inertia about body y"),
+    "Izz": ("kg.m2", "moment of inertia about body z"),
+    "a": ("N.s2/rad2", "thrust coefficient: F = a sum(omega^2)"),
+    "b": ("N.m.s2/rad2", "roll/pitch torque coefficient"),
+    "c": ("N.m.s2/rad2", "yaw (drag) torque coefficient"),
+    "tau_motor": ("s", "motor time constant (first-order lag)"),
+}
+
+#: FMI unit definitions: name -> SI base-unit exponents.
+_UNITS: dict[str, dict[str, int]] = {
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "1": {},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "kg": {"kg": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "N.s2/rad2": {"kg": 1, "m": 1, "rad": -2},
+    "N.m.s2/rad2": {"kg": 1, "m": 2, "rad": -2},
+    "s": {"s": 1},
+}
+
+
+@dataclass(frozen=True)
+class PlantLayout:
+    """Names of the step function's vectors, in value-reference order."""
+
+    states: tuple[str, ...]
+    controls: tuple[str, ...]
+    disturbance: tuple[str, ...]
+    params: tuple[str, ...]
+
+    @property
+    def starts(self) -> tuple[str, ...]:
+        return tuple(s + START_SUFFIX for s in self.states)
+
+    @property
+    def all_names(self) -> tuple[str, ...]:
+        return self.states + self.starts + self.controls + self.disturbance + self.params
+
+
+def layout(inputs: Inputs = "motors", variant: str = "nominal") -> PlantLayout:
+    """The variables of the FMU for these ``inputs`` and ``variant``."""
+    _check_kind(inputs, variant)
+    states = STATE_NAMES + (MOTOR_STATES if variant == "motorlag_gyro" else ())
+    controls = MOTOR_INPUTS if inputs == "motors" else WRENCH_INPUTS
+    params = AIRFRAME_PARAMS + (("tau_motor",) if variant == "motorlag_gyro" else ())
+    return PlantLayout(states, controls, DISTURBANCE_INPUTS, params)
+
+
+def _check_kind(inputs: str, variant: str) -> None:
+    if inputs not in ("motors", "wrench"):
+        raise FmuError(f"unknown FMU inputs {inputs!r}: allowed 'motors', 'wrench'")
+    if variant not in VARIANTS:
+        raise FmuError(f"unknown FMU variant {variant!r}: allowed {', '.join(map(repr, VARIANTS))}")
+    if variant == "motorlag_gyro" and inputs != "motors":
+        raise FmuError("variant 'motorlag_gyro' models the motors, so it needs inputs='motors'")
+
+
+def default_params(variant: str = "nominal", airframe: Airframe | None = None) -> dict[str, float]:
+    """Start values of the FMU's parameters for ``airframe`` (Table 1 by default)."""
+    af = airframe or Airframe()
+    values = {"mass": af.mass, "Ixx": af.inertia[0], "Iyy": af.inertia[1], "Izz": af.inertia[2],
+              "a": af.a, "b": af.b, "c": af.c}
+    if variant == "motorlag_gyro":
+        values["tau_motor"] = 0.02
+    return values
+
+
+# ---------------------------------------------------------------------------------------------
+# The model: eq. 3 of plant.model with the airframe parameters as symbols
+
+
+def _unit_airframe() -> Airframe:
+    """An airframe with m = 1, I = 1, g = 0, so :func:`plant.model.dynamics` returns eq. 3's
+    terms with the parameters factored out (``x / 1 == x`` and ``x + 0 == x`` are exact)."""
+    return Airframe(mass=1.0, inertia=(1.0, 1.0, 1.0), a=1.0, b=1.0, c=1.0, g=0.0)
+
+
+def rigid_body_ode(g: float) -> ca.Function:
+    """Eq. 3 (with eq. 14's ``d``) with runtime parameters: ``(x, u, d, p) -> xdot``.
+
+    ``p = (mass, Ixx, Iyy, Izz, a, b, c)``. This is :func:`plant.model.dynamics` of a unit
+    airframe with ``u = (F, tau / I)`` and the acceleration rows divided by the mass and
+    gravity added afterwards; the operations (and so the rounding) are those of
+    ``model.dynamics(airframe)``, which the tests check against the built-in plant.
+    """
+    f_unit = model.dynamics(_unit_airframe())
+    x = ca.SX.sym("x", model.NX)
+    u = ca.SX.sym("u", model.NU)
+    d = ca.SX.sym("d", model.ND)
+    p = ca.SX.sym("p", len(AIRFRAME_PARAMS))
+    inertia = p[1:4]
+    xdot_unit = f_unit(x, ca.vertcat(u[0], u[1:4] / inertia), d)
+    acc = xdot_unit[model.V] / p[0] + ca.DM([0.0, 0.0, g])
+    xdot = ca.vertcat(xdot_unit[model.P], acc, xdot_unit[model.ATT])
+    return ca.Function("rigid_body_ode", [x, u, d, p], [xdot], ["x", "u", "d", "p"], ["xdot"])
+
+
+def drive_map_sym(p: ca.SX) -> ca.SX:
+    """:func:`plant.model.drive_map` with symbolic ``a, b, c`` (entries ``p[4:7]``)."""
+    signs = model.drive_map(_unit_airframe())
+    gains = [p[4], p[5], p[5], p[6]]
+    m = ca.SX(4, 4)
+    for i in range(4):
+        for j in range(4):
+            m[i, j] = float(signs[i, j]) * gains[i]
+    return m
+
+
+def plant_ode(inputs: Inputs = "motors", variant: str = "nominal", g: float = 9.81) -> ca.Function:
+    """The FMU's ODE ``(x, u, d, p) -> xdot`` for ``inputs`` and ``variant``.
+
+    ``nominal``: eq. 3; ``u`` is the motor speeds (through the drive map) or the wrench.
+    ``motorlag_gyro``: ``x = (x13, omega_m)``, ``omega_m' = (u - omega_m) / tau_motor``, the
+    wrench comes from the actual motor speeds and the gyroscopic torque ``-Omega x (I Omega)``
+    is added to the body torque.
+    """
+    lay = layout(inputs, variant)
+    rigid = rigid_body_ode(g)
+    x = ca.SX.sym("x", len(lay.states))
+    u = ca.SX.sym("u", len(lay.controls))
+    d = ca.SX.sym("d", model.ND)
+    p = ca.SX.sym("p", len(lay.params))
+    pa = p[: len(AIRFRAME_PARAMS)]
+    if variant == "nominal":
+        wrench = ca.mtimes(drive_map_sym(pa), u * u) if inputs == "motors" else u
+        xdot = rigid(x, wrench, d, pa)
+    else:
+        x13, wm = x[: model.NX], x[model.NX:]
+        wrench = ca.mtimes(drive_map_sym(pa), wm * wm)
+        omega = x13[model.W]
+        inertia = pa[1:4]
+        gyro = ca.cross(omega, inertia * omega)
+        u_eff = ca.vertcat(wrench[0], wrench[1:4] - gyro)
+        xdot = ca.vertcat(rigid(x13, u_eff, d, pa), (u - wm) / p[len(AIRFRAME_PARAMS)])
+    return ca.Function("plant_ode", [x, u, d, p], [xdot], ["x", "u", "d", "p"], ["xdot"])
+
+
+def step_function(inputs: Inputs = "motors", variant: str = "nominal", dt: float = 0.001,
+                  substeps: int = 1, g: float = 9.81) -> ca.Function:
+    """``qc_step(x, u, d, p) -> x_next``: ``substeps`` RK4 steps over ``dt``, then |q| = 1.
+
+    For the nominal motor plant the drive map is applied once, outside the integrator, as
+    :class:`plant.simulator.BuiltinPlant` does.
+    """
+    lay = layout(inputs, variant)
+    x = ca.SX.sym("x", len(lay.states))
+    u = ca.SX.sym("u", len(lay.controls))
+    d = ca.SX.sym("d", model.ND)
+    p = ca.SX.sym("p", len(lay.params))
+    if variant == "nominal" and inputs == "motors":
+        rk = model.rk4(rigid_body_ode(g), dt, substeps, name="plant_step")
+        x_next = rk(x, ca.mtimes(drive_map_sym(p), u * u), d, p)
+    else:
+        rk = model.rk4(plant_ode(inputs, variant, g), dt, substeps, name="plant_step")
+        x_next = rk(x, u, d, p)
+    q = x_next[model.Q]
+    x_next = ca.vertcat(x_next[: model.Q.start], q / ca.norm_2(q), x_next[model.Q.stop:])
+    return ca.Function(STEP_NAME, [x, u, d, p], [x_next], ["x", "u", "d", "p"], ["x_next"])
+
+
+# ---------------------------------------------------------------------------------------------
+# Sources
+
+
+@dataclass(frozen=True)
+class _Sources:
+    files: dict[str, str]  # file name -> text (GUID still a placeholder)
+    model_description: str
+    model_identifier: str
+
+
+_GUID_PLACEHOLDER = "@QC_GUID@"
+
+
+def _c_double(v: float) -> str:
+    if not math.isfinite(v):
+        raise FmuError(f"start value {v!r} is not finite")
+    return repr(float(v))
+
+
+def _config_header(model_identifier: str, lay: PlantLayout, dt: float, starts: list[float]) -> str:
+    names = ",\n    ".join(f'"{n}"' for n in lay.all_names)
+    values = ",\n    ".join(_c_double(v) for v in starts)
+    return f"""/* Generated by quadcascade {quadcascade.__version__} (plant.fmu.build): do not edit. */
+#ifndef QC_CONFIG_H
+#define QC_CONFIG_H
+
+#define QC_MODEL_IDENTIFIER "{model_identifier}"
+#define QC_GUID "{_GUID_PLACEHOLDER}"
+#define QC_NX {len(lay.states)}
+#define QC_NU {len(lay.controls)}
+#define QC_ND {len(lay.disturbance)}
+#define QC_NP {len(lay.params)}
+#define QC_IQ {model.Q.start} /* first quaternion entry of the state */
+#define QC_H {_c_double(dt)} /* internal step, s */
+
+static const char *const qc_names[] = {{
+    {names}
+}};
+
+static const double qc_start[] = {{
+    {values}
+}};
+
+#define QC_NV_CHECK (2 * QC_NX + QC_NU + QC_ND + QC_NP)
+typedef char qc_check_names[(sizeof qc_names / sizeof qc_names[0] == QC_NV_CHECK) ? 1 : -1];
+typedef char qc_check_start[(sizeof qc_start / sizeof qc_start[0] == QC_NV_CHECK) ? 1 : -1];
+
+#endif
+"""
+
+
+def _generate_casadi(fn: ca.Function) -> dict[str, str]:
+    with tempfile.TemporaryDirectory(prefix="qc_cg_") as tmp:
+        cg = ca.CodeGenerator(f"{STEP_NAME}.c", {"with_header": True, "casadi_real": "double",
+                                                 "casadi_int": "long long int"})
+        cg.add(fn)
+        cg.generate(tmp + os.sep)
+        return {name: (Path(tmp) / name).read_text() for name in (f"{STEP_NAME}.c", f"{STEP_NAME}.h")}
+
+
+def _start_values(lay: PlantLayout, variant: str, params: dict[str, float], airframe: Airframe,
+                  inputs: Inputs) -> list[float]:
+    x0 = list(model.hover_state())
+    hover_w = math.sqrt(params["mass"] * airframe.g / (4.0 * params["a"]))
+    if variant == "motorlag_gyro":
+        x0 += [hover_w] * 4
+    if inputs == "motors":
+        u0 = [hover_w] * 4
+    else:
+        u0 = [params["mass"] * airframe.g, 0.0, 0.0, 0.0]
+    d0 = [0.0] * len(lay.disturbance)
+    return x0 + x0 + u0 + d0 + [params[n] for n in lay.params]
+
+
+def _model_description(model_identifier: str, model_name: str, lay: PlantLayout, starts: list[float],
+                       dt: float, source_files: list[str], description: str) -> str:
+    root = ET.Element("fmiModelDescription", {
+        "fmiVersion": "2.0",
+        "modelName": model_name,
+        "guid": _GUID_PLACEHOLDER,
+        "description": description,
+        "generationTool": f"quadcascade {quadcascade.__version__} (CasADi {ca.CasadiMeta.version()})",
+        "variableNamingConvention": "flat",
+        "numberOfEventIndicators": "0",
+    })
+    cs = ET.SubElement(root, "CoSimulation", {
+        "modelIdentifier": model_identifier,
+        "canHandleVariableCommunicationStepSize": "true",
+        "canInterpolateInputs": "false",
+        "maxOutputDerivativeOrder": "0",
+        "canRunAsynchronuously": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "canNotUseMemoryManagementFunctions": "false",
+        "canGetAndSetFMUstate": "false",
+        "canSerializeFMUstate": "false",
+        "providesDirectionalDerivative": "false",
+    })
+    sf = ET.SubElement(cs, "SourceFiles")
+    for name in source_files:
+        ET.SubElement(sf, "File", {"name": name})
+
+    info = {**_STATE_INFO, **{s + START_SUFFIX: (u, f"initial value of {s}: {d}")
+                              for s, (u, d) in _STATE_INFO.items()},
+            **_INPUT_INFO, **_PARAM_INFO}
+    used_units = sorted({info[n][0] for n in lay.all_names})
+    units = ET.SubElement(root, "UnitDefinitions")
+    for uname in used_units:
+        unit_el = ET.SubElement(units, "Unit", {"name": uname})
+        ET.SubElement(unit_el, "BaseUnit", {k: str(v) for k, v in _UNITS[uname].items()})
+
+    cats = ET.SubElement(root, "LogCategories")
+    ET.SubElement(cats, "Category", {"name": "logStatusError",
+                                     "description": "errors (always reported)"})
+    ET.SubElement(cats, "Category", {"name": "logCalls", "description": "trace of FMI calls"})
+    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(float(dt))})
+
+    mv = ET.SubElement(root, "ModelVariables")
+    n_states = len(lay.states)
+    for vr, name in enumerate(lay.all_names):
+        unit, desc = info[name]
+        if vr < n_states:
+            attrs = {"causality": "output", "variability": "continuous", "initial": "calculated"}
+        elif vr < 2 * n_states:
+            attrs = {"causality": "parameter", "variability": "fixed", "initial": "exact"}
+        elif name in lay.controls or name in lay.disturbance:
+            attrs = {"causality": "input", "variability": "continuous"}
+        else:
+            attrs = {"causality": "parameter", "variability": "tunable", "initial": "exact"}
+        sv = ET.SubElement(mv, "ScalarVariable", {"name": name, "valueReference": str(vr),
+                                                  "description": desc, **attrs})
+        real = {"unit": unit}
+        if vr >= n_states:
+            real["start"] = repr(float(starts[vr]))
+        if name in lay.params:
+            real["min"] = "0.0"
+        ET.SubElement(sv, "Real", real)
+
+    ms = ET.SubElement(root, "ModelStructure")
+    outs = ET.SubElement(ms, "Outputs")
+    for i in range(n_states):
+        ET.SubElement(outs, "Unknown", {"index": str(i + 1), "dependencies": ""})
+    init = ET.SubElement(ms, "InitialUnknowns")
+    quat = range(model.Q.start, model.Q.stop)
+    for i in range(n_states):
+        # output i is its *_start parameter; the quaternion rows depend on all four (|q| = 1)
+        deps = [n_states + j + 1 for j in (quat if i in quat else (i,))]
+        ET.SubElement(init, "Unknown", {"index": str(i + 1), "dependencies": " ".join(map(str, deps))})
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+def _generate(inputs: Inputs, variant: str, params: dict[str, float], airframe: Airframe, dt: float,
+              substeps: int) -> _Sources:
+    lay = layout(inputs, variant)
+    model_identifier = f"qc_{variant}_{inputs}"
+    fn = step_function(inputs, variant, dt, substeps, airframe.g)
+    files = _generate_casadi(fn)
+    starts = _start_values(lay, variant, params, airframe, inputs)
+    files["qc_config.h"] = _config_header(model_identifier, lay, dt, starts)
+    files[WRAPPER.name] = WRAPPER.read_text()
+    model_name = f"quadcascade quadrotor plant ({variant}, {inputs} inputs)"
+    description = (f"{VARIANTS[variant]}; internal step {dt:g} s with {substeps} RK4 sub-step(s), "
+                   f"g = {airframe.g:g} m/s2; initial state via the *_start parameters")
+    md = _model_description(model_identifier, model_name, lay, starts, dt,
+                            [WRAPPER.name, f"{STEP_NAME}.c"], description)
+    return _Sources(files, md, model_identifier)
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiling, caching, packaging
+
+
+def cache_root() -> Path:
+    """Where compiled FMU binaries are cached."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "quadcascade" / "fmu"
+
+
+def _gcc() -> str:
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        raise FmuError("gcc not found: building an FMU needs a C compiler on PATH")
+    return gcc
+
+
+def _gcc_version(gcc: str) -> str:
+    try:
+        out = subprocess.run([gcc, "-dumpfullversion", "-dumpversion"], capture_output=True, text=True,
+                             check=True, timeout=60)
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise FmuError(f"cannot run {gcc}: {exc}") from None
+    return out.stdout.strip()
+
+
+def _run_gcc(cmd: list[str], cwd: Path) -> None:
+    """Run the compiler (separate so that tests can check it is not called on a cache hit)."""
+    try:
+        proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=600)
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise FmuError(f"cannot run the C compiler: {exc}") from None
+    if proc.returncode != 0:
+        first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip()[:300])
+        raise FmuError(f"gcc failed to compile the FMU ({' '.join(cmd)}): {first}")
+
+
+def _compile(src: _Sources, guid: str, key: str, cache_dir: Path) -> Path:
+    so_name = f"{src.model_identifier}.so"
+    target = cache_dir / key / so_name
+    if target.is_file():
+        return target
+    gcc = _gcc()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="qc_build_", dir=target.parent) as tmp:
+        tmpdir = Path(tmp)
+        for name, text in src.files.items():
+            (tmpdir / name).write_text(text.replace(_GUID_PLACEHOLDER, guid))
+        c_files = [WRAPPER.name, f"{STEP_NAME}.c"]
+        _run_gcc([gcc, *CFLAGS, "-o", so_name, *c_files, "-lm"], tmpdir)
+        os.replace(tmpdir / so_name, target)
+    return target
+
+
+def _zip_write(zf: zipfile.ZipFile, name: str, data: bytes) -> None:
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = 0o644 << 16
+    zf.writestr(info, data)
+
+
+def build_fmu(
+    out: Path,
+    *,
+    inputs: Literal["motors", "wrench"] = "motors",
+    fmi_version: Literal[2, 3] = 2,
+    variant: str = "nominal",
+    params: dict[str, float] | None = None,
+    airframe: Airframe | None = None,
+    dt: float = 0.001,
+    substeps: int = 1,
+    cache_dir: Path | None = None,
+) -> Path:
+    """Build a co-simulation FMU of the plant model into ``out`` and return its path.
+
+    ``airframe`` (Table 1 by default) gives the parameters' start values and ``g``;
+    ``params`` overrides start values by FMU parameter name (``mass``, ``Ixx``, ``Iyy``,
+    ``Izz``, ``a``, ``b``, ``c``, and ``tau_motor`` for ``motorlag_gyro``). ``dt`` is the
+    FMU's fixed internal step (s) and ``substeps`` the RK4 sub-steps in it. Raises
+    :class:`FmuError` with a one-line message on bad arguments or a failed compile.
+    """
+    out = Path(out)
+    if fmi_version == 3:
+        raise FmuError("FMI 3.0 export is not implemented; build with FMI version 2")
+    if fmi_version != 2:
+        raise FmuError(f"unsupported FMI version {fmi_version!r}: allowed 2")
+    _check_kind(inputs, variant)
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or not dt > 0:
+        raise FmuError(f"FMU internal step dt = {dt!r} s must be a finite number > 0")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
+        raise FmuError(f"FMU substeps = {substeps!r} must be a whole number in [1, 1000]")
+    af = airframe or Airframe()
+    values = default_params(variant, af)
+    for name, value in (params or {}).items():
+        if name not in values:
+            raise FmuError(f"unknown FMU parameter {name!r} for variant {variant!r}; known: "
+                           f"{', '.join(values)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or not value > 0:
+            raise FmuError(f"FMU parameter {name} = {value!r} must be a finite number > 0")
+        values[name] = float(value)
+
+    src = _generate(inputs, variant, values, af, float(dt), substeps)
+    gcc = _gcc()
+    digest = hashlib.sha256()
+    for part in (platform.machine(), gcc, _gcc_version(gcc), " ".join(CFLAGS),
+                 *(f"{k}\0{v}" for k, v in sorted(src.files.items()))):
+        digest.update(part.encode())
+        digest.update(b"\0\0")
+    key = digest.hexdigest()
+    guid = "{" + str(uuid.UUID(key[:32])) + "}"
+    so_path = _compile(src, guid, key[:24], cache_dir or cache_root())
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_out = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    try:
+        with zipfile.ZipFile(tmp_out, "w") as zf:
+            _zip_write(zf, "modelDescription.xml", src.model_description.replace(_GUID_PLACEHOLDER, guid)
+                       .encode())
+            _zip_write(zf, f"binaries/{PLATFORM}/{src.model_identifier}.so", so_path.read_bytes())
+            for name, text in sorted(src.files.items()):
+                _zip_write(zf, f"sources/{name}", text.replace(_GUID_PLACEHOLDER, guid).encode())
+        os.replace(tmp_out, out)
+    except OSError as exc:
+        tmp_out.unlink(missing_ok=True)
+        raise FmuError(f"cannot write FMU {str(out)!r}: {exc}") from None
+    return out
+
+
+__all__ = ["VARIANTS", "PlantLayout", "build_fmu", "default_params", "layout", "plant_ode",
+           "rigid_body_ode", "step_function"]

@@ -1,0 +1,360 @@
+"""The plant as an FMI 2.0 co-simulation FMU, with the interface of the built-in plant.
+
+:class:`FmuPlant` is a drop-in for :class:`plant.simulator.BuiltinPlant`: it takes motor
+speeds (rad/s), saturates and counts them with the same :func:`check_motor_command`, draws the
+disturbance from the same seeded :class:`Disturbance` and steps the FMU on the plant grid,
+``fmi2DoStep(t = k * dt, dt)`` with ``t`` computed from the integer tick ``k``.
+
+The FMU is checked and its model description read once (:func:`plant.fmu.mapping.inspect_fmu`),
+extracted and instantiated once; :meth:`FmuPlant.reset` uses ``fmi2Reset`` and initialises
+again. Third-party FMUs with other variable names or units are used through an
+:class:`plant.fmu.mapping.FmuMapping`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import itertools
+import shutil
+import tempfile
+import weakref
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import fmpy
+import numpy as np
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from plant import model
+from plant.fmu.mapping import FmuError, FmuInterface, FmuMapping, FmuVar, inspect_fmu
+from plant.simulator import Disturbance, PlantError, PlantStats, check_motor_command, check_state
+from quadcascade.config import Airframe, Sim
+
+_STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
+_LOG_KEEP = 40  #: log messages kept per instance (the newest)
+
+# --- FMU log messages ------------------------------------------------------------------------
+# fmpy's native proxy formats the variadic log message and forwards it to ONE process-wide
+# Python callback. All FmuPlants share the dispatcher below, which routes each message to the
+# instance named by componentEnvironment; the proxy is re-claimed before calls that may log,
+# in case other code in the process (e.g. fmpy.simulate_fmu) registered its own logger.
+
+_SINKS: dict[int, deque[str]] = {}
+_TOKENS = itertools.count(1)
+
+
+def _dispatch_log(env: object, instance: bytes | None, status: int, category: bytes | None,
+                  message: bytes | None) -> None:
+    label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+    text = (message or b"").decode("utf-8", "replace")
+    cat = (category or b"").decode("utf-8", "replace")
+    sink = _SINKS.get(env) if isinstance(env, int) else None
+    if sink is None:  # someone else's FMU: print as fmpy's default logger does
+        print(f"[{label}] {text}")
+        return
+    sink.append(f"[{label}] {cat + ': ' if cat else ''}{text}")
+
+
+_LOGGER_FN = fmi2CallbackLoggerTYPE(_dispatch_log)
+_ALLOCATE_FN = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+_FREE_FN = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+_CLAIM = fmi2CallbackFunctions()
+
+_add_logger_proxy: Callable[[Any], None] | None
+try:
+    from fmpy import logging as _fmpy_logging
+
+    _add_logger_proxy = _fmpy_logging.addLoggerProxy
+except Exception:  # pragma: no cover - fmpy without its native logging helper
+    _add_logger_proxy = None
+
+
+def _claim_logger() -> None:
+    """Make fmpy's native log proxy forward to our dispatcher (cheap; called before FMI calls)."""
+    if _add_logger_proxy is not None:
+        _CLAIM.logger = _LOGGER_FN
+        _add_logger_proxy(ctypes.byref(_CLAIM))
+
+
+def _callbacks(token: int) -> fmi2CallbackFunctions:
+    cb = fmi2CallbackFunctions()
+    cb.logger = _LOGGER_FN
+    cb.allocateMemory = _ALLOCATE_FN
+    cb.freeMemory = _FREE_FN
+    cb.componentEnvironment = token
+    if _add_logger_proxy is not None:
+        _add_logger_proxy(ctypes.byref(cb))
+    return cb
+
+
+def _release(fmu: FMU2Slave | None, unzip_dir: str, token: int) -> None:
+    """Free the instance, unload the library, delete the extracted files (also at GC)."""
+    if fmu is not None:
+        if fmu.component is not None:
+            try:
+                fmu.terminate()  # fails harmlessly if the FMU is not in step mode
+            except Exception:
+                pass
+        try:
+            if fmu.component is not None:
+                fmu.freeInstance()
+            else:
+                fmu.freeLibrary()
+        except Exception:  # pragma: no cover - best effort at teardown
+            pass
+    _SINKS.pop(token, None)
+    shutil.rmtree(unzip_dir, ignore_errors=True)
+
+
+def _vr_array(vars_: Sequence[FmuVar]) -> ctypes.Array[ctypes.c_uint]:
+    return (ctypes.c_uint * len(vars_))(*[v.vr for v in vars_])
+
+
+class FmuPlant:
+    """A plant that integrates the vehicle with an FMI 2.0 co-simulation FMU.
+
+    Same interface as :class:`plant.simulator.BuiltinPlant`: ``tick``, ``dt``, ``stats``,
+    ``state``, ``reset(x0, seed)``, ``step(omega)``.
+
+    ``airframe`` gives ``omega_max`` (saturation), the drive map (for FMUs with wrench inputs)
+    and, with ``airframe_params=True``, the values written into the FMU's parameters
+    ``mass, Ixx, Iyy, Izz, a, b, c`` when present (so the FMU is the same vehicle).
+    ``params`` sets further FMU parameters by the FMU's variable name (e.g.
+    ``{"tau_motor": 0.03}``), after the airframe's. ``motor_start`` (rad/s, 4 values) is the
+    initial motor speed for FMUs with motor states (default: the hover speeds).
+    ``debug_logging`` switches the FMU's debug logging on (slow; errors are always collected).
+    """
+
+    def __init__(
+        self,
+        fmu: str | Path,
+        airframe: Airframe,
+        sim: Sim,
+        sigma: float = 0.0,
+        *,
+        mapping: FmuMapping | None = None,
+        params: Mapping[str, float] | None = None,
+        airframe_params: bool = True,
+        motor_start: Sequence[float] | None = None,
+        debug_logging: bool = False,
+        instance_name: str = "plant",
+    ) -> None:
+        self.airframe = airframe
+        self.dt = sim.dt
+        self.disturbance = Disturbance(sigma)
+        self.tick = 0
+        self.stats = PlantStats()
+        self._omega_max = airframe.omega_max
+        self.interface: FmuInterface = inspect_fmu(fmu, mapping)
+        fi = self.interface
+        self._where = fi.path.name
+        if sigma > 0.0 and not fi.disturbance:
+            raise FmuError(f"{self._where}: the FMU has no disturbance inputs, so sigma = {sigma:g} "
+                           "rad/s^2 cannot be applied")
+        self._wrench = fi.input_kind == "wrench"
+        self._params = self._parameter_values(airframe, params, airframe_params)
+        if fi.motor_initial:
+            ms = (model.motor_speeds(airframe, model.hover_control(airframe)) if motor_start is None
+                  else np.asarray(motor_start, dtype=float).reshape(-1))
+            if ms.shape != (4,) or not np.all(np.isfinite(ms)):
+                raise FmuError(f"motor_start {motor_start!r} is not 4 finite motor speeds (rad/s)")
+            self._motor_start: np.ndarray | None = ms
+        else:
+            self._motor_start = None
+
+        # value references and buffers of the per-step calls
+        self._in_vars = fi.controls + fi.disturbance
+        self._n_in = len(self._in_vars)
+        self._n_u = len(fi.controls)
+        self._in_vr = _vr_array(self._in_vars)
+        self._in_buf = np.zeros(self._n_in)
+        self._in_ptr = self._in_buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        self._in_scale = np.array([v.scale for v in self._in_vars])
+        self._in_scaled = bool(np.any(self._in_scale != 1.0))
+        self._out_vr = _vr_array(fi.outputs)
+        self._out_buf = np.zeros(model.NX)
+        self._out_ptr = self._out_buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        self._out_scale = np.array([v.scale for v in fi.outputs])
+
+        self._token = next(_TOKENS)
+        self._log: deque[str] = deque(maxlen=_LOG_KEEP)
+        _SINKS[self._token] = self._log
+        self._unzip_dir = tempfile.mkdtemp(prefix="qc_fmu_")
+        self._fmu: FMU2Slave | None = None
+        self._finalizer = weakref.finalize(self, _release, None, self._unzip_dir, self._token)
+        try:
+            fmpy.extract(str(fi.path), self._unzip_dir)
+            self._fmu = FMU2Slave(guid=fi.guid, unzipDirectory=self._unzip_dir,
+                                  modelIdentifier=fi.model_identifier, instanceName=instance_name)
+        except Exception as exc:
+            self.close()
+            text = " ".join(str(exc).split())
+            raise FmuError(f"{self._where}: cannot load the FMU binary: {text}") from None
+        self._finalizer.detach()
+        self._finalizer = weakref.finalize(self, _release, self._fmu, self._unzip_dir, self._token)
+        self._cb = _callbacks(self._token)
+        _claim_logger()
+        try:
+            self._fmu.instantiate(callbacks=self._cb, loggingOn=debug_logging)
+        except Exception as exc:
+            self.close()
+            raise FmuError(self._message("fmi2Instantiate failed", exc)) from None
+        self._x = model.hover_state()
+        self._initialise(self._x)
+
+    # --- the Plant interface -------------------------------------------------------------------
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._x.copy()
+
+    def reset(self, x0: np.ndarray, seed: int) -> np.ndarray:
+        """Back to tick 0 at state ``x0`` with a fresh disturbance generator (fmi2Reset)."""
+        x = check_state(x0, "initial state").copy()
+        norm = float(np.linalg.norm(x[model.Q]))
+        if not norm > 0.0:
+            raise PlantError("initial state quaternion (qw, qx, qy, qz) is zero")
+        x[model.Q] /= norm
+        fmu = self._require()
+        _claim_logger()
+        try:
+            fmu.reset()
+        except FMICallException as exc:
+            raise FmuError(self._message("fmi2Reset failed", exc)) from None
+        self._initialise(x)
+        self.disturbance.reset(seed)
+        self.tick = 0
+        self.stats = PlantStats()
+        return self.state
+
+    def step(self, omega: np.ndarray) -> np.ndarray:
+        """Hold motor speeds ``omega`` (rad/s) for one tick; return the new state."""
+        w = check_motor_command(omega, self._omega_max, self.stats)
+        d = self.disturbance.sample()
+        fmu = self._require()
+        buf = self._in_buf
+        buf[: self._n_u] = model.control_from_motor_speeds(self.airframe, w) if self._wrench else w
+        if self._n_in > self._n_u:
+            buf[self._n_u:] = d
+        if self._in_scaled:
+            buf *= self._in_scale
+        t = self.tick * self.dt
+        _claim_logger()
+        try:
+            fmu.fmi2SetReal(fmu.component, self._in_vr, self._n_in, self._in_ptr)
+            fmu.fmi2DoStep(fmu.component, t, self.dt, 1)
+            fmu.fmi2GetReal(fmu.component, self._out_vr, model.NX, self._out_ptr)
+        except FMICallException as exc:
+            raise FmuError(self._message(f"{exc.function} failed at tick {self.tick} (t = {t:.6g} s, "
+                                         f"step {self.dt:g} s)", exc)) from None
+        self._x = check_state(self._out_buf / self._out_scale, f"plant state at tick {self.tick + 1}")
+        self.tick += 1
+        self.stats.steps += 1
+        return self.state
+
+    # --- extras ----------------------------------------------------------------------------------
+
+    def get(self, names: Sequence[str]) -> np.ndarray:
+        """Current values of FMU variables by the FMU's names (e.g. the motor states
+        ``omega_m0..3`` of the ``motorlag_gyro`` variant), unscaled."""
+        fi = self.interface
+        vrs = []
+        for name in names:
+            v = fi.variable(name)
+            if v is None or v.type not in ("Real", "Float64"):
+                raise FmuError(f"{self._where}: no Real variable {name!r} in the FMU")
+            vrs.append(int(v.valueReference))
+        fmu = self._require()
+        _claim_logger()
+        try:
+            return np.array(fmu.getReal(vrs), dtype=float)
+        except FMICallException as exc:
+            raise FmuError(self._message("fmi2GetReal failed", exc)) from None
+
+    @property
+    def log(self) -> list[str]:
+        """The FMU's most recent log messages."""
+        return list(self._log)
+
+    def close(self) -> None:
+        """Free the FMU instance and delete its extracted files (also done at garbage collection)."""
+        self._finalizer()
+        self._fmu = None
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- internals -------------------------------------------------------------------------------
+
+    def _require(self) -> FMU2Slave:
+        if self._fmu is None:
+            raise FmuError(f"{self._where}: the FMU plant is closed")
+        return self._fmu
+
+    def _message(self, what: str, exc: BaseException) -> str:
+        status = ""
+        if isinstance(exc, FMICallException) and 0 <= exc.status < len(_STATUS):
+            status = f" with status {_STATUS[exc.status]}"
+        log = "; ".join(self._log) if self._log else "(the FMU logged nothing)"
+        self._log.clear()
+        return f"{self._where}: {what}{status}; FMU log: {log}"
+
+    def _parameter_values(self, af: Airframe, params: Mapping[str, float] | None,
+                          airframe_params: bool) -> list[tuple[int, float]]:
+        fi = self.interface
+        values: list[tuple[int, float]] = []
+        if airframe_params:
+            ours = {"mass": af.mass, "Ixx": af.inertia[0], "Iyy": af.inertia[1], "Izz": af.inertia[2],
+                    "a": af.a, "b": af.b, "c": af.c}
+            for name, value in ours.items():
+                var = fi.airframe_params.get(name)
+                if var is not None:
+                    values.append((var.vr, value * var.scale))
+        for name, value in (params or {}).items():
+            v = fi.variable(name)
+            if v is None or v.causality != "parameter":
+                known = ", ".join(p.name for p in fi.parameters)
+                raise FmuError(f"{self._where}: no parameter {name!r} in the FMU; parameters: {known}")
+            if v.type not in ("Real", "Float64"):
+                raise FmuError(f"{self._where}: parameter {name!r} is of type {v.type}, expected Real")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+                raise FmuError(f"{self._where}: parameter {name} = {value!r} is not a finite number")
+            values.append((int(v.valueReference), float(value)))
+        return values
+
+    def _set(self, fmu: FMU2Slave, pairs: list[tuple[int, float]]) -> None:
+        if pairs:
+            vr = (ctypes.c_uint * len(pairs))(*[p[0] for p in pairs])
+            val = (ctypes.c_double * len(pairs))(*[p[1] for p in pairs])
+            fmu.fmi2SetReal(fmu.component, vr, len(pairs), val)
+
+    def _initialise(self, x0: np.ndarray) -> None:
+        """Parameters, initial state, setupExperiment, initialisation mode; read the state."""
+        fi = self.interface
+        fmu = self._require()
+        start = [(v.vr, float(x0[i]) * v.scale) for i, v in enumerate(fi.initial)]
+        if self._motor_start is not None:
+            start += [(v.vr, float(self._motor_start[i]) * v.scale) for i, v in enumerate(fi.motor_initial)]
+        _claim_logger()
+        try:
+            self._set(fmu, self._params)
+            self._set(fmu, start)
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            fmu.fmi2GetReal(fmu.component, self._out_vr, model.NX, self._out_ptr)
+        except FMICallException as exc:
+            raise FmuError(self._message(f"initialising the FMU failed in {exc.function}", exc)) from None
+        self._x = check_state(self._out_buf / self._out_scale, "initial FMU state")

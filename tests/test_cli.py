@@ -1,0 +1,80 @@
+"""The command line as a user runs it: JSON on stdout, files in --out, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quadcascade import report
+
+
+def qc(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "quadcascade", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.slow
+def test_sim_json_is_one_object_with_the_metrics(tmp_path: Path) -> None:
+    r = qc("sim", "--scenario", "step", "--controller", "cascade", "--duration", "2", "--json",
+           "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 1
+    m = json.loads(lines[0])
+    for key in ("scenario", "controller", "duration_s", "mse_cm2", "mse_axis_cm2", "motor_limit_violations"):
+        assert key in m
+    assert m["duration_s"] == 2.0 and set(m["mse_axis_cm2"]) == {"x", "y", "z"}
+    for stage in ("position", "attitude"):
+        assert set(m["solve_ms"][stage]) >= {"median", "q1", "q3", "min", "max"}
+    assert "qpOASES" not in r.stdout
+    arrays, meta = report.load_npz(tmp_path / "step-cascade.npz")
+    assert meta["config"]["position"]["N"] == 30 and meta["seed"] == 0 and "casadi" in meta["versions"]
+    assert arrays["X"].shape == (2001, 13)
+    err = arrays["X"][:, 0:3] - arrays["P_ref"]
+    assert np.mean(err**2) * 1e4 == pytest.approx(m["mse_cm2"], rel=1e-12)
+    assert (tmp_path / "step-cascade.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_compare_reports_both_and_the_difference(tmp_path: Path) -> None:
+    r = qc("compare", "--scenario", "step", "--duration", "2", "--json", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)
+    assert set(m["mse_cm2"]) == {"cascade", "monolithic"}
+    assert 0 <= m["max_diff_cm"] < 3
+    assert (tmp_path / "step-compare.png").exists()
+
+
+@pytest.mark.slow
+def test_monolithic_table_and_no_preview(tmp_path: Path) -> None:
+    r = qc("sim", "--controller", "monolithic", "--duration", "1.5", "--no-preview", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "MSE (eq. 12" in r.stdout and "position" in r.stdout and "attitude" not in r.stdout
+    assert json.loads((tmp_path / "step-monolithic.json").read_text())["preview"] is False
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["sim", "--disturbance", "nan"], "must be a finite number >= 0"),
+        (["sim", "--duration", "-1"], "must be a finite number >= 0"),
+        (["sim", "--scenario", "loop"], "invalid choice: 'loop'"),
+        (["sim", "--config", "/nonexistent.toml"], "config file '/nonexistent.toml' does not exist"),
+    ],
+)
+def test_bad_input_gives_one_line_and_exit_2(args: list[str], needle: str, tmp_path: Path) -> None:
+    r = qc(*args, "--out", str(tmp_path))
+    assert r.returncode == 2
+    assert needle in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_params_lists_every_parameter() -> None:
+    r = qc("params")
+    assert r.returncode == 0
+    assert "[airframe] mass" in r.stdout and "kg" in r.stdout and "[attitude] N" in r.stdout
