@@ -56,6 +56,11 @@ class AttitudeHandler:
         self._last_cmd: ActuatorMsg | None = None
         self._lost = False
 
+    @property
+    def waiting_tick(self) -> int | None:
+        """The tick of a state received but not yet answered (lockstep: waiting for its reference)."""
+        return None if self._pending is None else self._pending.tick
+
     # -- inputs -------------------------------------------------------------------------------
     def on_reference(self, msg: ReferenceMsg, now_ns: int = 0) -> ActuatorMsg | None:
         if msg.stamp_ns and now_ns:
@@ -98,6 +103,8 @@ class AttitudeHandler:
         st = self._pending
         if st is None or not self._ready(st.tick):
             return None
+        if self.mode == "realtime" and self._newest_ref is None:
+            return None  # the plant waits for the first command: start only with a reference
         self._pending = None
         tick = st.tick
         switched = self._activate(tick)

@@ -39,6 +39,8 @@ from plant.fmu.mapping import FmuError, FmuInterface, FmuMapping, FmuVar, inspec
 from plant.simulator import Disturbance, PlantError, PlantStats, check_motor_command, check_state
 from quadcascade.config import Airframe, Sim
 
+__all__ = ["FmuError", "FmuMapping", "FmuPlant"]
+
 _STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
 _LOG_KEEP = 40  #: log messages kept per instance (the newest)
 

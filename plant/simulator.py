@@ -25,20 +25,6 @@ class PlantError(RuntimeError):
     """The plant was given something it cannot integrate (NaN input, diverged state...)."""
 
 
-class Plant(Protocol):
-    """What the co-simulation needs of a plant: integer-tick stepping on motor speeds."""
-
-    tick: int
-    dt: float
-
-    @property
-    def state(self) -> np.ndarray: ...
-
-    def reset(self, x0: np.ndarray, seed: int) -> np.ndarray: ...
-
-    def step(self, omega: np.ndarray) -> np.ndarray: ...
-
-
 @dataclass
 class PlantStats:
     """What the plant counted during a run."""
@@ -46,6 +32,21 @@ class PlantStats:
     saturated_commands: int = 0  #: motor commands outside [0, omega_max] (saturated)
     steps: int = 0
     notes: list[str] = field(default_factory=list)
+
+
+class Plant(Protocol):
+    """What the co-simulation needs of a plant: integer-tick stepping on motor speeds."""
+
+    tick: int
+    dt: float
+    stats: PlantStats
+
+    @property
+    def state(self) -> np.ndarray: ...
+
+    def reset(self, x0: np.ndarray, seed: int) -> np.ndarray: ...
+
+    def step(self, omega: np.ndarray) -> np.ndarray: ...
 
 
 def check_state(x: np.ndarray, what: str = "state") -> np.ndarray:

@@ -116,23 +116,13 @@ def _load_config(path: Path | None) -> config_mod.Config:
     return config_mod.load(path)
 
 
-def _make_plant(spec: str, cfg: config_mod.Config, sigma: float) -> tuple[Any, str]:
-    from plant.simulator import BuiltinPlant
-
-    if spec == "builtin":
-        return BuiltinPlant(cfg.airframe, cfg.sim, sigma), "builtin"
-    try:
-        from plant.fmu_plant import FmuPlant
-    except ImportError:
-        raise CliError("FMU plants are not available in this build") from None
-    return FmuPlant(Path(spec), cfg.sim, sigma=sigma), Path(spec).name
-
-
 def _run_one(ns: argparse.Namespace, cfg: config_mod.Config, controller: str) -> Any:
     from quadcascade import cosim, scenarios
 
     scenario = scenarios.get(ns.scenario)
-    plant, plant_name = _make_plant(ns.plant, cfg, ns.disturbance)
+    from plant.select import make_plant
+
+    plant, plant_name = make_plant(ns.plant, cfg, ns.disturbance)
     progress = None if ns.quiet else cosim.stderr_progress(f"{scenario.name}/{controller}")
     return cosim.run(cfg, scenario, controller,  # type: ignore[arg-type]
                      duration=ns.duration, sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview,

@@ -203,6 +203,23 @@ def test_open_loop_matches_builtin(fmus: Fmus) -> None:
     assert np.allclose(np.linalg.norm(xf[:, model.Q], axis=1), 1.0, atol=1e-15)
 
 
+@pytest.mark.slow
+def test_closed_loop_matches_builtin(fmus: Fmus) -> None:
+    """The cascade flying the step scenario with disturbance: FMU plant = built-in plant to 1e-9 m."""
+    from quadcascade import cosim, scenarios
+    from quadcascade.config import Config
+
+    cfg = Config()
+    scenario = scenarios.get("step")
+    kw = {"duration": 2.0, "sigma": 2.0, "seed": 3}
+    rb = cosim.run(cfg, scenario, plant=BuiltinPlant(cfg.airframe, cfg.sim, 2.0), **kw)  # type: ignore[arg-type]
+    with FmuPlant(fmus.nominal, cfg.airframe, cfg.sim, 2.0) as fmu:
+        rf = cosim.run(cfg, scenario, plant=fmu, plant_name="fmu", **kw)  # type: ignore[arg-type]
+    assert np.ptp(rb.X[:, model.P], axis=0).max() > 0.5
+    assert np.max(np.abs(rb.X[:, model.P] - rf.X[:, model.P])) < 1e-9
+    assert np.max(np.abs(rb.X - rf.X)) < 1e-9
+
+
 def test_other_airframe_same_binary(fmus: Fmus) -> None:
     """Parameters are set at run time: the nominal FMU is any airframe."""
     af = Airframe(mass=1.9, inertia=(0.017, 0.012, 0.03), a=1.2e-5, b=1.5e-6, c=2e-7)

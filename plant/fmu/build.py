@@ -50,6 +50,7 @@ from plant.fmu.mapping import (
     AIRFRAME_PARAMS,
     DISTURBANCE_INPUTS,
     MOTOR_INPUTS,
+    START_SUFFIX,
     STATE_NAMES,
     WRENCH_INPUTS,
     FmuError,
@@ -66,7 +67,6 @@ VARIANTS: dict[str, str] = {
 }
 
 MOTOR_STATES = ("omega_m0", "omega_m1", "omega_m2", "omega_m3")
-START_SUFFIX = "_start"
 STEP_NAME = "qc_step"
 WRAPPER = Path(__file__).with_name("fmi2_wrapper.c")
 CFLAGS = ("-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-std=c99")
@@ -514,8 +514,9 @@ def build_fmu(
     ``airframe`` (Table 1 by default) gives the parameters' start values and ``g``;
     ``params`` overrides start values by FMU parameter name (``mass``, ``Ixx``, ``Iyy``,
     ``Izz``, ``a``, ``b``, ``c``, and ``tau_motor`` for ``motorlag_gyro``). ``dt`` is the
-    FMU's fixed internal step (s) and ``substeps`` the RK4 sub-steps in it. Raises
-    :class:`FmuError` with a one-line message on bad arguments or a failed compile.
+    FMU's fixed internal step (s) and ``substeps`` the RK4 sub-steps in it. ``cache_dir``
+    overrides the binary cache (default :func:`cache_root`). Raises :class:`FmuError` with a
+    one-line message on bad arguments or a failed compile. FMI 3.0 is not implemented yet.
     """
     out = Path(out)
     if fmi_version == 3:

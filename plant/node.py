@@ -1,0 +1,224 @@
+"""The plant service: the simulated quadrotor behind MAVLink, as a simulator behind a flight controller.
+
+    plant --ODOMETRY + exact TUNNEL (every tick)--> attitude stage   (--attitude)
+    plant --the same, as telemetry----------------> bridge           (--telemetry)
+    plant <--HIL_ACTUATOR_CONTROLS + exact TUNNEL-- attitude stage   (--listen)
+
+In lockstep runs the plant is the clock master (as PX4 SITL's simulator): it sends the state
+of tick k and steps only when the command stamped k arrives, re-sending the state while it
+waits. In realtime runs it steps every ``dt`` of wall-clock time with the newest command.
+At the end it writes ``plant.npz`` (trajectory) and ``plant.json`` (latency, deadline
+misses, rejected datagrams) into ``--out`` and tells its peers with a STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bridge import mavlink_map as mav
+from bridge import service
+from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
+from plant.handler import PlantHandler
+from plant.select import make_plant
+from quadcascade import scenarios
+from quadcascade.cosim import ticks_for
+
+RESEND_S = 0.2  #: lockstep: re-send the state after this long without an answer
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadcascade plant", description="The simulated quadrotor (MAVLink).")
+    p.add_argument("--mavlink-listen", dest="mav_listen", default=service.DEFAULT_PLANT_LISTEN,
+                   help=f"MAVLink endpoint for actuator commands (default {service.DEFAULT_PLANT_LISTEN})")
+    p.add_argument("--mavlink-attitude", dest="attitude", default="udpout:" + service.DEFAULT_ATTITUDE_LISTEN.split(":", 1)[1],
+                   help="MAVLink endpoint of the attitude stage (the state goes there)")
+    p.add_argument("--mavlink-telemetry", dest="telemetry", default="udpout:" + service.DEFAULT_BRIDGE_LISTEN.split(":", 1)[1],
+                   help="MAVLink endpoint of the bridge ('none' to send no telemetry)")
+    p.add_argument("--plant", default=os.environ.get("PLANT_FMU") or "builtin", metavar="builtin|PATH.fmu",
+                   help="the built-in model or a plant FMU (env PLANT_FMU)")
+    service.add_run_args(p)
+    return p
+
+
+class _Links:
+    """The plant's three MAVLink sockets."""
+
+    def __init__(self, ns: argparse.Namespace, counter: RejectCounter) -> None:
+        self.rx = mav.MavConnection(ns.mav_listen, mav.PLANT, counter)
+        self.out = [mav.MavConnection(ns.attitude, mav.PLANT)]
+        if ns.telemetry not in ("", "none"):
+            self.out.append(mav.MavConnection(ns.telemetry, mav.PLANT))
+        self.dt_us = 0
+
+    def send_state(self, state: StateMsg) -> None:
+        data = self.out[0].codec.pack(*mav.state_messages(state, self.dt_us))
+        for link in self.out:
+            link.link.send(data)
+
+    def send(self, *msgs: Any) -> None:
+        data = self.out[0].codec.pack(*msgs)
+        for link in self.out:
+            link.link.send(data)
+
+    def close(self) -> None:
+        self.rx.close()
+        for link in self.out:
+            link.close()
+
+
+def _commands(msgs: list[Any], af: Any, dt_us: int) -> list[ActuatorMsg]:
+    """Actuator commands of a batch, oldest first (exact TUNNEL preferred over plain HIL)."""
+    newest = mav.actuator_from_messages(msgs, af, dt_us)
+    return [] if newest is None else [newest]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    spec = service.run_spec(ns)
+    cfg = spec.config
+    log = service.Logger("plant")
+    stop = service.StopFlag().install()
+    scenario = scenarios.get(spec.scenario)
+    n = ticks_for(cfg, scenario, spec.duration)
+    plant, plant_name = make_plant(ns.plant, cfg, spec.sigma)
+    handler = PlantHandler(cfg, plant, spec.mode, n, spec.seed)  # type: ignore[arg-type]
+    counter = RejectCounter()
+    links = _Links(ns, counter)
+    links.dt_us = cfg.sim.dt_us
+    log(f"{plant_name} plant, {spec.mode}, {n} ticks of {cfg.sim.dt * 1e3:g} ms; actuator commands on "
+        f"{ns.mav_listen}; state to {ns.attitude}; telemetry to {ns.telemetry}")
+    failure: str | None = None
+    wall0 = time.perf_counter()
+    try:
+        if spec.mode == "lockstep":
+            _lockstep(handler, links, spec, stop, log)
+        else:
+            _realtime(handler, links, spec, stop, log)
+    except service.ServiceError as exc:
+        failure = str(exc)
+        raise
+    finally:
+        wall = time.perf_counter() - wall0
+        if spec.out is not None:
+            _write(spec.out, handler, counter, plant_name, wall, failure, bool(stop))
+        status = service.RUN_COMPLETE if handler.done else service.RUN_FAILED
+        for _ in range(3):
+            links.send(mav.heartbeat(mav.PLANT), _statustext(status))
+            time.sleep(0.05)
+        links.close()
+        log(f"{'done' if handler.done else 'stopped'} at tick {handler.tick}/{n} after {wall:.2f} s wall "
+            f"(real-time factor {handler.tick * cfg.sim.dt / max(wall, 1e-9):.2f}); rejected messages: "
+            f"{counter.total} {counter.counts() or ''}")
+    return 0
+
+
+def _statustext(text: str) -> Any:
+    return mav.mavlink.MAVLink_statustext_message(mav.mavlink.MAV_SEVERITY_INFO, text.encode()[:50], 0, 0)
+
+
+def _lockstep(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: service.StopFlag,
+              log: service.Logger) -> None:
+    af, dt_us = spec.config.airframe, spec.config.sim.dt_us
+    state = h.state_msg()
+    links.send_state(state)
+    last_send = last_progress = time.monotonic()
+    next_beat = last_send + 1.0
+    while not h.done and not stop:
+        msgs = links.rx.poll(0.05)
+        now = time.monotonic()
+        for cmd in _commands(msgs, af, dt_us):
+            new = h.on_actuator(cmd)
+            if new is not None:
+                state = new
+                links.send_state(state)
+                last_send = last_progress = now
+            elif h.done:
+                last_progress = now
+        if h.done:
+            break
+        if now - last_send > RESEND_S:
+            links.send_state(state)
+            last_send = now
+        if now >= next_beat:
+            links.send(mav.heartbeat(mav.PLANT))
+            next_beat = now + 1.0
+        if now - last_progress > spec.peer_timeout:
+            raise service.PeerError(f"no actuator command for tick {h.tick} from the attitude stage within "
+                                    f"{spec.peer_timeout:g} s (is it running and sending to this plant?)")
+
+
+def _realtime(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: service.StopFlag,
+              log: service.Logger) -> None:
+    cfg = spec.config
+    af, dt_us, dt = cfg.airframe, cfg.sim.dt_us, cfg.sim.dt
+    # wait until the attitude stage answers the initial state, then start the clock
+    state = h.state_msg(service.now_ns())
+    waited = time.monotonic()
+    while not stop:
+        links.send_state(state)
+        cmds = _commands(links.rx.poll(0.1), af, dt_us)
+        if cmds:
+            for cmd in cmds:
+                h.on_actuator(cmd, service.now_ns())
+            break
+        if time.monotonic() - waited > spec.peer_timeout:
+            raise service.PeerError(f"no actuator command from the attitude stage within {spec.peer_timeout:g} s "
+                                    "of start-up (is it running and sending to this plant?)")
+    log("first command received: clock started")
+    t0 = time.perf_counter()
+    last_cmd = time.monotonic()
+    silent = False
+    next_beat = time.monotonic() + 1.0
+    while not h.done and not stop:
+        target = t0 + (h.tick + 1) * dt
+        while True:
+            remaining = target - time.perf_counter()
+            msgs = links.rx.poll(max(0.0, remaining))
+            for cmd in _commands(msgs, af, dt_us):
+                h.on_actuator(cmd, service.now_ns())
+                last_cmd = time.monotonic()
+            if remaining <= 0:
+                break
+        state = h.advance(service.now_ns())
+        links.send_state(state)
+        now = time.monotonic()
+        if now - last_cmd > 10 * cfg.attitude.h and not silent:
+            silent = True
+            log(f"tick {h.tick}: no command from the attitude stage for {now - last_cmd:.2f} s: holding the last one")
+        elif silent and now - last_cmd <= 10 * cfg.attitude.h:
+            silent = False
+            log(f"tick {h.tick}: commands from the attitude stage again")
+        if now >= next_beat:
+            links.send(mav.heartbeat(mav.PLANT))
+            next_beat = now + 1.0
+
+
+def _write(out: Path, h: PlantHandler, counter: RejectCounter, plant_name: str, wall: float,
+           failure: str | None, interrupted: bool) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    X, omega, U = h.trajectory()
+    ticks = np.arange(len(X))
+    tmp = out / "plant.tmp.npz"
+    np.savez_compressed(tmp, ticks=ticks, t=ticks * h.cfg.sim.dt, X=X, omega=omega, U=U)
+    tmp.replace(out / "plant.npz")
+    rec = h.rec
+    service.write_json(out / "plant.json", {
+        "plant": plant_name, "mode": h.mode, "ticks": h.tick, "ticks_planned": h.n_ticks, "complete": h.done,
+        "failure": failure, "interrupted": interrupted, "wall_s": wall,
+        "realtime_factor": h.tick * h.cfg.sim.dt / max(wall, 1e-9),
+        "latency_ms": {"control": service.percentiles(rec.control_latency_ms)},
+        "deadline_misses": rec.deadline_misses, "stale_commands": rec.stale_commands,
+        "held_ticks": rec.held_ticks, "commands": rec.commands,
+        "saturated_commands": h.plant.stats.saturated_commands,
+        "rejected": counter.counts(),
+    })
+
+
+if __name__ == "__main__":
+    raise SystemExit(service.run_service("plant", main))

@@ -1,0 +1,17 @@
+"""Choose the plant: the built-in model or an FMU, by one string (``builtin`` or a path)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from plant.simulator import BuiltinPlant, Plant
+from quadcascade.config import Config
+
+
+def make_plant(spec: str, cfg: Config, sigma: float) -> tuple[Plant, str]:
+    """``(plant, name)`` for ``spec`` = ``builtin`` or ``PATH.fmu``; FMU problems raise FmuError."""
+    if spec in ("", "builtin"):
+        return BuiltinPlant(cfg.airframe, cfg.sim, sigma), "builtin"
+    from plant.fmu_plant import FmuPlant
+
+    return FmuPlant(Path(spec), cfg.airframe, cfg.sim, sigma), Path(spec).name

@@ -1,0 +1,110 @@
+"""The position service: the companion computer. States in over Zenoh, reference trajectories out.
+
+    bridge --Zenoh <prefix>/<vehicle>/state--> position --Zenoh .../reference--> attitude stage
+
+All decisions are :class:`position_ctrl.handler.PositionHandler`'s; this module only moves
+bytes. It ends when the bridge announces the end of the run (``.../events/bridge``) or on
+SIGINT/SIGTERM, publishing its statistics on ``.../metrics/position`` and writing
+``position.json`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import time
+from typing import Any
+
+from bridge import service
+from bridge.messages import RejectCounter, StateMsg, encode, try_decode
+from bridge.session import add_zenoh_args, keys_from_args
+from position_ctrl.handler import PositionHandler
+from quadcascade import scenarios
+from quadcascade.metrics import timing_stats
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadcascade position",
+                                description="The position stage (NMPC over the full model) on Zenoh.")
+    add_zenoh_args(p)
+    service.add_run_args(p)
+    p.set_defaults(mode="client", connect=[service.DEFAULT_ZENOH])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    spec = service.run_spec(ns)
+    log = service.Logger("position")
+    stop = service.StopFlag().install()
+    handler = PositionHandler(spec.config, scenarios.get(spec.scenario).setpoint, spec.mode,  # type: ignore[arg-type]
+                              spec.preview)
+    keys = keys_from_args(ns)
+    counter = RejectCounter()
+    session = service.open_zenoh(ns, spec.peer_timeout, log)
+    inbox: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+    ended: list[str] = []
+
+    def on_end(sample: Any) -> None:
+        text = sample.payload.to_bytes().decode(errors="replace")
+        if text in (service.RUN_COMPLETE, service.RUN_FAILED):
+            ended.append(text)
+            inbox.put(None)
+
+    sub = session.declare_subscriber(keys.state, lambda s: inbox.put(s.payload.to_bytes()))
+    sub_end = session.declare_subscriber(keys.event("bridge"), on_end)
+    pub = session.declare_publisher(keys.reference)
+    events = session.declare_publisher(keys.event("position"))
+    metrics = session.declare_publisher(keys.metric("position"))
+    log.sink = lambda text: events.put(text.encode())
+    log(f"{spec.scenario} position stage, {spec.mode}; states from {keys.state}; references to {keys.reference}")
+    last_state = time.monotonic()
+    seen = False
+    try:
+        while not stop and not ended:
+            try:
+                data = inbox.get(timeout=0.05)
+            except queue.Empty:
+                if time.monotonic() - last_state > spec.peer_timeout:
+                    what = "no state from the bridge" if seen else "the bridge never relayed a state"
+                    raise service.PeerError(f"{what} for {spec.peer_timeout:g} s (is it running, and the "
+                                            f"plant sending it telemetry?)") from None
+                continue
+            batch = [data]
+            if spec.mode == "realtime":  # only the newest state matters
+                while True:
+                    try:
+                        batch.append(inbox.get_nowait())
+                    except queue.Empty:
+                        break
+                batch = [b for b in batch if b is not None][-1:]
+            for item in batch:
+                if item is None:
+                    continue
+                msg = try_decode(item, counter, StateMsg)
+                if msg is None:
+                    continue
+                seen = True
+                last_state = time.monotonic()
+                ref = handler.on_state(msg)
+                if ref is not None:
+                    pub.put(encode(handler.restamp(ref, service.now_ns() if spec.mode == "realtime" else 0)))
+    finally:
+        summary = {"service": "position", "mode": spec.mode, "solve_ms": timing_stats(handler.solve_ms),
+                   "solves": len(handler.solve_ms), "rejected": counter.counts()}
+        payload = json.dumps(summary).encode()
+        for _ in range(3):
+            metrics.put(payload)
+            time.sleep(0.02)
+        if spec.out is not None:
+            service.write_json(spec.out / "position.json", summary)
+        log(f"stopping ({ended[0] if ended else 'signal' if stop else 'error'}); {len(handler.solve_ms)} solves")
+        sub.undeclare()
+        sub_end.undeclare()
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(service.run_service("position", main))
