@@ -118,7 +118,7 @@ class AttitudeHandler:
             elif self.ctrl is None and switched and self._newest_ref is not None:
                 self._u = self._newest_ref.U[0].copy()
         omega = model.motor_speeds(self.cfg.airframe, self._u)
-        cmd = ActuatorMsg(tick, now_ns if self.mode == "realtime" else 0, st.stamp_ns, omega, self._u)
+        cmd = ActuatorMsg(tick, now_ns, st.stamp_ns, omega, self._u)
         self._last_cmd = cmd
         return cmd
 

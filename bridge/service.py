@@ -166,13 +166,12 @@ def write_json(path: Path, data: Any) -> None:
     tmp.replace(path)
 
 
-def percentiles(values: list[float]) -> dict[str, float]:
-    """p50 / p90 / p99 / max (ms) and the count."""
+def percentiles(values: list[float]) -> dict[str, float | None]:
+    """p50 / p90 / p99 / max (ms) and the count (None where there are no values)."""
     import numpy as np
 
     if not values:
-        nan = float("nan")
-        return {"p50": nan, "p90": nan, "p99": nan, "max": nan, "n": 0}
+        return {"p50": None, "p90": None, "p99": None, "max": None, "n": 0}
     a = np.asarray(values)
     p50, p90, p99 = np.percentile(a, [50, 90, 99])
     return {"p50": float(p50), "p90": float(p90), "p99": float(p99), "max": float(a.max()), "n": int(a.size)}

@@ -3,9 +3,14 @@
 :class:`PlantHandler` is what the plant service runs between its sockets and what the
 in-process runner runs between in-memory queues, so both give the same trajectory.
 
+The plant integrates on ``dt`` but publishes its state every ``h_a`` (the attitude stage's
+sample time; the stages use no other states), as a simulator that runs faster than its
+sensor output.
+
 * **lockstep**: the plant is the clock master. It publishes the state of tick k and steps
-  only when the actuator command stamped k arrives (:meth:`on_actuator` returns the state
-  of tick k+1). Commands for other ticks are duplicates or strays and are ignored.
+  only when the actuator command stamped k arrives: :meth:`on_actuator` then holds it for
+  ``ticks_a`` plant steps and returns the state of tick k + ticks_a. Commands for other
+  ticks are duplicates or strays and are ignored.
 * **realtime**: :meth:`on_actuator` only stores the newest command; the service calls
   :meth:`advance` every ``dt`` of wall-clock time, which steps with the command it holds.
   A command that arrives after the plant has passed ``tick + ticks_a`` is a deadline miss.
@@ -55,6 +60,7 @@ class PlantHandler:
         self._u = model.hover_control(cfg.airframe)
         self._cmd_tick = -1
         self._last_state: StateMsg = StateMsg(0, 0, x0)
+        self.clock_start: float | None = None  #: perf_counter() when the run's clock started (services)
 
     @property
     def tick(self) -> int:
@@ -85,7 +91,8 @@ class PlantHandler:
                 return None
             self.rec.commands += 1
             self._omega, self._u = msg.omega, msg.u
-            self._step(msg.omega, msg.u)
+            for _ in range(min(self.cfg.ticks_a, self.n_ticks - self.plant.tick)):
+                self._step(msg.omega, msg.u)
             return None if self.done else self.state_msg()
         # realtime: hold the newest command; late if the plant is already past its validity
         if msg.tick <= self._cmd_tick:
@@ -98,12 +105,12 @@ class PlantHandler:
         self._omega, self._u = msg.omega, msg.u
         return None
 
-    def advance(self, stamp_ns: int) -> StateMsg:
-        """Realtime: one plant step with the command held now; return the new state."""
+    def advance(self, stamp_ns: int) -> StateMsg | None:
+        """Realtime: one plant step with the command held now; the new state when it is published."""
         if self._cmd_tick < self.plant.tick - self.cfg.ticks_a:
             self.rec.held_ticks += 1
         self._step(self._omega, self._u)
-        return self.state_msg(stamp_ns)
+        return self.state_msg(stamp_ns) if self.plant.tick % self.cfg.ticks_a == 0 else None
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(X (n+1, 13), omega (n, 4), U (n, 4))`` so far."""

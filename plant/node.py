@@ -4,9 +4,10 @@
     plant --the same, as telemetry----------------> bridge           (--telemetry)
     plant <--HIL_ACTUATOR_CONTROLS + exact TUNNEL-- attitude stage   (--listen)
 
-In lockstep runs the plant is the clock master (as PX4 SITL's simulator): it sends the state
-of tick k and steps only when the command stamped k arrives, re-sending the state while it
-waits. In realtime runs it steps every ``dt`` of wall-clock time with the newest command.
+It integrates on ``dt`` and publishes its state every ``h_a``. In lockstep runs the plant is
+the clock master (as PX4 SITL's simulator): it sends the state of tick k and steps only when
+the command stamped k arrives, re-sending the state while it waits. In realtime runs it
+steps every ``dt`` of wall-clock time with the newest command.
 At the end it writes ``plant.npz`` (trajectory) and ``plant.json`` (latency, deadline
 misses, rejected datagrams) into ``--out`` and tells its peers with a STATUSTEXT.
 """
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         failure = str(exc)
         raise
     finally:
-        wall = time.perf_counter() - wall0
+        wall = time.perf_counter() - (handler.clock_start or wall0)
         if spec.out is not None:
             _write(spec.out, handler, counter, plant_name, wall, failure, bool(stop))
         status = service.RUN_COMPLETE if handler.done else service.RUN_FAILED
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             links.send(mav.heartbeat(mav.PLANT), _statustext(status))
             time.sleep(0.05)
         links.close()
-        log(f"{'done' if handler.done else 'stopped'} at tick {handler.tick}/{n} after {wall:.2f} s wall "
+        log(f"{'done' if handler.done else 'stopped'} at tick {handler.tick}/{n} after {wall:.2f} s on the clock "
             f"(real-time factor {handler.tick * cfg.sim.dt / max(wall, 1e-9):.2f}); rejected messages: "
             f"{counter.total} {counter.counts() or ''}")
     return 0
@@ -125,17 +126,18 @@ def _statustext(text: str) -> Any:
 def _lockstep(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: service.StopFlag,
               log: service.Logger) -> None:
     af, dt_us = spec.config.airframe, spec.config.sim.dt_us
-    state = h.state_msg()
+    state = h.state_msg(service.now_ns())  # stamps only measure latency; they never enter a computation
     links.send_state(state)
+    h.clock_start = time.perf_counter()
     last_send = last_progress = time.monotonic()
     next_beat = last_send + 1.0
     while not h.done and not stop:
         msgs = links.rx.poll(0.05)
         now = time.monotonic()
         for cmd in _commands(msgs, af, dt_us):
-            new = h.on_actuator(cmd)
+            new = h.on_actuator(cmd, service.now_ns())
             if new is not None:
-                state = new
+                state = h.state_msg(service.now_ns())
                 links.send_state(state)
                 last_send = last_progress = now
             elif h.done:
@@ -172,6 +174,7 @@ def _realtime(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: servi
                                     "of start-up (is it running and sending to this plant?)")
     log("first command received: clock started")
     t0 = time.perf_counter()
+    h.clock_start = t0
     last_cmd = time.monotonic()
     silent = False
     next_beat = time.monotonic() + 1.0
@@ -186,7 +189,8 @@ def _realtime(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: servi
             if remaining <= 0:
                 break
         state = h.advance(service.now_ns())
-        links.send_state(state)
+        if state is not None:
+            links.send_state(state)
         now = time.monotonic()
         if now - last_cmd > 10 * cfg.attitude.h and not silent:
             silent = True

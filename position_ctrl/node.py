@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import queue
 import time
 from typing import Any
+
+import zenoh
 
 from bridge import service
 from bridge.messages import RejectCounter, StateMsg, encode, try_decode
@@ -22,6 +23,8 @@ from bridge.session import add_zenoh_args, keys_from_args
 from position_ctrl.handler import PositionHandler
 from quadcascade import scenarios
 from quadcascade.metrics import timing_stats
+
+POLL_S = 0.001  #: idle poll period of the state subscription, s
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,16 +46,16 @@ def main(argv: list[str] | None = None) -> int:
     keys = keys_from_args(ns)
     counter = RejectCounter()
     session = service.open_zenoh(ns, spec.peer_timeout, log)
-    inbox: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
     ended: list[str] = []
 
     def on_end(sample: Any) -> None:
         text = sample.payload.to_bytes().decode(errors="replace")
         if text in (service.RUN_COMPLETE, service.RUN_FAILED):
             ended.append(text)
-            inbox.put(None)
 
-    sub = session.declare_subscriber(keys.state, lambda s: inbox.put(s.payload.to_bytes()))
+    # realtime: a ring of one keeps only the newest state; lockstep: every state, in order
+    channel = zenoh.handlers.RingChannel(1) if spec.mode == "realtime" else zenoh.handlers.FifoChannel(1 << 16)
+    sub = session.declare_subscriber(keys.state, channel)
     sub_end = session.declare_subscriber(keys.event("bridge"), on_end)
     pub = session.declare_publisher(keys.reference)
     events = session.declare_publisher(keys.event("position"))
@@ -63,33 +66,22 @@ def main(argv: list[str] | None = None) -> int:
     seen = False
     try:
         while not stop and not ended:
-            try:
-                data = inbox.get(timeout=0.05)
-            except queue.Empty:
+            sample = sub.try_recv()
+            if sample is None:
                 if time.monotonic() - last_state > spec.peer_timeout:
                     what = "no state from the bridge" if seen else "the bridge never relayed a state"
                     raise service.PeerError(f"{what} for {spec.peer_timeout:g} s (is it running, and the "
-                                            f"plant sending it telemetry?)") from None
+                                            f"plant sending it telemetry?)")
+                time.sleep(POLL_S)
                 continue
-            batch = [data]
-            if spec.mode == "realtime":  # only the newest state matters
-                while True:
-                    try:
-                        batch.append(inbox.get_nowait())
-                    except queue.Empty:
-                        break
-                batch = [b for b in batch if b is not None][-1:]
-            for item in batch:
-                if item is None:
-                    continue
-                msg = try_decode(item, counter, StateMsg)
-                if msg is None:
-                    continue
-                seen = True
-                last_state = time.monotonic()
-                ref = handler.on_state(msg)
-                if ref is not None:
-                    pub.put(encode(handler.restamp(ref, service.now_ns() if spec.mode == "realtime" else 0)))
+            msg = try_decode(sample.payload.to_bytes(), counter, StateMsg)
+            if msg is None:
+                continue
+            seen = True
+            last_state = time.monotonic()
+            ref = handler.on_state(msg)
+            if ref is not None:
+                pub.put(encode(handler.restamp(ref, service.now_ns())))
     finally:
         summary = {"service": "position", "mode": spec.mode, "solve_ms": timing_stats(handler.solve_ms),
                    "solves": len(handler.solve_ms), "rejected": counter.counts()}

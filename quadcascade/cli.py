@@ -91,6 +91,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="closed-loop simulation in one process (deterministic)")
     _add_run_args(p)
 
+    p = sub.add_parser("run", help="the four services as separate processes over MAVLink and Zenoh")
+    _add_run_args(p)
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: the plant is the clock master (deterministic); realtime: wall-clock paced")
+    p.add_argument("--peer-timeout", type=_pos_float, default=10.0, help="s to wait for a peer (default 10)")
+
+    for name, what in (("plant", "the simulated quadrotor (MAVLink)"),
+                       ("attitude", "the attitude stage (MAVLink + Zenoh)"),
+                       ("position", "the position stage (Zenoh)"),
+                       ("bridge", "Zenoh router + MAVLink gateway + run recorder")):
+        sp = sub.add_parser(name, help=f"service: {what}; --help for its flags", add_help=False)
+        sp.add_argument("service_args", nargs=argparse.REMAINDER)
+
     p = sub.add_parser("compare", help="run cascade and monolithic on the same scenario")
     _add_run_args(p, controller=False)
 
@@ -143,6 +156,29 @@ def cmd_sim(ns: argparse.Namespace, out: TextIO) -> int:
     else:
         out.write(report.table(m) + "\n")
         out.write("  wrote " + ", ".join(str(p) for p in paths) + "\n")
+    return 0
+
+
+def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
+    from quadcascade import launch, report
+
+    folder = ns.out or Path("results") / f"run-{ns.scenario}-{ns.controller}-{ns.mode}"
+    args = launch.RunArgs(scenario=ns.scenario, controller=ns.controller, mode=ns.mode, duration=ns.duration,
+                          sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview, config=ns.config,
+                          plant=ns.plant, peer_timeout=ns.peer_timeout)
+    _load_config(ns.config)  # a bad config fails here, before any process starts
+    if not ns.quiet:
+        print(f"run: starting bridge, position, attitude and plant ({ns.mode}); logs in {folder}",
+              file=sys.stderr, flush=True)
+    try:
+        m = launch.run(args, folder)
+    except launch.LaunchError as exc:
+        raise CliError(f"{exc} (logs in {folder})") from None
+    if ns.json:
+        out.write(json.dumps(m) + "\n")
+    else:
+        out.write(report.table(m) + "\n" + report.latency_table(m) + "\n")
+        out.write(f"  results and service logs in {folder}\n")
     return 0
 
 
@@ -205,13 +241,21 @@ def cmd_fmu(ns: argparse.Namespace, out: TextIO) -> int:
     return int(fmu_main(list(ns.fmu_args)))
 
 
-COMMANDS = {"sim": cmd_sim, "compare": cmd_compare, "bench": cmd_bench, "study": cmd_study,
+COMMANDS = {"sim": cmd_sim, "run": cmd_run, "compare": cmd_compare, "bench": cmd_bench, "study": cmd_study,
             "params": cmd_params, "fmu": cmd_fmu}
 
 
+SERVICES = ("plant", "attitude", "position", "bridge")
+
+
 def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args and args[0] in SERVICES:  # the services parse their own flags
+        from quadcascade.launch import service_main
+
+        return service_main(args[0], args[1:])
     parser = build_parser()
-    ns = parser.parse_args(argv)
+    ns = parser.parse_args(args)
     from plant.simulator import PlantError
     from position_ctrl.ocp import SolverError
 

@@ -24,11 +24,10 @@ def mse_cm2(p: np.ndarray, p_ref: np.ndarray) -> float:
     return float(np.mean((p - p_ref) ** 2) * 1e4)
 
 
-def timing_stats(ms: list[float]) -> dict[str, float]:
-    """median, Q1, Q3, min, max (ms) and the count, as in Table 2."""
+def timing_stats(ms: list[float]) -> dict[str, float | None]:
+    """median, Q1, Q3, min, max (ms) and the count, as in Table 2 (None where there are none)."""
     if not ms:
-        return {"median": float("nan"), "q1": float("nan"), "q3": float("nan"), "min": float("nan"),
-                "max": float("nan"), "n": 0}
+        return {"median": None, "q1": None, "q3": None, "min": None, "max": None, "n": 0}
     a = np.asarray(ms)
     q1, med, q3 = np.percentile(a, [25, 50, 75])
     return {"median": float(med), "q1": float(q1), "q3": float(q3), "min": float(a.min()),

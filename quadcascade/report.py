@@ -111,6 +111,27 @@ def table(metrics: dict[str, Any]) -> str:
         lines.append(f"  attitude QP failures                {metrics['qp_failures']:10d}")
     lines.append("  compute time per iteration [ms]     median       Q1       Q3      min      max      n")
     for stage, s in metrics["solve_ms"].items():
+        if not s.get("n"):
+            lines.append(f"    {stage:32s} (none)")
+            continue
         lines.append(f"    {stage:32s} {s['median']:8.3f} {s['q1']:8.3f} {s['q3']:8.3f} {s['min']:8.3f} "
                      f"{s['max']:8.3f} {s['n']:6d}")
+    return "\n".join(lines)
+
+
+def latency_table(m: dict[str, Any]) -> str:
+    """Latency figures of a distributed run (ms)."""
+    def fmt(v: Any) -> str:
+        return "     -" if v is None else f"{v:8.3f}"
+
+    lines = [f"  mode {m.get('mode')}  real-time factor {m.get('realtime_factor') or 0:.2f}  "
+             f"deadline misses {m.get('deadline_misses', 0)}",
+             "  latency [ms]                            p50      p90      p99      max      n"]
+    for k, label in (("control", "state sent -> command at the plant"),
+                     ("reference", "position publish -> attitude")):
+        s = m.get("latency_ms", {}).get(k, {})
+        lines.append(f"    {label:34s} {fmt(s.get('p50'))} {fmt(s.get('p90'))} {fmt(s.get('p99'))} "
+                     f"{fmt(s.get('max'))} {s.get('n', 0):6d}")
+    for e in m.get("events", []):
+        lines.append(f"  event: {e}")
     return "\n".join(lines)

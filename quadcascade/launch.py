@@ -1,0 +1,195 @@
+"""The launcher: the four services as separate OS processes on loopback, started and stopped cleanly.
+
+``quadcascade run`` uses it; so do the integration tests. Every service gets its own process
+group (so a stop reaches its children too), its own log file in the results folder, and free
+ports chosen here (several runs can share a machine). The bridge is the Zenoh router
+(embedded; no external router) and the recorder: the run is over when it exits.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bridge import service
+
+SERVICES = ("bridge", "position", "attitude", "plant")  #: start order
+MODULES = {"bridge": "bridge", "position": "position_ctrl", "attitude": "attitude_ctrl", "plant": "plant"}
+
+
+class LaunchError(RuntimeError):
+    """A service failed, or the run did not finish in time (one line, names the service)."""
+
+
+def free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class RunArgs:
+    """What to fly (the flags every service gets)."""
+
+    scenario: str = "step"
+    controller: str = "cascade"
+    mode: str = "lockstep"
+    duration: float | None = None
+    sigma: float = 0.0
+    seed: int = 0
+    preview: bool = True
+    config: Path | None = None
+    plant: str = "builtin"
+    peer_timeout: float = 10.0
+    extra: dict[str, list[str]] = field(default_factory=dict)  #: more flags per service
+
+    def flags(self, out: Path) -> list[str]:
+        f = ["--scenario", self.scenario, "--controller", self.controller, "--run-mode", self.mode,
+             "--disturbance", repr(self.sigma), "--seed", str(self.seed), "--out", str(out),
+             "--peer-timeout", repr(self.peer_timeout)]
+        if self.duration is not None:
+            f += ["--duration", repr(self.duration)]
+        if not self.preview:
+            f.append("--no-preview")
+        if self.config is not None:
+            f += ["--config", str(self.config)]
+        return f
+
+
+class Launcher:
+    """Start the four services; wait for the run; stop everything, whatever happened."""
+
+    def __init__(self, args: RunArgs, out: Path) -> None:
+        self.args = args
+        self.out = out
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._logs: dict[str, Any] = {}
+        udp = {s: free_port(socket.SOCK_DGRAM) for s in ("plant", "attitude", "bridge")}
+        zenoh_port = free_port(socket.SOCK_STREAM)
+        self.zenoh = f"tcp/127.0.0.1:{zenoh_port}"
+        self.ports = udp
+        self.commands = self._commands(udp)
+
+    def _commands(self, udp: dict[str, int]) -> dict[str, list[str]]:
+        common = self.args.flags(self.out)
+        z = self.zenoh
+        py = [sys.executable, "-m"]
+        cmds = {
+            "bridge": [*py, "bridge", "--mavlink-listen", f"udpin:127.0.0.1:{udp['bridge']}", "--mode", "router",
+                       "--listen", z],
+            "position": [*py, "position_ctrl", "--mode", "client", "--connect", z],
+            "attitude": [*py, "attitude_ctrl", "--mavlink-listen", f"udpin:127.0.0.1:{udp['attitude']}",
+                         "--mavlink-plant", f"udpout:127.0.0.1:{udp['plant']}", "--mode", "client", "--connect", z],
+            "plant": [*py, "plant", "--mavlink-listen", f"udpin:127.0.0.1:{udp['plant']}",
+                      "--mavlink-attitude", f"udpout:127.0.0.1:{udp['attitude']}",
+                      "--mavlink-telemetry", f"udpout:127.0.0.1:{udp['bridge']}", "--plant", self.args.plant],
+        }
+        return {s: c + common + self.args.extra.get(s, []) for s, c in cmds.items()}
+
+    def start(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        for f in ("metrics.json", "plant.npz", "plant.json", "attitude.json", "position.json"):
+            (self.out / f).unlink(missing_ok=True)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        for s in SERVICES:
+            log = open(self.out / f"{s}.log", "wb")  # noqa: SIM115 - closed in stop()
+            self._logs[s] = log
+            self.procs[s] = subprocess.Popen(self.commands[s], stdout=log, stderr=subprocess.STDOUT, env=env,
+                                             start_new_session=True)
+
+    def last_line(self, s: str) -> str:
+        try:
+            lines = (self.out / f"{s}.log").read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        errors = [ln for ln in lines if "error" in ln]
+        return (errors or lines or [""])[-1]
+
+    def wait(self, timeout: float) -> int:
+        """Wait for the bridge to finish the run; raise :class:`LaunchError` if a service fails first."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for s, p in self.procs.items():
+                rc = p.poll()
+                if rc is None:
+                    continue
+                if s == "bridge":
+                    if rc != 0:
+                        raise LaunchError(f"bridge exited with code {rc}: {self._culprit()}")
+                    return rc
+                if rc != 0:
+                    raise LaunchError(f"{s} service exited with code {rc}: {self.last_line(s)}")
+            time.sleep(0.05)
+        raise LaunchError(f"the run did not finish within {timeout:g} s ({self._culprit()})")
+
+    def _culprit(self) -> str:
+        for s in ("plant", "attitude", "position", "bridge"):
+            rc = self.procs[s].poll() if s in self.procs else None
+            if rc not in (None, 0):
+                return f"{s}: {self.last_line(s)}"
+        return f"bridge: {self.last_line('bridge')}"
+
+    def kill(self, s: str, sig: int = signal.SIGKILL) -> None:
+        """Kill one service (fault tests)."""
+        os.killpg(self.procs[s].pid, sig)
+
+    def stop(self, grace: float = 5.0) -> dict[str, int | None]:
+        """SIGINT every service still running, SIGKILL after ``grace`` s; return the exit codes."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait()
+        for log in self._logs.values():
+            log.close()
+        return {s: p.returncode for s, p in self.procs.items()}
+
+    def __enter__(self) -> Launcher:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def run(args: RunArgs, out: Path, timeout: float | None = None) -> dict[str, Any]:
+    """Fly one run with the services as processes; return its metrics (``metrics.json``)."""
+    from quadcascade import scenarios
+
+    duration = args.duration if args.duration is not None else scenarios.get(args.scenario).duration
+    timeout = timeout if timeout is not None else 60.0 + 10.0 * duration + 3 * args.peer_timeout
+    with Launcher(args, out) as launcher:
+        launcher.wait(timeout)
+    path = out / "metrics.json"
+    if not path.exists():
+        raise LaunchError(f"the run ended without metrics ({path} is missing); see the logs in {out}")
+    m: dict[str, Any] = json.loads(path.read_text())
+    return m
+
+
+def service_main(name: str, argv: list[str]) -> int:
+    """``quadcascade <service> ...``: run one service in this process."""
+    import importlib
+
+    module = importlib.import_module({"bridge": "bridge.gateway", "position": "position_ctrl.node",
+                                      "attitude": "attitude_ctrl.node", "plant": "plant.node"}[name])
+    return service.run_service(name, module.main, argv)
