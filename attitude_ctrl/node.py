@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 description="The attitude stage (RTI NMPC) as a flight controller.")
     p.add_argument("--mavlink-listen", dest="mav_listen", default=service.DEFAULT_ATTITUDE_LISTEN,
                    help=f"MAVLink endpoint for the plant's state (default {service.DEFAULT_ATTITUDE_LISTEN})")
-    p.add_argument("--mavlink-plant", dest="plant", default="udpout:" + service.DEFAULT_PLANT_LISTEN.split(":", 1)[1],
+    p.add_argument("--mavlink-plant", dest="plant", default=service.udpout(service.DEFAULT_PLANT_LISTEN),
                    help="MAVLink endpoint of the plant (actuator commands go there)")
     add_zenoh_args(p)
     service.add_run_args(p)

@@ -33,6 +33,11 @@ DEFAULT_BRIDGE_LISTEN = "udpin:127.0.0.1:14562"  #: bridge <- plant telemetry
 DEFAULT_ZENOH = "tcp/127.0.0.1:7447"  #: the bridge's Zenoh router
 GCS_PORT = 14550  #: ground-station UDP port (MAVProxy / QGroundControl)
 
+def udpout(udpin: str) -> str:
+    """The sending endpoint that reaches a listening one: ``udpin:H:P`` -> ``udpout:H:P``."""
+    return "udpout:" + udpin.split(":", 1)[1]
+
+
 RUN_COMPLETE = "quadcascade: run complete"  #: STATUSTEXT the plant sends when the run ends
 RUN_FAILED = "quadcascade: run failed"
 

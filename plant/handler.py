@@ -83,7 +83,7 @@ class PlantHandler:
 
     def on_actuator(self, msg: ActuatorMsg, now_ns: int = 0) -> StateMsg | None:
         """Take a command. Lockstep: if it is the one awaited, step and return the next state."""
-        if msg.state_stamp_ns and now_ns:
+        if msg.state_stamp_ns and now_ns and msg.tick > 0:  # tick 0 waits for both stages' cold start
             self.rec.control_latency_ms.append((now_ns - msg.state_stamp_ns) / 1e6)
         if self.mode == "lockstep":
             if msg.tick != self.plant.tick or self.done:

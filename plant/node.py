@@ -37,9 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quadcascade plant", description="The simulated quadrotor (MAVLink).")
     p.add_argument("--mavlink-listen", dest="mav_listen", default=service.DEFAULT_PLANT_LISTEN,
                    help=f"MAVLink endpoint for actuator commands (default {service.DEFAULT_PLANT_LISTEN})")
-    p.add_argument("--mavlink-attitude", dest="attitude", default="udpout:" + service.DEFAULT_ATTITUDE_LISTEN.split(":", 1)[1],
+    p.add_argument("--mavlink-attitude", dest="attitude", default=service.udpout(service.DEFAULT_ATTITUDE_LISTEN),
                    help="MAVLink endpoint of the attitude stage (the state goes there)")
-    p.add_argument("--mavlink-telemetry", dest="telemetry", default="udpout:" + service.DEFAULT_BRIDGE_LISTEN.split(":", 1)[1],
+    p.add_argument("--mavlink-telemetry", dest="telemetry", default=service.udpout(service.DEFAULT_BRIDGE_LISTEN),
                    help="MAVLink endpoint of the bridge ('none' to send no telemetry)")
     p.add_argument("--plant", default=os.environ.get("PLANT_FMU") or "builtin", metavar="builtin|PATH.fmu",
                    help="the built-in model or a plant FMU (env PLANT_FMU)")

@@ -6,6 +6,7 @@ These print figures; they are not tests (the machines are shared and noisy).
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -93,4 +94,43 @@ def format_study(res: dict[str, Any]) -> str:
         c_iqr = "[{:.1f}, {:.1f}]".format(c["q1"], c["q3"])
         lines.append(f"{row['sigma']:12g} {m['median']:12.2f} {m_iqr:>20s} {c['median']:12.2f} {c_iqr:>20s} "
                      f"{m['median'] / c['median']:10.2f}")
+    return "\n".join(lines)
+
+
+def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str, Any]:
+    """Realtime latency of both controllers and the lockstep real-time factor, services as processes.
+
+    The scenario is ``step``: hover, then the 1 m step at t = 1 s, flown for ``duration`` s.
+    """
+    from quadcascade import launch
+
+    runs = {}
+    for name, controller, mode in (("realtime cascade", "cascade", "realtime"),
+                                   ("realtime monolithic", "monolithic", "realtime"),
+                                   ("lockstep cascade", "cascade", "lockstep"),
+                                   ("lockstep monolithic", "monolithic", "lockstep")):
+        args = launch.RunArgs(scenario="step", controller=controller, mode=mode, duration=duration)
+        m = launch.run(args, out / name.replace(" ", "-"))
+        runs[name] = {"latency_ms": m["latency_ms"], "deadline_misses": m["deadline_misses"],
+                      "realtime_factor": m["realtime_factor"], "mse_cm2": m["mse_cm2"],
+                      "solve_ms": m["solve_ms"]}
+        if progress:
+            print(f"bench wire: {name} done", file=sys.stderr, flush=True)
+    return {"duration_s": duration, "runs": runs}
+
+
+def format_wire(res: dict[str, Any]) -> str:
+    def f(v: Any) -> str:
+        return f"{v:8.3f}" if isinstance(v, (int, float)) else "       -"
+
+    lines = [f"Services as processes on loopback, step scenario (hover, 1 m step at 1 s), {res['duration_s']:g} s",
+             f"{'':22s} {'latency':>9s} {'p50':>8s} {'p99':>8s} {'max':>8s} {'n':>7s}  deadline misses  "
+             f"RT factor  MSE cm²"]
+    for name, r in res["runs"].items():
+        for k in ("control", "reference"):
+            s = r["latency_ms"][k]
+            tail = (f"  {r['deadline_misses']:15d}  {r['realtime_factor']:9.2f}  {r['mse_cm2']:7.2f}"
+                    if k == "control" else "")
+            lines.append(f"{name if k == 'control' else '':22s} {k:>9s} {f(s['p50'])} {f(s['p99'])} "
+                         f"{f(s['max'])} {s['n']:7d}{tail}")
     return "\n".join(lines)

@@ -112,6 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path)
     p.add_argument("--json", action="store_true")
 
+    p = sub.add_parser("bench-wire", help="latency of the distributed run (services as processes)")
+    p.add_argument("--duration", type=_pos_float, default=20.0)
+    p.add_argument("--out", type=Path, default=Path("results") / "bench-wire")
+    p.add_argument("--json", action="store_true")
+
     p = sub.add_parser("study", help="Monte-Carlo disturbance study (paper Fig. 5/7)")
     p.add_argument("--sigmas", type=_nonneg_float, nargs="+", default=[0.0, 2.0, 5.0])
     p.add_argument("--seeds", type=int, default=5)
@@ -218,6 +223,17 @@ def cmd_bench(ns: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
+def cmd_bench_wire(ns: argparse.Namespace, out: TextIO) -> int:
+    from quadcascade import bench, launch
+
+    try:
+        result = bench.wire_latency(ns.duration, ns.out, progress=True)
+    except launch.LaunchError as exc:
+        raise CliError(str(exc)) from None
+    out.write((json.dumps(result) if ns.json else bench.format_wire(result)) + "\n")
+    return 0
+
+
 def cmd_study(ns: argparse.Namespace, out: TextIO) -> int:
     from quadcascade import bench
 
@@ -242,7 +258,7 @@ def cmd_fmu(ns: argparse.Namespace, out: TextIO) -> int:
 
 
 COMMANDS = {"sim": cmd_sim, "run": cmd_run, "compare": cmd_compare, "bench": cmd_bench, "study": cmd_study,
-            "params": cmd_params, "fmu": cmd_fmu}
+            "bench-wire": cmd_bench_wire, "params": cmd_params, "fmu": cmd_fmu}
 
 
 SERVICES = ("plant", "attitude", "position", "bridge")

@@ -71,6 +71,7 @@ class Launcher:
         self.args = args
         self.out = out
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.killed: set[str] = set()  #: services stopped on purpose (their exit is no failure)
         self._logs: dict[str, Any] = {}
         udp = {s: free_port(socket.SOCK_DGRAM) for s in ("plant", "attitude", "bridge")}
         zenoh_port = free_port(socket.SOCK_STREAM)
@@ -100,7 +101,7 @@ class Launcher:
             (self.out / f).unlink(missing_ok=True)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         for s in SERVICES:
-            log = open(self.out / f"{s}.log", "wb")  # noqa: SIM115 - closed in stop()
+            log = open(self.out / f"{s}.log", "wb")
             self._logs[s] = log
             self.procs[s] = subprocess.Popen(self.commands[s], stdout=log, stderr=subprocess.STDOUT, env=env,
                                              start_new_session=True)
@@ -125,7 +126,7 @@ class Launcher:
                     if rc != 0:
                         raise LaunchError(f"bridge exited with code {rc}: {self._culprit()}")
                     return rc
-                if rc != 0:
+                if rc != 0 and s not in self.killed:
                     raise LaunchError(f"{s} service exited with code {rc}: {self.last_line(s)}")
             time.sleep(0.05)
         raise LaunchError(f"the run did not finish within {timeout:g} s ({self._culprit()})")
@@ -133,12 +134,13 @@ class Launcher:
     def _culprit(self) -> str:
         for s in ("plant", "attitude", "position", "bridge"):
             rc = self.procs[s].poll() if s in self.procs else None
-            if rc not in (None, 0):
+            if rc not in (None, 0) and s not in self.killed:
                 return f"{s}: {self.last_line(s)}"
         return f"bridge: {self.last_line('bridge')}"
 
     def kill(self, s: str, sig: int = signal.SIGKILL) -> None:
-        """Kill one service (fault tests)."""
+        """Kill one service on purpose (fault tests); its exit then does not fail the run."""
+        self.killed.add(s)
         os.killpg(self.procs[s].pid, sig)
 
     def stop(self, grace: float = 5.0) -> dict[str, int | None]:

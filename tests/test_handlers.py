@@ -1,0 +1,119 @@
+"""The services' decisions, stepped without a network: lockstep waits, retransmissions, realtime."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from attitude_ctrl.handler import AttitudeHandler
+from bridge.messages import ActuatorMsg, ReferenceMsg, StateMsg
+from plant import model
+from plant.handler import PlantHandler
+from plant.simulator import BuiltinPlant
+from position_ctrl.handler import PositionHandler
+from quadcascade.config import Config
+from quadcascade.scenarios import get
+
+
+def hover_state_msg(tick: int) -> StateMsg:
+    return StateMsg(tick, 0, model.hover_state())
+
+
+@pytest.fixture(scope="module")
+def ref0(cfg: Config) -> ReferenceMsg:
+    pos = PositionHandler(cfg, get("step").setpoint, "lockstep")
+    ref = pos.on_state(hover_state_msg(0))
+    assert ref is not None
+    return ref
+
+
+def test_position_solves_only_on_its_grid_and_repeats_itself(cfg: Config) -> None:
+    pos = PositionHandler(cfg, get("hover").setpoint, "lockstep")
+    first = pos.on_state(hover_state_msg(0))
+    assert first is not None and first.tick == 0 and first.N == cfg.position.N
+    assert pos.on_state(hover_state_msg(0)) is first  # a retransmitted state: the same answer, no new solve
+    assert pos.on_state(hover_state_msg(2)) is None
+    assert pos.on_state(hover_state_msg(cfg.ticks_p)) is not None
+    assert len(pos.solve_ms) == 2
+
+
+def test_position_realtime_solves_once_per_sample_on_the_attitude_grid(cfg: Config) -> None:
+    pos = PositionHandler(cfg, get("hover").setpoint, "realtime")
+    assert pos.on_state(hover_state_msg(0)) is not None
+    assert pos.on_state(hover_state_msg(cfg.ticks_p - 2)) is None  # not due yet
+    assert pos.on_state(hover_state_msg(cfg.ticks_p + 1)) is None  # due, but off the h_a grid
+    late = pos.on_state(hover_state_msg(cfg.ticks_p + 4))  # the first one on the grid after the due time
+    assert late is not None and late.tick == cfg.ticks_p + 4
+
+
+def test_attitude_lockstep_waits_for_the_reference_of_the_same_tick(cfg: Config, ref0: ReferenceMsg) -> None:
+    att = AttitudeHandler(cfg, "cascade", "lockstep")
+    assert att.on_state(hover_state_msg(0)) is None  # tick 0 needs the reference computed from state 0
+    assert att.waiting_tick == 0
+    cmd = att.on_reference(ref0)
+    assert isinstance(cmd, ActuatorMsg) and cmd.tick == 0
+    assert att.on_state(hover_state_msg(0)) is cmd  # retransmission: the cached command
+    nxt = att.on_state(hover_state_msg(cfg.ticks_a))
+    assert nxt is not None and nxt.tick == cfg.ticks_a  # between position samples no reference is needed
+    assert att.on_state(hover_state_msg(cfg.ticks_p)) is None  # the next sample waits again
+
+
+def test_attitude_reference_may_arrive_before_the_state(cfg: Config, ref0: ReferenceMsg) -> None:
+    att = AttitudeHandler(cfg, "cascade", "lockstep")
+    assert att.on_reference(ref0) is None
+    cmd = att.on_state(hover_state_msg(0))
+    assert cmd is not None and cmd.tick == 0
+
+
+def test_monolithic_passes_the_first_control_through_and_holds_it(cfg: Config, ref0: ReferenceMsg) -> None:
+    att = AttitudeHandler(cfg, "monolithic", "lockstep")
+    att.on_reference(ref0)
+    cmd = att.on_state(hover_state_msg(0))
+    assert cmd is not None
+    np.testing.assert_array_equal(cmd.u, ref0.U[0])
+    later = att.on_state(hover_state_msg(cfg.ticks_a * 10))
+    assert later is not None
+    np.testing.assert_array_equal(later.u, ref0.U[0])
+    assert att.rec.solve_ms == []
+
+
+def test_attitude_realtime_starts_with_a_reference_and_reports_its_loss(cfg: Config, ref0: ReferenceMsg) -> None:
+    att = AttitudeHandler(cfg, "cascade", "realtime")
+    assert att.on_state(hover_state_msg(0)) is None  # no reference yet: no command (the plant waits)
+    assert att.on_reference(ref0) is not None
+    assert att.on_state(hover_state_msg(1)) is None  # off the h_a grid
+    for tick in range(2, 3 * cfg.ticks_p, cfg.ticks_a):  # references stopped coming
+        cmd = att.on_state(hover_state_msg(tick))
+        assert cmd is not None and np.all(np.isfinite(cmd.omega))
+    assert any("no reference for" in e for e in att.rec.events)
+    beyond = att.on_state(hover_state_msg(cfg.ticks_p * (cfg.position.N + 3)))  # past the whole prediction
+    assert beyond is not None and np.all(np.isfinite(beyond.u))
+
+
+def test_plant_lockstep_steps_only_on_the_awaited_command(cfg: Config) -> None:
+    plant = BuiltinPlant(cfg.airframe, cfg.sim)
+    h = PlantHandler(cfg, plant, "lockstep", n_ticks=5, seed=0)
+    omega = model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
+    u = model.hover_control(cfg.airframe)
+    assert h.on_actuator(ActuatorMsg(3, 0, 0, omega, u)) is None and h.rec.stale_commands == 1
+    s = h.on_actuator(ActuatorMsg(0, 0, 0, omega, u))
+    assert s is not None and s.tick == cfg.ticks_a  # the command is held for h_a
+    h.on_actuator(ActuatorMsg(2, 0, 0, omega, u))
+    last = h.on_actuator(ActuatorMsg(4, 0, 0, omega, u))
+    assert last is None and h.done and h.tick == 5  # the last period is cut at the end of the run
+    X, om, _ = h.trajectory()
+    assert X.shape == (6, 13) and om.shape == (5, 4)
+
+
+def test_plant_realtime_counts_deadline_misses_and_holds(cfg: Config) -> None:
+    plant = BuiltinPlant(cfg.airframe, cfg.sim)
+    h = PlantHandler(cfg, plant, "realtime", n_ticks=100, seed=0)
+    omega = model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
+    u = model.hover_control(cfg.airframe)
+    h.on_actuator(ActuatorMsg(0, 0, 0, omega, u))
+    for _ in range(10):
+        h.advance(0)
+    h.on_actuator(ActuatorMsg(2, 0, 0, omega, u))  # arrives at tick 10: far too late
+    h.on_actuator(ActuatorMsg(2, 0, 0, omega, u))  # duplicate
+    assert h.rec.deadline_misses == 1 and h.rec.stale_commands == 1
+    assert h.rec.held_ticks > 0
