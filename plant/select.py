@@ -14,4 +14,5 @@ def make_plant(spec: str, cfg: Config, sigma: float) -> tuple[Plant, str]:
         return BuiltinPlant(cfg.airframe, cfg.sim, sigma), "builtin"
     from plant.fmu_plant import FmuPlant
 
-    return FmuPlant(Path(spec), cfg.airframe, cfg.sim, sigma), Path(spec).name
+    # the FMU is the vehicle: its own parameter values stand (the config describes the controllers' model)
+    return FmuPlant(Path(spec), cfg.airframe, cfg.sim, sigma, airframe_params=False), Path(spec).name

@@ -204,20 +204,58 @@ def test_open_loop_matches_builtin(fmus: Fmus) -> None:
 
 
 @pytest.mark.slow
-def test_closed_loop_matches_builtin(fmus: Fmus) -> None:
-    """The cascade flying the step scenario with disturbance: FMU plant = built-in plant to 1e-9 m."""
+@pytest.mark.parametrize("controller", ["cascade", "monolithic"])
+def test_closed_loop_matches_builtin(fmus: Fmus, controller: str) -> None:
+    """Flying the step scenario with disturbance: FMU plant = built-in plant to 1e-9 m."""
     from quadcascade import cosim, scenarios
     from quadcascade.config import Config
 
     cfg = Config()
     scenario = scenarios.get("step")
     kw = {"duration": 2.0, "sigma": 2.0, "seed": 3}
-    rb = cosim.run(cfg, scenario, plant=BuiltinPlant(cfg.airframe, cfg.sim, 2.0), **kw)  # type: ignore[arg-type]
+    rb = cosim.run(cfg, scenario, controller,  # type: ignore[arg-type]
+                   plant=BuiltinPlant(cfg.airframe, cfg.sim, 2.0), **kw)
     with FmuPlant(fmus.nominal, cfg.airframe, cfg.sim, 2.0) as fmu:
-        rf = cosim.run(cfg, scenario, plant=fmu, plant_name="fmu", **kw)  # type: ignore[arg-type]
+        rf = cosim.run(cfg, scenario, controller, plant=fmu, plant_name="fmu", **kw)  # type: ignore[arg-type]
     assert np.ptp(rb.X[:, model.P], axis=0).max() > 0.5
     assert np.max(np.abs(rb.X[:, model.P] - rf.X[:, model.P])) < 1e-9
     assert np.max(np.abs(rb.X - rf.X)) < 1e-9
+
+
+@pytest.mark.slow
+def test_fmu_plant_through_the_services(fmus: Fmus, tmp_path: Path) -> None:
+    """``quadcascade run --plant X.fmu`` (lockstep, separate processes) = the built-in plant in process."""
+    import json
+    import subprocess
+    import sys
+
+    from quadcascade import cosim, scenarios
+    from quadcascade.config import Config
+
+    r = subprocess.run([sys.executable, "-m", "quadcascade", "run", "--duration", "1.5", "--plant", str(fmus.variant),
+                        "--json", "--out", str(tmp_path / "variant")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout)["plant"] == "variant.fmu"
+    r = subprocess.run([sys.executable, "-m", "quadcascade", "run", "--duration", "1.5", "--plant", str(fmus.nominal),
+                        "--json", "--out", str(tmp_path / "nominal")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    with np.load(tmp_path / "nominal" / "plant.npz") as data:
+        X = data["X"]
+    cfg = Config()
+    ref = cosim.run(cfg, scenarios.get("step"), "cascade", duration=1.5)
+    assert np.max(np.abs(X - ref.X)) < 1e-9
+
+
+def test_sim_rejects_a_bad_fmu_in_one_line(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    bad = tmp_path / "notes.fmu"
+    bad.write_text("not a zip")
+    r = subprocess.run([sys.executable, "-m", "quadcascade", "sim", "--plant", str(bad), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "notes.fmu" in r.stderr
 
 
 def test_other_airframe_same_binary(fmus: Fmus) -> None:

@@ -330,8 +330,7 @@ def describe_interface(fi: FmuInterface) -> list[str]:
     ]
     if fi.motor_initial:
         lines.append(f"  initial motor speeds: {fmt(fi.motor_initial)}")
-    used = {v.name for v in fi.airframe_params.values()}
-    lines.append("  airframe parameters set by the plant: "
+    lines.append("  airframe parameters (recognised; quadcascade's plant keeps the FMU's own values): "
                  + (", ".join(f"{k} -> {v.name}" if k != v.name else k for k, v in fi.airframe_params.items())
                     or "none"))
     params = []
@@ -340,8 +339,7 @@ def describe_interface(fi: FmuInterface) -> list[str]:
             continue
         unit = _unit(v)
         params.append(f"{v.name} = {v.start}{' ' + unit if unit else ''}"
-                      f"{' (' + str(v.variability) + ')' if v.variability else ''}"
-                      f"{'' if v.name in used else ' [not set by the plant]'}")
+                      f"{' (' + str(v.variability) + ')' if v.variability else ''}")
     lines.append("  parameters: " + ("; ".join(params) if params else "none"))
     step = fi.step_size
     cs = md.coSimulation
