@@ -145,7 +145,10 @@ def main(argv: list[str] | None = None) -> int:
         rx.close()
         tx.close()
         waker.close()
-    return 0 if status != service.RUN_FAILED else service.EXIT_RUNTIME
+    if status == service.RUN_FAILED:
+        return service.EXIT_RUNTIME
+    service.linger(spec, stop, log)
+    return 0
 
 
 if __name__ == "__main__":

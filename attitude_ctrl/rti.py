@@ -21,6 +21,7 @@ import contextlib
 import io
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -175,12 +176,12 @@ class AttitudeRTI:
         """Solve eq. 10 to convergence with IPOPT (for cross-checking the RTI)."""
         N, nx, nu = self.N, model.NXA, model.NU
         if self._full is None:
-            X = ca.SX.sym("X", nx, N + 1)
-            U = ca.SX.sym("U", nu, N)
+            X: Any = ca.SX.sym("X", nx, N + 1)  # reused below for the numeric solution
+            U: Any = ca.SX.sym("U", nu, N)
             x0 = ca.SX.sym("x0", nx)
             Xr = ca.SX.sym("Xr", nx, N + 1)
             Ur = ca.SX.sym("Ur", nu, N)
-            cost = 0
+            cost: ca.SX = ca.SX(0)
             g = [X[:, 0] - x0]
             for k in range(N):
                 e = model.quat_error(X[0:4, k], Xr[0:4, k])

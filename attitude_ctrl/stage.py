@@ -22,9 +22,12 @@ from quadcascade.config import Config
 class ReferenceLike(Protocol):
     """What the attitude stage needs of a position-stage prediction (duck-typed)."""
 
-    tick: int
-    X: np.ndarray
-    U: np.ndarray
+    @property
+    def tick(self) -> int: ...
+    @property
+    def X(self) -> np.ndarray: ...
+    @property
+    def U(self) -> np.ndarray: ...
 
 
 class AttitudeController:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 import time
@@ -34,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 description="Zenoh router + MAVLink telemetry gateway + run recorder.")
     p.add_argument("--mavlink-listen", dest="mavlink", default=service.DEFAULT_BRIDGE_LISTEN,
                    help=f"MAVLink endpoint for the plant's telemetry (default {service.DEFAULT_BRIDGE_LISTEN})")
-    p.add_argument("--gcs", nargs="?", const=f"udpout:127.0.0.1:{service.GCS_PORT}", default=None,
+    p.add_argument("--gcs", nargs="?", const=f"udpout:127.0.0.1:{service.GCS_PORT}",
+                   default=os.environ.get("GCS") or None,
                    metavar="ENDPOINT", help=f"forward telemetry to a ground station (default endpoint "
                    f"udpout:127.0.0.1:{service.GCS_PORT} when given without a value)")
     add_zenoh_args(p)
@@ -141,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
         rx.close()
         if gcs is not None:
             gcs.close()
+    if status is None:
+        log("stopped before the run ended: no metrics")
+        return service.EXIT_RUNTIME
     return service.EXIT_RUNTIME if status == service.RUN_FAILED else 0
 
 

@@ -53,6 +53,7 @@ import math
 import os
 import select
 import socket
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple, TypeAlias
@@ -635,7 +636,15 @@ class UdpLink:
     def __init__(self, endpoint: str | Endpoint, *, remote: tuple[str, int] | None = None) -> None:
         ep = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
         self.endpoint = ep
-        family, addr = _addrinfo(ep.host, ep.port)
+        self._unresolved = False  # udpout to a host name that does not resolve yet (a container not up)
+        self._next_resolve = 0.0
+        try:
+            family, addr = _addrinfo(ep.host, ep.port)
+        except EndpointError:
+            if ep.kind != "udpout":
+                raise
+            family, addr = socket.AF_INET, ("0.0.0.0", 0)
+            self._unresolved = True
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
             try:
@@ -647,7 +656,7 @@ class UdpLink:
                 self.remote: tuple[Any, ...] | None = _addrinfo(*remote)[1] if remote else None
             else:
                 self._sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
-                self.remote = addr
+                self.remote = None if self._unresolved else addr
         except OSError as exc:
             self._sock.close()
             raise EndpointError(f"cannot open {ep.kind}:{ep.host}:{ep.port}: {exc}") from None
@@ -663,7 +672,19 @@ class UdpLink:
         return self._sock.fileno()
 
     def send(self, data: bytes) -> bool:
-        """Send one datagram to the remote; False if no remote is known yet or it is unreachable."""
+        """Send one datagram to the remote; False if no remote is known yet or it is unreachable.
+
+        A ``udpout`` host name that did not resolve (its container not started yet) is looked up
+        again, at most once a second, until it does.
+        """
+        if self.remote is None and self._unresolved and time.monotonic() >= self._next_resolve:
+            self._next_resolve = time.monotonic() + 1.0
+            try:
+                family, addr = _addrinfo(self.endpoint.host, self.endpoint.port)
+            except EndpointError:
+                return False
+            if family == self._sock.family:
+                self.remote, self._unresolved = addr, False
         if self.remote is None:
             return False
         try:

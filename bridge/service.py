@@ -71,6 +71,7 @@ class RunSpec:
     config: config_mod.Config
     out: Path | None
     peer_timeout: float
+    linger: bool = False
 
 
 def add_run_args(p: argparse.ArgumentParser) -> None:
@@ -93,6 +94,9 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="results folder (trajectory, metrics, logs)")
     g.add_argument("--peer-timeout", type=float, default=_env_float("PEER_TIMEOUT") or 10.0,
                    help="s to wait for a peer before giving up (default 10)")
+    g.add_argument("--linger", action="store_true", default=os.environ.get("LINGER", "") not in ("", "0"),
+                   help="after the run, wait for SIGINT/SIGTERM instead of exiting (for docker compose, "
+                        "where the first service to exit stops the others; env LINGER=1)")
 
 
 def _env_float(name: str) -> float | None:
@@ -118,18 +122,31 @@ def run_spec(ns: argparse.Namespace) -> RunSpec:
         raise ServiceError(f"--peer-timeout {ns.peer_timeout} must be a finite number > 0")
     return RunSpec(scenario=ns.scenario, controller=ns.controller, mode=ns.run_mode, duration=ns.duration,
                    sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview, config=cfg, out=ns.out,
-                   peer_timeout=ns.peer_timeout)
+                   peer_timeout=ns.peer_timeout, linger=ns.linger)
 
 
 class Logger:
-    """``[service] message`` lines on stderr (and optionally a callback, e.g. a Zenoh publisher)."""
+    """``[service] message`` lines on stderr (and optionally a callback, e.g. a Zenoh publisher).
+
+    With ``QUADCASCADE_LOG_DIR`` set (the compose file sets it) every line also goes to
+    ``<dir>/<service>.log``.
+    """
 
     def __init__(self, service: str) -> None:
         self.service = service
         self.sink: Callable[[str], None] | None = None
+        log_dir = os.environ.get("QUADCASCADE_LOG_DIR")
+        self._file: Path | None = None
+        if log_dir:
+            self._file = Path(log_dir) / f"{service}.log"
+            self._file.parent.mkdir(parents=True, exist_ok=True)
 
     def __call__(self, text: str) -> None:
-        print(f"[{self.service}] {text}", file=sys.stderr, flush=True)
+        line = f"[{self.service}] {text}"
+        print(line, file=sys.stderr, flush=True)
+        if self._file is not None:
+            with self._file.open("a") as f:
+                f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n")
         if self.sink is not None:
             try:
                 self.sink(text)
@@ -161,6 +178,14 @@ class StopFlag:
 
     def wait(self, timeout: float) -> bool:
         return self._event.wait(timeout)
+
+
+def linger(spec: RunSpec, stop: StopFlag, log: Logger) -> None:
+    """With ``--linger``: stay up after the run until SIGINT/SIGTERM (docker compose)."""
+    if spec.linger and not stop:
+        log("run over: lingering until stopped")
+        while not stop.wait(1.0):
+            pass
 
 
 def write_json(path: Path, data: Any) -> None:
@@ -197,7 +222,7 @@ def run_service(name: str, main: Callable[[list[str] | None], int], argv: list[s
     except ServiceError as exc:
         if os.environ.get("QUADCASCADE_DEBUG"):
             raise
-        print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
+        Logger(name)(f"error: {exc}")
         return exc.code
     except (PlantError, SolverError) as exc:
         if os.environ.get("QUADCASCADE_DEBUG"):

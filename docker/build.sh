@@ -62,8 +62,11 @@ t_wheels=$((SECONDS - t0))
 if [[ -z ${DOCKER_BUILDKIT:-} ]] && ! docker buildx version >/dev/null 2>&1; then
     export DOCKER_BUILDKIT=0
 fi
+LEGACY=()
+# The classic builder leaves the container of a failed step behind unless told otherwise.
+[[ ${DOCKER_BUILDKIT:-} == 0 ]] && LEGACY=(--force-rm)
 t0=$SECONDS
-docker build "${NO_CACHE[@]}" --build-arg BASE_IMAGE="$BASE_IMAGE" -t "$TAG" "$REPO"
+docker build "${NO_CACHE[@]}" "${LEGACY[@]}" --build-arg BASE_IMAGE="$BASE_IMAGE" -t "$TAG" "$REPO"
 t_image=$((SECONDS - t0))
 
 docker run --rm "$TAG" python -c "import casadi, zenoh, pymavlink, fmpy, numpy, matplotlib" \

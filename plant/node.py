@@ -116,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         log(f"{'done' if handler.done else 'stopped'} at tick {handler.tick}/{n} after {wall:.2f} s on the clock "
             f"(real-time factor {handler.tick * cfg.sim.dt / max(wall, 1e-9):.2f}); rejected messages: "
             f"{counter.total} {counter.counts() or ''}")
+    service.linger(spec, stop, log)
     return 0
 
 
@@ -160,6 +161,7 @@ def _realtime(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: servi
     cfg = spec.config
     af, dt_us, dt = cfg.airframe, cfg.sim.dt_us, cfg.sim.dt
     # wait until the attitude stage answers the initial state, then start the clock
+    state: StateMsg | None  # the initial state; later the one advance() publishes, if any
     state = h.state_msg(service.now_ns())
     waited = time.monotonic()
     while not stop:

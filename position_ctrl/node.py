@@ -54,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
             ended.append(text)
 
     # realtime: a ring of one keeps only the newest state; lockstep: every state, in order
+    channel: zenoh.handlers.RingChannel[zenoh.Sample] | zenoh.handlers.FifoChannel[zenoh.Sample]
     channel = zenoh.handlers.RingChannel(1) if spec.mode == "realtime" else zenoh.handlers.FifoChannel(1 << 16)
     sub = session.declare_subscriber(keys.state, channel)
     sub_end = session.declare_subscriber(keys.event("bridge"), on_end)
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         sub.undeclare()
         sub_end.undeclare()
         session.close()
+    service.linger(spec, stop, log)
     return 0
 
 

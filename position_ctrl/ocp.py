@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -65,7 +66,7 @@ class PositionOCP:
         QN = ca.DM(cfg.Q_N)
         minv = ca.DM(model.inverse_drive_map(airframe) / airframe.omega_max**2)
 
-        cost = 0
+        cost: ca.SX = ca.SX(0)
         g = [X[:, 0] - x0]
         for k in range(N):
             xk, xr = X[:, k], Xr[:, k]
@@ -80,7 +81,7 @@ class PositionOCP:
         self._n_dyn = g_dyn.numel()
         nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "p": ca.vertcat(x0, ca.vec(Xr), ca.vec(Ur)),
                "f": cost, "g": ca.vertcat(g_dyn, g_motor)}
-        opts = {
+        opts: dict[str, Any] = {
             "print_time": False,
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",

@@ -39,7 +39,8 @@ def table2(cfg: Config, runs: int, progress: bool = False) -> dict[str, Any]:
         if progress:
             print(f"bench: run {i + 1}/{runs}", file=sys.stderr, flush=True)
     stats = {k: metrics.timing_stats(v) for k, v in times.items()}
-    ratio = stats["cascade position"]["median"] / stats["monolithic"]["median"]
+    pos_med, mono_med = stats["cascade position"]["median"], stats["monolithic"]["median"]
+    ratio = pos_med / mono_med if pos_med is not None and mono_med is not None else None
     return {"runs": runs, "solve_ms": stats, "paper_ms": {k: dict(zip(("median", "q1", "q3", "min", "max"), v,
                                                                       strict=True))
                                                          for k, v in PAPER_TABLE2.items()},

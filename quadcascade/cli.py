@@ -96,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: the plant is the clock master (deterministic); realtime: wall-clock paced")
     p.add_argument("--peer-timeout", type=_pos_float, default=10.0, help="s to wait for a peer (default 10)")
+    p.add_argument("--gcs", nargs="?", const="udpout:127.0.0.1:14550", default=None, metavar="ENDPOINT",
+                   help="forward telemetry to a ground station (default udpout:127.0.0.1:14550)")
 
     for name, what in (("plant", "the simulated quadrotor (MAVLink)"),
                        ("attitude", "the attitude stage (MAVLink + Zenoh)"),
@@ -170,7 +172,8 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
     folder = ns.out or Path("results") / f"run-{ns.scenario}-{ns.controller}-{ns.mode}"
     args = launch.RunArgs(scenario=ns.scenario, controller=ns.controller, mode=ns.mode, duration=ns.duration,
                           sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview, config=ns.config,
-                          plant=ns.plant, peer_timeout=ns.peer_timeout)
+                          plant=ns.plant, peer_timeout=ns.peer_timeout,
+                          extra={"bridge": ["--gcs", ns.gcs]} if ns.gcs else {})
     _load_config(ns.config)  # a bad config fails here, before any process starts
     if not ns.quiet:
         print(f"run: starting bridge, position, attitude and plant ({ns.mode}); logs in {folder}",

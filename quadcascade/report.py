@@ -17,7 +17,7 @@ def versions() -> dict[str, str]:
     import casadi
 
     return {"quadcascade": __version__, "python": platform.python_version(), "numpy": np.__version__,
-            "casadi": casadi.__version__}
+            "casadi": casadi.__version__}  # type: ignore[attr-defined]  # not in casadi's bundled stubs
 
 
 def metadata(r: RunResult) -> dict[str, Any]:
