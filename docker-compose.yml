@@ -18,7 +18,6 @@
 #   BASE_IMAGE=...   base image for the build (default python:3.11-slim-bookworm; see docker/README.md)
 #
 # Docker has no multicast: every endpoint is explicit and uses the service names.
-version: "3.7"
 
 x-service: &service
   image: quadcascade:latest

@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink endpoint of the plant (actuator commands go there)")
     add_zenoh_args(p)
     service.add_run_args(p)
-    p.set_defaults(mode="client", connect=[service.DEFAULT_ZENOH])
+    p.set_defaults(mode="client")
     return p
 
 
@@ -53,6 +53,8 @@ def stats(h: AttitudeHandler, counter: RejectCounter, ref_counter: RejectCounter
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
+    if ns.connect is None:  # (a default list would be appended to, not replaced, by the flag)
+        ns.connect = [service.DEFAULT_ZENOH]
     spec = service.run_spec(ns)
     cfg = spec.config
     log = service.Logger("attitude")

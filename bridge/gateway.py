@@ -41,12 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
                    f"udpout:127.0.0.1:{service.GCS_PORT} when given without a value)")
     add_zenoh_args(p)
     service.add_run_args(p)
-    p.set_defaults(mode="router", listen=[service.DEFAULT_ZENOH])
+    p.set_defaults(mode="router")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
+    if ns.listen is None:  # (a default list would be appended to, not replaced, by the flag)
+        ns.listen = [service.DEFAULT_ZENOH]
     spec = service.run_spec(ns)
     log = service.Logger("bridge")
     stop = service.StopFlag().install()

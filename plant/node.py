@@ -174,6 +174,8 @@ def _realtime(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: servi
         if time.monotonic() - waited > spec.peer_timeout:
             raise service.PeerError(f"no actuator command from the attitude stage within {spec.peer_timeout:g} s "
                                     "of start-up (is it running and sending to this plant?)")
+    if stop:
+        return
     log("first command received: clock started")
     t0 = time.perf_counter()
     h.clock_start = t0

@@ -32,12 +32,14 @@ def build_parser() -> argparse.ArgumentParser:
                                 description="The position stage (NMPC over the full model) on Zenoh.")
     add_zenoh_args(p)
     service.add_run_args(p)
-    p.set_defaults(mode="client", connect=[service.DEFAULT_ZENOH])
+    p.set_defaults(mode="client")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
+    if ns.connect is None:  # (a default list would be appended to, not replaced, by the flag)
+        ns.connect = [service.DEFAULT_ZENOH]
     spec = service.run_spec(ns)
     log = service.Logger("position")
     stop = service.StopFlag().install()
