@@ -1,8 +1,8 @@
 """The container build: Dockerfile, docker/ scripts, the pinned lock; and the built image if present.
 
-The static checks always run. The image checks (marked slow) need a Docker daemon and an image
-``quadcascade:latest`` (``docker/build.sh``); ``QUADCASCADE_IMAGE`` names another one. They are
-skipped otherwise. A full ``docker/build.sh`` run is opt-in: ``QUADCASCADE_DOCKER_BUILD=1``.
+The static checks always run. The image checks (marked ``docker``, run by ``.ci/run`` when a
+Docker engine answers) build ``quadcascade:latest`` with ``docker/build.sh`` first;
+``QUADCASCADE_IMAGE`` names an existing image to check instead.
 """
 
 from __future__ import annotations
@@ -136,17 +136,14 @@ def test_scripts_are_shellcheck_clean():
     subprocess.run(["shellcheck", *map(str, SCRIPTS)], check=True)
 
 
-def _docker_image_available() -> bool:
-    if shutil.which("docker") is None:
-        return False
-    try:
-        r = subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True, timeout=30)
-    except (OSError, subprocess.TimeoutExpired):
-        return False
-    return r.returncode == 0
-
-
-needs_image = pytest.mark.skipif(not _docker_image_available(), reason=f"no docker or no image {IMAGE}")
+@pytest.fixture(scope="module")
+def image() -> str:
+    """The image, built the registry-free way by docker/build.sh (Docker's cache makes it quick)."""
+    if "QUADCASCADE_IMAGE" not in os.environ:
+        r = subprocess.run(["bash", str(ROOT / "docker" / "build.sh")], cwd=ROOT, capture_output=True, text=True,
+                           timeout=3600)
+        assert r.returncode == 0, r.stderr[-3000:]
+    return IMAGE
 
 
 def _run(*cmd: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
@@ -160,27 +157,19 @@ def _run(*cmd: str, stdin: str | None = None) -> subprocess.CompletedProcess[str
     )
 
 
-@pytest.mark.slow
-@needs_image
-def test_image_smoke_test_passes():
+@pytest.mark.docker
+def test_image_smoke_test_passes(image: str) -> None:
     """Imports, gcc, CasADi codegen compiled with gcc and CasADi JIT, Agg, a Zenoh session."""
     r = _run("python", "-", stdin=(ROOT / "docker" / "smoke_test.py").read_text())
     assert r.returncode == 0, r.stdout + r.stderr
     assert "smoke test: ok" in r.stdout
 
 
-@pytest.mark.slow
-@needs_image
-def test_image_runs_as_non_root_with_the_console_script():
+@pytest.mark.docker
+def test_image_runs_as_non_root_with_the_console_script(image: str) -> None:
     r = _run("sh", "-c", 'id -u; command -v quadcascade; echo "$MPLBACKEND"')
     assert r.returncode == 0, r.stderr
     uid, script, backend = r.stdout.split()
     assert uid != "0"
     assert script == "/opt/venv/bin/quadcascade"
     assert backend == "Agg"
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("QUADCASCADE_DOCKER_BUILD") != "1", reason="set QUADCASCADE_DOCKER_BUILD=1")
-def test_registry_free_build():
-    subprocess.run(["bash", str(ROOT / "docker" / "build.sh")], check=True, timeout=1800)
