@@ -273,7 +273,7 @@ def states_in(msgs: list[Any], dt_us: int, counter: Any = None) -> list[Any]:
     from bridge.messages import MessageError, StateMsg
 
     exact: dict[int, StateMsg] = {}
-    plain: dict[int, StateMsg] = {}
+    odometry: list[Any] = []
     for m in msgs:
         try:
             if mav.is_exact_tunnel(m):
@@ -281,13 +281,21 @@ def states_in(msgs: list[Any], dt_us: int, counter: Any = None) -> list[Any]:
                 if isinstance(inner, StateMsg):
                     exact[inner.tick] = inner
             elif m.get_type() == "ODOMETRY":
-                st = mav.odometry_to_state(m, dt_us)
-                plain.setdefault(st.tick, st)
+                odometry.append(m)
         except MessageError as exc:
             if counter is not None:
                 counter.reject(exc.reason, exc.detail)
-    merged = {**plain, **exact}
-    return [merged[t] for t in sorted(merged)]
+    for m in odometry:  # converted only where no exact state of that time came along (the usual case)
+        if m.time_usec % dt_us == 0 and m.time_usec // dt_us in exact:
+            continue
+        try:
+            st = mav.odometry_to_state(m, dt_us)
+        except MessageError as exc:
+            if counter is not None:
+                counter.reject(exc.reason, exc.detail)
+            continue
+        exact.setdefault(st.tick, st)
+    return [exact[t] for t in sorted(exact)]
 
 
 class Waker:

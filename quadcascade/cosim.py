@@ -4,13 +4,13 @@ It runs the very handlers the services run (``plant/handler.py``, ``attitude_ctr
 ``position_ctrl/handler.py``) in lockstep, passing the encoded messages through memory. One
 tick is one plant step (``sim.dt``). At tick k, with ``x_k`` the plant state:
 
+* the plant publishes ``x_k`` every h_a (``k % ticks_a == 0``);
 * if ``k % ticks_p == 0`` the position stage solves from ``x_k`` (no computation delay in
-  this runner);
-* cascade: if ``k % ticks_a == 0`` the attitude stage takes the newest prediction and runs
-  one RTI step from ``x_k``; its control is held for h_a;
-* monolithic: the position stage's first control is held for h_p;
+  this runner) and the attitude stage waits for that prediction;
+* cascade: the attitude stage runs one RTI step from ``x_k`` on the newest prediction;
+  monolithic: it passes the position stage's first control through, held for h_p;
 * the mixer turns the control into motor speeds (saturated to the motor box) and the plant
-  steps once.
+  holds them for h_a (``ticks_a`` plant steps).
 
 Time is ``t_k = k * dt``, computed from the integer tick, never accumulated.
 """
@@ -57,13 +57,8 @@ class RunResult:
     omega: np.ndarray  #: (n, 4) motor speeds sent to the plant, rad/s
     solve_ms: dict[str, list[float]] = field(default_factory=dict)
     qp_failures: int = 0
-    position_failures: int = 0
     wall_s: float = 0.0
     plant_name: str = "builtin"
-
-
-def make_plant(cfg: Config, sigma: float) -> Plant:
-    return BuiltinPlant(cfg.airframe, cfg.sim, sigma)
 
 
 def run(cfg: Config, scenario: Scenario, controller: ControllerName = "cascade", *,
@@ -78,7 +73,7 @@ def run(cfg: Config, scenario: Scenario, controller: ControllerName = "cascade",
     if controller not in ("cascade", "monolithic"):
         raise ValueError(f"unknown controller {controller!r}; use cascade or monolithic")
     n = ticks_for(cfg, scenario, duration)
-    plant = make_plant(cfg, sigma) if plant is None else plant
+    plant = BuiltinPlant(cfg.airframe, cfg.sim, sigma) if plant is None else plant
     plant_h = PlantHandler(cfg, plant, "lockstep", n, seed)
     pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview)
     att_h = AttitudeHandler(cfg, controller, "lockstep")
