@@ -5,7 +5,9 @@
 # flies the scenario in realtime mode; metrics (metrics.json), trajectory, plot and the services'
 # logs land in ./results. The bridge records the run and exits when it is over; that stops the
 # other services (--exit-code-from implies --abort-on-container-exit) and its exit code is the
-# run's: 0 = the run completed and its metrics were written.
+# run's: 0 = the run completed and its metrics were written. (A plain `up` works too: the other
+# services stay up LINGER = 30 s after the run, so that the bridge can collect their figures,
+# then exit; its exit code does not tell the run's success.)
 #
 # Settings (environment or an .env file next to this file):
 #   SCENARIO=step|rectangle|hover  CONTROLLER=cascade|monolithic  RUN_MODE=realtime|lockstep
@@ -38,7 +40,7 @@ x-service: &service
     RESULTS: /results
     QUADCASCADE_LOG_DIR: /results/logs
     XDG_CACHE_HOME: /tmp/cache
-    LINGER: "1"
+    LINGER: ${LINGER:-30}
   volumes:
     - ${RESULTS_DIR:-./results}:/results
   networks:

@@ -13,7 +13,6 @@ it publishes its statistics on ``<prefix>/<vehicle>/metrics/attitude`` and write
 from __future__ import annotations
 
 import argparse
-import json
 import queue
 import select
 import time
@@ -53,8 +52,7 @@ def stats(h: AttitudeHandler, counter: RejectCounter, ref_counter: RejectCounter
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
-    if ns.connect is None:  # (a default list would be appended to, not replaced, by the flag)
-        ns.connect = [service.DEFAULT_ZENOH]
+    service.zenoh_default(ns, "connect")
     spec = service.run_spec(ns)
     cfg = spec.config
     log = service.Logger("attitude")
@@ -133,12 +131,7 @@ def main(argv: list[str] | None = None) -> int:
                                         f"{ns.mav_listen}?)")
     finally:
         summary = stats(handler, counter, ref_counter)
-        payload = json.dumps(summary).encode()
-        for _ in range(3):
-            metrics.put(payload)
-            time.sleep(0.02)
-        if spec.out is not None:
-            service.write_json(spec.out / "attitude.json", summary)
+        service.publish_summary(metrics, spec, "attitude", summary)
         reason = status or ("signal" if stop else "error")
         log(f"stopping ({reason}); {len(handler.rec.solve_ms)} RTI "
             f"steps, {handler.rec.references} references, rejected {counter.total + ref_counter.total}")

@@ -47,8 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
-    if ns.listen is None:  # (a default list would be appended to, not replaced, by the flag)
-        ns.listen = [service.DEFAULT_ZENOH]
+    service.zenoh_default(ns, "listen")
     spec = service.run_spec(ns)
     log = service.Logger("bridge")
     stop = service.StopFlag().install()

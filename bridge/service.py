@@ -71,7 +71,7 @@ class RunSpec:
     config: config_mod.Config
     out: Path | None
     peer_timeout: float
-    linger: bool = False
+    linger: float = 0.0
 
 
 def add_run_args(p: argparse.ArgumentParser) -> None:
@@ -94,9 +94,9 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="results folder (trajectory, metrics, logs)")
     g.add_argument("--peer-timeout", type=float, default=_env_float("PEER_TIMEOUT") or 10.0,
                    help="s to wait for a peer before giving up (default 10)")
-    g.add_argument("--linger", action="store_true", default=os.environ.get("LINGER", "") not in ("", "0"),
-                   help="after the run, wait for SIGINT/SIGTERM instead of exiting (for docker compose, "
-                        "where the first service to exit stops the others; env LINGER=1)")
+    g.add_argument("--linger", type=float, default=_env_float("LINGER") or 0.0, metavar="S",
+                   help="after the run, stay up S seconds (or until SIGINT/SIGTERM) before exiting: for "
+                        "docker compose, where the first service to exit stops the others (env LINGER)")
 
 
 def _env_float(name: str) -> float | None:
@@ -118,6 +118,8 @@ def run_spec(ns: argparse.Namespace) -> RunSpec:
         raise ServiceError(f"--duration {ns.duration} must be a finite number > 0")
     if not (math.isfinite(ns.disturbance) and ns.disturbance >= 0):
         raise ServiceError(f"--disturbance {ns.disturbance} must be a finite number >= 0")
+    if not (math.isfinite(ns.linger) and ns.linger >= 0):
+        raise ServiceError(f"--linger {ns.linger} must be a finite number >= 0")
     if not (math.isfinite(ns.peer_timeout) and ns.peer_timeout > 0):
         raise ServiceError(f"--peer-timeout {ns.peer_timeout} must be a finite number > 0")
     return RunSpec(scenario=ns.scenario, controller=ns.controller, mode=ns.run_mode, duration=ns.duration,
@@ -180,12 +182,30 @@ class StopFlag:
         return self._event.wait(timeout)
 
 
+def zenoh_default(ns: argparse.Namespace, attr: str) -> None:
+    """Give ``--connect`` / ``--listen`` the loopback router endpoint when the flag is absent.
+
+    (A default list in the parser would be appended to by the flag, not replaced.)
+    """
+    if getattr(ns, attr) is None:
+        setattr(ns, attr, [DEFAULT_ZENOH])
+
+
+def publish_summary(publisher: Any, spec: RunSpec, service: str, summary: dict[str, Any]) -> None:
+    """A stage's statistics at the end: on Zenoh (for the bridge) and as ``<out>/<service>.json``."""
+    payload = json.dumps(summary).encode()
+    for _ in range(3):  # the bridge may be busy; it keeps the last copy
+        publisher.put(payload)
+        time.sleep(0.02)
+    if spec.out is not None:
+        write_json(spec.out / f"{service}.json", summary)
+
+
 def linger(spec: RunSpec, stop: StopFlag, log: Logger) -> None:
-    """With ``--linger``: stay up after the run until SIGINT/SIGTERM (docker compose)."""
-    if spec.linger and not stop:
-        log("run over: lingering until stopped")
-        while not stop.wait(1.0):
-            pass
+    """With ``--linger S``: stay up ``S`` s after the run, or until SIGINT/SIGTERM (docker compose)."""
+    if spec.linger > 0 and not stop:
+        log(f"run over: staying up for {spec.linger:g} s (or until stopped)")
+        stop.wait(spec.linger)
 
 
 def write_json(path: Path, data: Any) -> None:

@@ -11,7 +11,6 @@ SIGINT/SIGTERM, publishing its statistics on ``.../metrics/position`` and writin
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from typing import Any
 
@@ -38,8 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
-    if ns.connect is None:  # (a default list would be appended to, not replaced, by the flag)
-        ns.connect = [service.DEFAULT_ZENOH]
+    service.zenoh_default(ns, "connect")
     spec = service.run_spec(ns)
     log = service.Logger("position")
     stop = service.StopFlag().install()
@@ -88,12 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         summary = {"service": "position", "mode": spec.mode, "solve_ms": timing_stats(handler.solve_ms),
                    "solves": len(handler.solve_ms), "rejected": counter.counts()}
-        payload = json.dumps(summary).encode()
-        for _ in range(3):
-            metrics.put(payload)
-            time.sleep(0.02)
-        if spec.out is not None:
-            service.write_json(spec.out / "position.json", summary)
+        service.publish_summary(metrics, spec, "position", summary)
         log(f"stopping ({ended[0] if ended else 'signal' if stop else 'error'}); {len(handler.solve_ms)} solves")
         sub.undeclare()
         sub_end.undeclare()
