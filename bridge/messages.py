@@ -54,6 +54,9 @@ TYPE_REFERENCE = 2  #: type byte of :class:`ReferenceMsg`
 TYPE_ACTUATOR = 3  #: type byte of :class:`ActuatorMsg`
 MAX_HORIZON = 1000  #: largest N accepted in a ReferenceMsg (the config allows at most 500)
 QUAT_NORM_TOL = 1e-3  #: a quaternion is rejected when ``abs(norm - 1) > QUAT_NORM_TOL``
+#: the same for the rows of a *prediction* (ReferenceMsg.X): RK4 at h_p does not keep |q| = 1, and
+#: with fast rotation (strong disturbances) the prediction drifts by more than 1e-3 over its horizon
+PREDICTION_QUAT_NORM_TOL = 0.05
 NMOTORS = 4  #: number of motors
 
 #: Every reason :class:`MessageError` (and so :class:`RejectCounter`) can report for a message.
@@ -253,22 +256,22 @@ def _floats(data: bytes, offset: int, count: int) -> np.ndarray:
     return np.frombuffer(data, dtype=_F8, count=count, offset=offset)
 
 
-def _check_quaternions(name: str, xs: np.ndarray) -> None:
+def _check_quaternions(name: str, xs: np.ndarray, tol: float = QUAT_NORM_TOL) -> None:
     """``xs`` is (13,) or (n, 13); check the quaternion of every state."""
     if xs.ndim == 1:
         qa = xs[Q]
         n = math.sqrt(float(qa @ qa))
-        if abs(n - 1.0) > QUAT_NORM_TOL:
+        if abs(n - 1.0) > tol:
             raise MessageError("quaternion", f"{name} quaternion norm {n:.6g} is not within "
-                                             f"{QUAT_NORM_TOL:g} of 1")
+                                             f"{tol:g} of 1")
         return
     qs = xs[:, Q]
     norms = np.sqrt(np.einsum("ij,ij->i", qs, qs))
     err = np.abs(norms - 1.0)
-    if err.size and float(err.max()) > QUAT_NORM_TOL:
+    if err.size and float(err.max()) > tol:
         i = int(err.argmax())
         raise MessageError("quaternion", f"{name}[{i}] quaternion norm {float(norms[i]):.6g} is not "
-                                         f"within {QUAT_NORM_TOL:g} of 1")
+                                         f"within {tol:g} of 1")
 
 
 def _check_finite(name: str, *arrays: np.ndarray | float) -> None:
@@ -301,7 +304,7 @@ def validate(msg: Message) -> None:
         if msg.solve_ms < 0.0:
             raise MessageError("solve_time", f"solve_ms = {msg.solve_ms!r} must be >= 0")
         _check_quaternions("x0", msg.x0)
-        _check_quaternions("X", msg.X)
+        _check_quaternions("X", msg.X, PREDICTION_QUAT_NORM_TOL)
     elif isinstance(msg, ActuatorMsg):
         _check_time(msg.tick, stamp_ns=msg.stamp_ns, state_stamp_ns=msg.state_stamp_ns)
         _check_finite("ActuatorMsg", msg.omega, msg.u)

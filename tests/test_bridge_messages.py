@@ -200,7 +200,7 @@ def bad_inputs() -> list[tuple[str, bytes]]:
         ("nonfinite", _patch(a, len(a) - 8, "<d", float("inf"))),  # u
         ("quaternion", _patch(s, 24 + 8 * 6, "<d", 1.5)),  # q_w of x
         ("quaternion", _patch(r, 40 + 8 * 6, "<d", 2.0)),  # q_w of x0
-        ("quaternion", _patch(r, x_row + 8 * (13 * 3 + 7), "<d", 0.9)),  # a q_x in row 3 of X
+        ("quaternion", _patch(r, x_row + 8 * (13 * 3 + 7), "<d", 1.5)),  # a q_x in row 3 of X
         ("sample_time", _patch(r, 24, "<d", 0.0)),
         ("sample_time", _patch(r, 24, "<d", -0.3)),
         ("solve_time", _patch(r, 32, "<d", -1.0)),
@@ -232,6 +232,21 @@ def test_quaternion_tolerance_boundary() -> None:
     x[6:10] *= (1 + 1.2e-3) / (1 + 0.9e-3)
     with pytest.raises(MessageError, match="quaternion"):
         decode(encode(StateMsg(0, 0, x)))
+
+
+def test_predicted_states_may_drift_from_unit_quaternions() -> None:
+    """RK4 at h_p does not keep |q| = 1: a prediction drifting by 1.2e-3 is a valid reference."""
+    r = reference_msg()
+    X = r.X.copy()
+    X[5:, 6:10] *= 1 - 1.2e-3
+    decode(encode(ReferenceMsg(r.tick, 0, r.h, r.x0, X, r.U, 1.0)))  # accepted
+    X[7, 6:10] *= 1.1
+    with pytest.raises(MessageError, match=r"X\[7\] quaternion"):
+        decode(encode(ReferenceMsg(r.tick, 0, r.h, r.x0, X, r.U, 1.0)))
+    x0 = r.x0.copy()
+    x0[6:10] *= 1 - 1.2e-3  # but the state it was computed from is a measurement: strict
+    with pytest.raises(MessageError, match="x0 quaternion"):
+        decode(encode(ReferenceMsg(r.tick, 0, r.h, x0, r.X, r.U, 1.0)))
 
 
 def test_validate_matches_decode() -> None:
