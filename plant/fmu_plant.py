@@ -1,14 +1,14 @@
-"""The plant as an FMI 2.0 co-simulation FMU, with the interface of the built-in plant.
+"""The plant as an FMI 2.0 or 3.0 co-simulation FMU, with the interface of the built-in plant.
 
 :class:`FmuPlant` is a drop-in for :class:`plant.simulator.BuiltinPlant`: it takes motor
 speeds (rad/s), saturates and counts them with the same :func:`check_motor_command`, draws the
 disturbance from the same seeded :class:`Disturbance` and steps the FMU on the plant grid,
-``fmi2DoStep(t = k * dt, dt)`` with ``t`` computed from the integer tick ``k``.
+``fmi2DoStep`` / ``fmi3DoStep(t = k * dt, dt)`` with ``t`` computed from the integer tick ``k``.
 
 The FMU is checked and its model description read once (:func:`plant.fmu.mapping.inspect_fmu`),
-extracted and instantiated once; :meth:`FmuPlant.reset` uses ``fmi2Reset`` and initialises
-again. Third-party FMUs with other variable names or units are used through an
-:class:`plant.fmu.mapping.FmuMapping`.
+extracted and instantiated once (fmpy's ``FMU2Slave`` or ``FMU3Slave``); :meth:`FmuPlant.reset`
+uses ``fmi2Reset`` / ``fmi3Reset`` and initialises again. Third-party FMUs with other variable
+names or units are used through an :class:`plant.fmu.mapping.FmuMapping`.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
+from fmpy.fmi3 import FMU3Slave
 
 from plant import model
 from plant.fmu.mapping import FmuError, FmuInterface, FmuMapping, FmuVar, inspect_fmu
@@ -80,6 +81,18 @@ except Exception:  # pragma: no cover - fmpy without its native logging helper
     _add_logger_proxy = None
 
 
+def _fmi3_logger(sink: deque[str]) -> Callable[[object, int, bytes | None, bytes | None], None]:
+    """An FMI 3 log callback writing into ``sink``. FMI 3 messages are plain (not variadic)
+    strings, so each plant passes its own callback and fmpy's native proxy is not involved."""
+
+    def log(env: object, status: int, category: bytes | None, message: bytes | None) -> None:
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        cat = (category or b"").decode("utf-8", "replace")
+        sink.append(f"[{label}] {cat + ': ' if cat else ''}{(message or b'').decode('utf-8', 'replace')}")
+
+    return log
+
+
 def _claim_logger() -> None:
     """Make fmpy's native log proxy forward to our dispatcher (cheap; called before FMI calls)."""
     if _add_logger_proxy is not None:
@@ -98,7 +111,7 @@ def _callbacks(token: int) -> fmi2CallbackFunctions:
     return cb
 
 
-def _release(fmu: FMU2Slave | None, unzip_dir: str, token: int) -> None:
+def _release(fmu: FMU2Slave | FMU3Slave | None, unzip_dir: str, token: int) -> None:
     """Free the instance, unload the library, delete the extracted files (also at GC)."""
     if fmu is not None:
         if fmu.component is not None:
@@ -122,7 +135,7 @@ def _vr_array(vars_: Sequence[FmuVar]) -> ctypes.Array[ctypes.c_uint]:
 
 
 class FmuPlant:
-    """A plant that integrates the vehicle with an FMI 2.0 co-simulation FMU.
+    """A plant that integrates the vehicle with an FMI 2.0 or 3.0 co-simulation FMU.
 
     Same interface as :class:`plant.simulator.BuiltinPlant`: ``tick``, ``dt``, ``stats``,
     ``state``, ``reset(x0, seed)``, ``step(omega)``.
@@ -163,6 +176,8 @@ class FmuPlant:
             raise FmuError(f"{self._where}: the FMU has no disturbance inputs, so sigma = {sigma:g} "
                            "rad/s^2 cannot be applied")
         self._wrench = fi.input_kind == "wrench"
+        self._fmi3 = fi.is_fmi3
+        self._api = "fmi3" if self._fmi3 else "fmi2"  # prefix of the FMI function names in messages
         self._params = self._parameter_values(airframe, params, airframe_params)
         if fi.motor_initial:
             ms = (model.motor_speeds(airframe, model.hover_control(airframe)) if motor_start is None
@@ -186,30 +201,45 @@ class FmuPlant:
         self._out_buf = np.zeros(model.NX)
         self._out_ptr = self._out_buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self._out_scale = np.array([v.scale for v in fi.outputs])
+        # fmi3DoStep's output arguments
+        self._event = ctypes.c_bool(False)
+        self._terminate = ctypes.c_bool(False)
+        self._early = ctypes.c_bool(False)
+        self._last_time = ctypes.c_double(0.0)
+        self._step_out = (ctypes.byref(self._event), ctypes.byref(self._terminate), ctypes.byref(self._early),
+                          ctypes.byref(self._last_time))
 
         self._token = next(_TOKENS)
         self._log: deque[str] = deque(maxlen=_LOG_KEEP)
         _SINKS[self._token] = self._log
         self._unzip_dir = tempfile.mkdtemp(prefix="qc_fmu_")
-        self._fmu: FMU2Slave | None = None
+        self._fmu: FMU2Slave | FMU3Slave | None = None
         self._finalizer = weakref.finalize(self, _release, None, self._unzip_dir, self._token)
         try:
             fmpy.extract(str(fi.path), self._unzip_dir)
-            self._fmu = FMU2Slave(guid=fi.guid, unzipDirectory=self._unzip_dir,
-                                  modelIdentifier=fi.model_identifier, instanceName=instance_name)
+            slave = FMU3Slave if self._fmi3 else FMU2Slave
+            self._fmu = slave(guid=fi.guid, unzipDirectory=self._unzip_dir,
+                              modelIdentifier=fi.model_identifier, instanceName=instance_name)
         except Exception as exc:
             self.close()
             text = " ".join(str(exc).split())
             raise FmuError(f"{self._where}: cannot load the FMU binary: {text}") from None
         self._finalizer.detach()
         self._finalizer = weakref.finalize(self, _release, self._fmu, self._unzip_dir, self._token)
-        self._cb = _callbacks(self._token)
-        _claim_logger()
-        try:
-            self._fmu.instantiate(callbacks=self._cb, loggingOn=debug_logging)
-        except Exception as exc:
-            self.close()
-            raise FmuError(self._message("fmi2Instantiate failed", exc)) from None
+        if self._fmi3:
+            try:
+                self._fmu.instantiate(loggingOn=debug_logging, logMessage=_fmi3_logger(self._log))
+            except Exception as exc:
+                self.close()
+                raise FmuError(self._message("fmi3InstantiateCoSimulation failed", exc)) from None
+        else:
+            self._cb = _callbacks(self._token)
+            _claim_logger()
+            try:
+                self._fmu.instantiate(callbacks=self._cb, loggingOn=debug_logging)
+            except Exception as exc:
+                self.close()
+                raise FmuError(self._message("fmi2Instantiate failed", exc)) from None
         self._x = model.hover_state()
         self._initialise(self._x)
 
@@ -220,18 +250,19 @@ class FmuPlant:
         return self._x.copy()
 
     def reset(self, x0: np.ndarray, seed: int) -> np.ndarray:
-        """Back to tick 0 at state ``x0`` with a fresh disturbance generator (fmi2Reset)."""
+        """Back to tick 0 at state ``x0`` with a fresh disturbance generator (fmi2Reset / fmi3Reset)."""
         x = check_state(x0, "initial state").copy()
         norm = float(np.linalg.norm(x[model.Q]))
         if not norm > 0.0:
             raise PlantError("initial state quaternion (qw, qx, qy, qz) is zero")
         x[model.Q] /= norm
         fmu = self._require()
-        _claim_logger()
+        if not self._fmi3:
+            _claim_logger()
         try:
             fmu.reset()
         except FMICallException as exc:
-            raise FmuError(self._message("fmi2Reset failed", exc)) from None
+            raise FmuError(self._message(f"{self._api}Reset failed", exc)) from None
         self._initialise(x)
         self.disturbance.reset(seed)
         self.tick = 0
@@ -250,14 +281,24 @@ class FmuPlant:
         if self._in_scaled:
             buf *= self._in_scale
         t = self.tick * self.dt
-        _claim_logger()
         try:
-            fmu.fmi2SetReal(fmu.component, self._in_vr, self._n_in, self._in_ptr)
-            fmu.fmi2DoStep(fmu.component, t, self.dt, 1)
-            fmu.fmi2GetReal(fmu.component, self._out_vr, model.NX, self._out_ptr)
+            if self._fmi3:
+                fmu.fmi3SetFloat64(fmu.component, self._in_vr, self._n_in, self._in_ptr, self._n_in)
+                fmu.fmi3DoStep(fmu.component, t, self.dt, True, *self._step_out)
+                fmu.fmi3GetFloat64(fmu.component, self._out_vr, model.NX, self._out_ptr, model.NX)
+            else:
+                _claim_logger()
+                fmu.fmi2SetReal(fmu.component, self._in_vr, self._n_in, self._in_ptr)
+                fmu.fmi2DoStep(fmu.component, t, self.dt, 1)
+                fmu.fmi2GetReal(fmu.component, self._out_vr, model.NX, self._out_ptr)
         except FMICallException as exc:
             raise FmuError(self._message(f"{exc.function} failed at tick {self.tick} (t = {t:.6g} s, "
                                          f"step {self.dt:g} s)", exc)) from None
+        if self._fmi3 and (self._terminate.value or self._early.value):
+            what = "asked to terminate the simulation" if self._terminate.value else \
+                f"returned early (at t = {self._last_time.value:.6g} s)"
+            raise FmuError(self._message(f"fmi3DoStep {what} at tick {self.tick} (t = {t:.6g} s, "
+                                         f"step {self.dt:g} s)", None))
         self._x = check_state(self._out_buf / self._out_scale, f"plant state at tick {self.tick + 1}")
         self.tick += 1
         self.stats.steps += 1
@@ -276,11 +317,13 @@ class FmuPlant:
                 raise FmuError(f"{self._where}: no Real variable {name!r} in the FMU")
             vrs.append(int(v.valueReference))
         fmu = self._require()
-        _claim_logger()
         try:
+            if self._fmi3:
+                return np.array(fmu.getFloat64(vrs), dtype=float)
+            _claim_logger()
             return np.array(fmu.getReal(vrs), dtype=float)
         except FMICallException as exc:
-            raise FmuError(self._message("fmi2GetReal failed", exc)) from None
+            raise FmuError(self._message(f"{exc.function} failed", exc)) from None
 
     @property
     def log(self) -> list[str]:
@@ -300,12 +343,12 @@ class FmuPlant:
 
     # --- internals -------------------------------------------------------------------------------
 
-    def _require(self) -> FMU2Slave:
+    def _require(self) -> FMU2Slave | FMU3Slave:
         if self._fmu is None:
             raise FmuError(f"{self._where}: the FMU plant is closed")
         return self._fmu
 
-    def _message(self, what: str, exc: BaseException) -> str:
+    def _message(self, what: str, exc: BaseException | None) -> str:
         status = ""
         if isinstance(exc, FMICallException) and 0 <= exc.status < len(_STATUS):
             status = f" with status {_STATUS[exc.status]}"
@@ -336,27 +379,37 @@ class FmuPlant:
             values.append((int(v.valueReference), float(value)))
         return values
 
-    def _set(self, fmu: FMU2Slave, pairs: list[tuple[int, float]]) -> None:
+    def _set(self, fmu: FMU2Slave | FMU3Slave, pairs: list[tuple[int, float]]) -> None:
         if pairs:
             vr = (ctypes.c_uint * len(pairs))(*[p[0] for p in pairs])
             val = (ctypes.c_double * len(pairs))(*[p[1] for p in pairs])
-            fmu.fmi2SetReal(fmu.component, vr, len(pairs), val)
+            if self._fmi3:
+                fmu.fmi3SetFloat64(fmu.component, vr, len(pairs), val, len(pairs))
+            else:
+                fmu.fmi2SetReal(fmu.component, vr, len(pairs), val)
 
     def _initialise(self, x0: np.ndarray) -> None:
-        """Parameters, initial state, setupExperiment, initialisation mode; read the state."""
+        """Parameters, initial state, setupExperiment (FMI 2), initialisation mode; read the state."""
         fi = self.interface
         fmu = self._require()
         start = [(v.vr, float(x0[i]) * v.scale) for i, v in enumerate(fi.initial)]
         if self._motor_start is not None:
             start += [(v.vr, float(self._motor_start[i]) * v.scale) for i, v in enumerate(fi.motor_initial)]
-        _claim_logger()
         try:
-            self._set(fmu, self._params)
-            self._set(fmu, start)
-            fmu.setupExperiment(startTime=0.0)
-            fmu.enterInitializationMode()
-            fmu.exitInitializationMode()
-            fmu.fmi2GetReal(fmu.component, self._out_vr, model.NX, self._out_ptr)
+            if self._fmi3:
+                self._set(fmu, self._params)
+                self._set(fmu, start)
+                fmu.enterInitializationMode(startTime=0.0)
+                fmu.exitInitializationMode()
+                fmu.fmi3GetFloat64(fmu.component, self._out_vr, model.NX, self._out_ptr, model.NX)
+            else:
+                _claim_logger()
+                self._set(fmu, self._params)
+                self._set(fmu, start)
+                fmu.setupExperiment(startTime=0.0)
+                fmu.enterInitializationMode()
+                fmu.exitInitializationMode()
+                fmu.fmi2GetReal(fmu.component, self._out_vr, model.NX, self._out_ptr)
         except FMICallException as exc:
             raise FmuError(self._message(f"initialising the FMU failed in {exc.function}", exc)) from None
         self._x = check_state(self._out_buf / self._out_scale, "initial FMU state")

@@ -212,7 +212,7 @@ def cmd_compare(ns: argparse.Namespace, out: TextIO) -> int:
     else:
         for m in ms.values():
             out.write(report.table(m) + "\n")
-        out.write(f"max |p_mono - p_casc| = {diff:.4f} cm\n  wrote {', '.join(files)}\n")
+        out.write(f"max |p_mono - p_casc| = {diff:.3g} cm\n  wrote {', '.join(files)}\n")
     return 0
 
 

@@ -1,12 +1,12 @@
-"""Export the plant as an FMI 2.0 co-simulation FMU generated from the one model (plant.model).
+"""Export the plant as an FMI 2.0 or 3.0 co-simulation FMU generated from the one model (plant.model).
 
 The FMU's model is a CasADi step function ``qc_step(x, u, d, p) -> x_next`` over one fixed
 internal step ``dt`` (``substeps`` RK4 sub-steps, quaternion renormalised at the end, exactly
 as :class:`plant.simulator.BuiltinPlant` does per tick). CasADi generates its C code; a hand
-written FMI 2 wrapper (``fmi2_wrapper.c``) and a generated ``qc_config.h`` turn it into an
-FMU. The physical parameters are inputs of the step function, so one compiled binary serves
-every parameter value; they are FMI parameters (``causality="parameter"``,
-``variability="tunable"``).
+written FMI wrapper (``fmi2_wrapper.c`` or ``fmi3_wrapper.c``) and a generated
+``qc_config.h`` turn it into an FMU. The physical parameters are inputs of the step function,
+so one compiled binary serves every parameter value; they are FMI parameters
+(``causality="parameter"``, ``variability="tunable"``).
 
 Variables (value references in this order):
 
@@ -16,10 +16,16 @@ Variables (value references in this order):
   convention; the start quaternion is renormalised when initialisation ends;
 * inputs: ``omega0..omega3`` (rad/s, ``inputs="motors"``) or ``F tau_x tau_y tau_z``
   (``inputs="wrench"``), and the disturbance ``d_x d_y d_z`` (rad/s^2, eq. 14);
-* parameters: ``mass Ixx Iyy Izz a b c`` (plus ``tau_motor`` for ``motorlag_gyro``).
+* parameters: ``mass Ixx Iyy Izz a b c`` (plus ``tau_motor`` for ``motorlag_gyro``);
+* FMI 3.0 only: the independent variable ``time`` (value reference after all the others).
 
 ``g`` is a build-time constant (taken from the airframe). The communication step size must
-be a whole multiple of ``dt``; otherwise ``fmi2DoStep`` returns ``fmi2Error`` and logs why.
+be a whole multiple of ``dt``; otherwise ``fmi2DoStep`` / ``fmi3DoStep`` returns an error and
+logs why.
+
+FMI 2.0 FMUs have their binary in ``binaries/linux64/``; FMI 3.0 FMUs in
+``binaries/x86_64-linux/``, Float64 variables, ``instantiationToken`` for the GUID, no event
+mode, and ``sources/buildDescription.xml`` describing how to compile ``sources/``.
 
 Builds are cached under ``~/.cache/quadcascade/fmu/<hash>/`` (``$XDG_CACHE_HOME`` honoured)
 by a hash of the generated sources and the compiler command, so an identical build does not
@@ -69,8 +75,11 @@ VARIANTS: dict[str, str] = {
 MOTOR_STATES = ("omega_m0", "omega_m1", "omega_m2", "omega_m3")
 STEP_NAME = "qc_step"
 WRAPPER = Path(__file__).with_name("fmi2_wrapper.c")
+WRAPPER3 = Path(__file__).with_name("fmi3_wrapper.c")
 CFLAGS = ("-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-std=c99")
-PLATFORM = "linux64"
+PLATFORM = "linux64"  #: FMI 2.0 platform folder under binaries/
+PLATFORM3 = "x86_64-linux"  #: FMI 3.0 platform tuple under binaries/
+FMI_VERSIONS = (2, 3)
 
 _STATE_INFO: dict[str, tuple[str, str]] = {
     "px": ("m", "position north (world x)"),
@@ -276,6 +285,8 @@ class _Sources:
     files: dict[str, str]  # file name -> text (GUID still a placeholder)
     model_description: str
     model_identifier: str
+    c_files: tuple[str, ...]  # the files gcc compiles
+    platform: str  # folder under binaries/
 
 
 _GUID_PLACEHOLDER = "@QC_GUID@"
@@ -342,6 +353,51 @@ def _start_values(lay: PlantLayout, variant: str, params: dict[str, float], airf
     return x0 + x0 + u0 + d0 + [params[n] for n in lay.params]
 
 
+def _variable_info() -> dict[str, tuple[str, str]]:
+    """Unit and description of every variable name."""
+    return {**_STATE_INFO, **{s + START_SUFFIX: (u, f"initial value of {s}: {d}")
+                              for s, (u, d) in _STATE_INFO.items()},
+            **_INPUT_INFO, **_PARAM_INFO}
+
+
+def _variable_kind(vr: int, name: str, lay: PlantLayout) -> dict[str, str]:
+    """causality, variability and initial of the variable with value reference ``vr``."""
+    n_states = len(lay.states)
+    if vr < n_states:
+        return {"causality": "output", "variability": "continuous", "initial": "calculated"}
+    if vr < 2 * n_states:
+        return {"causality": "parameter", "variability": "fixed", "initial": "exact"}
+    if name in lay.controls or name in lay.disturbance:
+        return {"causality": "input", "variability": "continuous"}
+    return {"causality": "parameter", "variability": "tunable", "initial": "exact"}
+
+
+def _unit_definitions(root: ET.Element, used_units: list[str]) -> None:
+    units = ET.SubElement(root, "UnitDefinitions")
+    for uname in used_units:
+        unit_el = ET.SubElement(units, "Unit", {"name": uname})
+        ET.SubElement(unit_el, "BaseUnit", {k: str(v) for k, v in _UNITS[uname].items()})
+
+
+def _log_categories(root: ET.Element) -> None:
+    cats = ET.SubElement(root, "LogCategories")
+    ET.SubElement(cats, "Category", {"name": "logStatusError",
+                                     "description": "errors (always reported)"})
+    ET.SubElement(cats, "Category", {"name": "logCalls", "description": "trace of FMI calls"})
+
+
+def _initial_dependencies(i: int, n_states: int) -> list[int]:
+    """Output ``i`` at initialisation is its ``*_start`` parameter; the quaternion rows depend on
+    all four (|q| = 1). Zero-based positions in the value-reference order."""
+    quat = range(model.Q.start, model.Q.stop)
+    return [n_states + j for j in (quat if i in quat else (i,))]
+
+
+def _xml_text(root: ET.Element) -> str:
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
 def _model_description(model_identifier: str, model_name: str, lay: PlantLayout, starts: list[float],
                        dt: float, source_files: list[str], description: str) -> str:
     root = ET.Element("fmiModelDescription", {
@@ -369,35 +425,17 @@ def _model_description(model_identifier: str, model_name: str, lay: PlantLayout,
     for name in source_files:
         ET.SubElement(sf, "File", {"name": name})
 
-    info = {**_STATE_INFO, **{s + START_SUFFIX: (u, f"initial value of {s}: {d}")
-                              for s, (u, d) in _STATE_INFO.items()},
-            **_INPUT_INFO, **_PARAM_INFO}
-    used_units = sorted({info[n][0] for n in lay.all_names})
-    units = ET.SubElement(root, "UnitDefinitions")
-    for uname in used_units:
-        unit_el = ET.SubElement(units, "Unit", {"name": uname})
-        ET.SubElement(unit_el, "BaseUnit", {k: str(v) for k, v in _UNITS[uname].items()})
-
-    cats = ET.SubElement(root, "LogCategories")
-    ET.SubElement(cats, "Category", {"name": "logStatusError",
-                                     "description": "errors (always reported)"})
-    ET.SubElement(cats, "Category", {"name": "logCalls", "description": "trace of FMI calls"})
+    info = _variable_info()
+    _unit_definitions(root, sorted({info[n][0] for n in lay.all_names}))
+    _log_categories(root)
     ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(float(dt))})
 
     mv = ET.SubElement(root, "ModelVariables")
     n_states = len(lay.states)
     for vr, name in enumerate(lay.all_names):
         unit, desc = info[name]
-        if vr < n_states:
-            attrs = {"causality": "output", "variability": "continuous", "initial": "calculated"}
-        elif vr < 2 * n_states:
-            attrs = {"causality": "parameter", "variability": "fixed", "initial": "exact"}
-        elif name in lay.controls or name in lay.disturbance:
-            attrs = {"causality": "input", "variability": "continuous"}
-        else:
-            attrs = {"causality": "parameter", "variability": "tunable", "initial": "exact"}
         sv = ET.SubElement(mv, "ScalarVariable", {"name": name, "valueReference": str(vr),
-                                                  "description": desc, **attrs})
+                                                  "description": desc, **_variable_kind(vr, name, lay)})
         real = {"unit": unit}
         if vr >= n_states:
             real["start"] = repr(float(starts[vr]))
@@ -410,30 +448,108 @@ def _model_description(model_identifier: str, model_name: str, lay: PlantLayout,
     for i in range(n_states):
         ET.SubElement(outs, "Unknown", {"index": str(i + 1), "dependencies": ""})
     init = ET.SubElement(ms, "InitialUnknowns")
-    quat = range(model.Q.start, model.Q.stop)
     for i in range(n_states):
-        # output i is its *_start parameter; the quaternion rows depend on all four (|q| = 1)
-        deps = [n_states + j + 1 for j in (quat if i in quat else (i,))]
+        deps = [j + 1 for j in _initial_dependencies(i, n_states)]  # FMI 2: 1-based variable indices
         ET.SubElement(init, "Unknown", {"index": str(i + 1), "dependencies": " ".join(map(str, deps))})
-    ET.indent(root)
-    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    return _xml_text(root)
+
+
+def _model_description3(model_identifier: str, model_name: str, lay: PlantLayout, starts: list[float],
+                        dt: float, description: str) -> str:
+    """modelDescription.xml in FMI 3.0 form (same variables and value references as FMI 2.0, plus
+    the independent variable ``time``)."""
+    root = ET.Element("fmiModelDescription", {
+        "fmiVersion": "3.0",
+        "modelName": model_name,
+        "instantiationToken": _GUID_PLACEHOLDER,
+        "description": description,
+        "generationTool": f"quadcascade {quadcascade.__version__} (CasADi {ca.CasadiMeta.version()})",
+        "variableNamingConvention": "flat",
+    })
+    ET.SubElement(root, "CoSimulation", {
+        "modelIdentifier": model_identifier,
+        "needsExecutionTool": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "canGetAndSetFMUState": "false",
+        "canSerializeFMUState": "false",
+        "providesDirectionalDerivatives": "false",
+        "providesAdjointDerivatives": "false",
+        "providesPerElementDependencies": "false",
+        "canHandleVariableCommunicationStepSize": "true",
+        "fixedInternalStepSize": repr(float(dt)),
+        "maxOutputDerivativeOrder": "0",
+        "providesIntermediateUpdate": "false",
+        "mightReturnEarlyFromDoStep": "false",
+        "canReturnEarlyAfterIntermediateUpdate": "false",
+        "hasEventMode": "false",
+        "providesEvaluateDiscreteStates": "false",
+    })
+    info = _variable_info()
+    _unit_definitions(root, sorted({info[n][0] for n in lay.all_names} | {"s"}))
+    _log_categories(root)
+    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(float(dt))})
+
+    mv = ET.SubElement(root, "ModelVariables")
+    ET.SubElement(mv, "Float64", {"name": "time", "valueReference": str(len(lay.all_names)),
+                                  "description": "simulation time", "causality": "independent",
+                                  "variability": "continuous", "unit": "s"})
+    n_states = len(lay.states)
+    for vr, name in enumerate(lay.all_names):
+        unit, desc = info[name]
+        attrs = {"name": name, "valueReference": str(vr), "description": desc,
+                 **_variable_kind(vr, name, lay), "unit": unit}
+        if vr >= n_states:
+            attrs["start"] = repr(float(starts[vr]))
+        if name in lay.params:
+            attrs["min"] = "0.0"
+        ET.SubElement(mv, "Float64", attrs)
+
+    ms = ET.SubElement(root, "ModelStructure")
+    for i in range(n_states):
+        ET.SubElement(ms, "Output", {"valueReference": str(i), "dependencies": ""})
+    for i in range(n_states):
+        deps = _initial_dependencies(i, n_states)  # FMI 3: value references
+        ET.SubElement(ms, "InitialUnknown", {"valueReference": str(i),
+                                             "dependencies": " ".join(map(str, deps))})
+    return _xml_text(root)
+
+
+def _build_description(model_identifier: str, c_files: tuple[str, ...]) -> str:
+    """sources/buildDescription.xml (FMI 3.0): how to compile the files in sources/."""
+    root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
+    bc = ET.SubElement(root, "BuildConfiguration", {
+        "modelIdentifier": model_identifier,
+        "description": "the C sources of the FMU; they need no headers besides those in sources/",
+    })
+    sfs = ET.SubElement(bc, "SourceFileSet", {"language": "C99", "compiler": "gcc",
+                                              "compilerOptions": " ".join(f for f in CFLAGS if f not in ("-shared", "-fPIC"))})
+    for name in c_files:
+        ET.SubElement(sfs, "SourceFile", {"name": name})
+    ET.SubElement(sfs, "IncludeDirectory", {"name": "."})
+    ET.SubElement(bc, "Library", {"name": "m", "external": "true", "description": "the C math library (-lm)"})
+    return _xml_text(root)
 
 
 def _generate(inputs: Inputs, variant: str, params: dict[str, float], airframe: Airframe, dt: float,
-              substeps: int) -> _Sources:
+              substeps: int, fmi_version: int = 2) -> _Sources:
     lay = layout(inputs, variant)
     model_identifier = f"qc_{variant}_{inputs}"
     fn = step_function(inputs, variant, dt, substeps, airframe.g)
     files = _generate_casadi(fn)
     starts = _start_values(lay, variant, params, airframe, inputs)
     files["qc_config.h"] = _config_header(model_identifier, lay, dt, starts)
-    files[WRAPPER.name] = WRAPPER.read_text()
+    wrapper = WRAPPER if fmi_version == 2 else WRAPPER3
+    files[wrapper.name] = wrapper.read_text()
+    c_files = (wrapper.name, f"{STEP_NAME}.c")
     model_name = f"quadcascade quadrotor plant ({variant}, {inputs} inputs)"
     description = (f"{VARIANTS[variant]}; internal step {dt:g} s with {substeps} RK4 sub-step(s), "
                    f"g = {airframe.g:g} m/s2; initial state via the *_start parameters")
-    md = _model_description(model_identifier, model_name, lay, starts, dt,
-                            [WRAPPER.name, f"{STEP_NAME}.c"], description)
-    return _Sources(files, md, model_identifier)
+    if fmi_version == 2:
+        md = _model_description(model_identifier, model_name, lay, starts, dt, list(c_files), description)
+        return _Sources(files, md, model_identifier, c_files, PLATFORM)
+    files["buildDescription.xml"] = _build_description(model_identifier, c_files)
+    md = _model_description3(model_identifier, model_name, lay, starts, dt, description)
+    return _Sources(files, md, model_identifier, c_files, PLATFORM3)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -484,8 +600,7 @@ def _compile(src: _Sources, guid: str, key: str, cache_dir: Path) -> Path:
         tmpdir = Path(tmp)
         for name, text in src.files.items():
             (tmpdir / name).write_text(text.replace(_GUID_PLACEHOLDER, guid))
-        c_files = [WRAPPER.name, f"{STEP_NAME}.c"]
-        _run_gcc([gcc, *CFLAGS, "-o", so_name, *c_files, "-lm"], tmpdir)
+        _run_gcc([gcc, *CFLAGS, "-o", so_name, *src.c_files, "-lm"], tmpdir)
         os.replace(tmpdir / so_name, target)
     return target
 
@@ -515,14 +630,14 @@ def build_fmu(
     ``params`` overrides start values by FMU parameter name (``mass``, ``Ixx``, ``Iyy``,
     ``Izz``, ``a``, ``b``, ``c``, and ``tau_motor`` for ``motorlag_gyro``). ``dt`` is the
     FMU's fixed internal step (s) and ``substeps`` the RK4 sub-steps in it. ``cache_dir``
-    overrides the binary cache (default :func:`cache_root`). Raises :class:`FmuError` with a
-    one-line message on bad arguments or a failed compile. FMI 3.0 is not implemented yet.
+    overrides the binary cache (default :func:`cache_root`). ``fmi_version`` 2 builds an FMI 2.0
+    co-simulation FMU, 3 an FMI 3.0 one of the same model (same variables, value references
+    and behaviour). Raises :class:`FmuError` with a one-line message on bad arguments or a
+    failed compile.
     """
     out = Path(out)
-    if fmi_version == 3:
-        raise FmuError("FMI 3.0 export is not implemented; build with FMI version 2")
-    if fmi_version != 2:
-        raise FmuError(f"unsupported FMI version {fmi_version!r}: allowed 2")
+    if isinstance(fmi_version, bool) or fmi_version not in FMI_VERSIONS:
+        raise FmuError(f"unsupported FMI version {fmi_version!r}: allowed {', '.join(map(str, FMI_VERSIONS))}")
     _check_kind(inputs, variant)
     if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or not dt > 0:
         raise FmuError(f"FMU internal step dt = {dt!r} s must be a finite number > 0")
@@ -539,7 +654,7 @@ def build_fmu(
             raise FmuError(f"FMU parameter {name} = {value!r} must be a finite number > 0")
         values[name] = float(value)
 
-    src = _generate(inputs, variant, values, af, float(dt), substeps)
+    src = _generate(inputs, variant, values, af, float(dt), substeps, fmi_version)
     gcc = _gcc()
     digest = hashlib.sha256()
     for part in (platform.machine(), gcc, _gcc_version(gcc), " ".join(CFLAGS),
@@ -556,7 +671,7 @@ def build_fmu(
         with zipfile.ZipFile(tmp_out, "w") as zf:
             _zip_write(zf, "modelDescription.xml", src.model_description.replace(_GUID_PLACEHOLDER, guid)
                        .encode())
-            _zip_write(zf, f"binaries/{PLATFORM}/{src.model_identifier}.so", so_path.read_bytes())
+            _zip_write(zf, f"binaries/{src.platform}/{src.model_identifier}.so", so_path.read_bytes())
             for name, text in sorted(src.files.items()):
                 _zip_write(zf, f"sources/{name}", text.replace(_GUID_PLACEHOLDER, guid).encode())
         os.replace(tmp_out, out)
@@ -566,5 +681,5 @@ def build_fmu(
     return out
 
 
-__all__ = ["VARIANTS", "PlantLayout", "build_fmu", "default_params", "layout", "plant_ode",
+__all__ = ["FMI_VERSIONS", "VARIANTS", "PlantLayout", "build_fmu", "default_params", "layout", "plant_ode",
            "rigid_body_ode", "step_function"]

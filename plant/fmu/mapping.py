@@ -1,8 +1,9 @@
 """What the plant needs of an FMU, how our variable names map to the FMU's, and the checks.
 
 :func:`inspect_fmu` opens an FMU file once, checks it (zip, modelDescription.xml, FMI
-version, co-simulation, a binary for this platform, every required variable with the right
-causality) and returns an :class:`FmuInterface` naming the value references the plant uses.
+version 2.0 or 3.0, co-simulation, a binary for this platform, every required variable with
+the right causality and type) and returns an :class:`FmuInterface` naming the value
+references the plant uses.
 Every failed check is one :class:`FmuError` line such as
 ``plant.fmu: not a quadrotor plant: missing output 'vz'``.
 """
@@ -32,7 +33,7 @@ DISTURBANCE_INPUTS: tuple[str, ...] = ("d_x", "d_y", "d_z")
 AIRFRAME_PARAMS: tuple[str, ...] = ("mass", "Ixx", "Iyy", "Izz", "a", "b", "c")
 MOTOR_STARTS: tuple[str, ...] = ("omega_m0_start", "omega_m1_start", "omega_m2_start", "omega_m3_start")
 START_SUFFIX = "_start"
-SUPPORTED_FMI = ("2.0",)
+SUPPORTED_FMI = ("2.0", "3.0")
 
 #: Every name a mapping may map (our side).
 OUR_NAMES: frozenset[str] = frozenset(
@@ -129,6 +130,10 @@ class FmuInterface:
         return str(self.model_description.fmiVersion)
 
     @property
+    def is_fmi3(self) -> bool:
+        return is_fmi3(self.model_description)
+
+    @property
     def model_name(self) -> str:
         return str(self.model_description.modelName)
 
@@ -138,6 +143,7 @@ class FmuInterface:
 
     @property
     def guid(self) -> str:
+        """The GUID (FMI 2.0) or instantiation token (FMI 3.0)."""
         return str(self.model_description.guid)
 
     @property
@@ -171,18 +177,35 @@ def _start(v: ModelVariable) -> float | None:
         return None
 
 
-def _platform_binaries(names: list[str], model_identifier: str) -> tuple[bool, list[str]]:
-    """Is there a binary of ``model_identifier`` for this platform? And which platforms have one."""
+def is_fmi3(md: ModelDescription) -> bool:
+    """Is this the model description of an FMI 3.0 FMU?"""
+    return str(md.fmiVersion).startswith("3.")
+
+
+def binary_platform(md: ModelDescription) -> str:
+    """The folder under ``binaries/`` that holds this platform's binary (FMI 3.0: the platform
+    tuple, e.g. ``x86_64-linux``; FMI 2.0: e.g. ``linux64``)."""
+    return str(fmpy.platform_tuple if is_fmi3(md) else fmpy.platform)
+
+
+def _platform_binaries(names: list[str], model_identifier: str, fmi3: bool = False) -> tuple[bool, list[str]]:
+    """Is there a binary of ``model_identifier`` for this platform? And which platforms have one.
+
+    FMI 3.0 binaries must be under the platform tuple (``binaries/x86_64-linux/``), where fmpy
+    loads them from."""
     ext = fmpy.sharedLibraryExtension
-    wanted = {f"binaries/{fmpy.platform}/{model_identifier}{ext}",
-              f"binaries/{fmpy.platform_tuple}/{model_identifier}{ext}"}
+    if fmi3:
+        wanted = {f"binaries/{fmpy.platform_tuple}/{model_identifier}{ext}"}
+    else:
+        wanted = {f"binaries/{fmpy.platform}/{model_identifier}{ext}",
+                  f"binaries/{fmpy.platform_tuple}/{model_identifier}{ext}"}
     found = sorted({n.split("/")[1] for n in names
                     if n.startswith("binaries/") and n.count("/") >= 2 and not n.endswith("/")})
     return bool(wanted & set(names)), found
 
 
 def read_checked(path: str | Path) -> tuple[Path, ModelDescription]:
-    """Open ``path`` as an FMI 2.0 co-simulation FMU with a binary for this platform."""
+    """Open ``path`` as an FMI 2.0 or 3.0 co-simulation FMU with a binary for this platform."""
     p = Path(path)
     where = p.name
     if not p.is_file():
@@ -212,10 +235,10 @@ def read_checked(path: str | Path) -> tuple[Path, ModelDescription]:
     if md.coSimulation is None:
         raise FmuError(f"{where}: no co-simulation interface (model exchange only); the plant needs an "
                        "FMI co-simulation FMU")
-    ok, found = _platform_binaries(names, md.coSimulation.modelIdentifier)
+    ok, found = _platform_binaries(names, md.coSimulation.modelIdentifier, is_fmi3(md))
     if not ok:
         have = ", ".join(found) if found else "none"
-        raise FmuError(f"{where}: no binary for this platform ({fmpy.platform}): "
+        raise FmuError(f"{where}: no binary for this platform ({binary_platform(md)}): "
                        f"{md.coSimulation.modelIdentifier}{fmpy.sharedLibraryExtension} not in binaries/; "
                        f"binaries found: {have}")
     return p, md
@@ -226,6 +249,7 @@ def inspect_fmu(path: str | Path, mapping: FmuMapping | None = None) -> FmuInter
     mp = mapping or FmuMapping()
     p, md = read_checked(path)
     where = p.name
+    fmi3 = is_fmi3(md)
     by_name: dict[str, ModelVariable] = {v.name: v for v in md.modelVariables}
 
     def bad(msg: str) -> FmuError:
@@ -247,8 +271,12 @@ def inspect_fmu(path: str | Path, mapping: FmuMapping | None = None) -> FmuInter
             return None
         if v.causality != causality:
             raise bad(f"{role} {label(ours, name)} has causality '{v.causality}', expected '{causality}'")
+        if fmi3 and v.type != "Float64":
+            raise bad(f"{role} {label(ours, name)} is of type {v.type}, expected Float64")
         if v.type not in _REAL_TYPES:
             raise bad(f"{role} {label(ours, name)} is of type {v.type}, expected Real")
+        if fmi3 and v.dimensions:
+            raise bad(f"{role} {label(ours, name)} is an array, expected a scalar")
         return FmuVar(ours, name, int(v.valueReference), mp.factor(ours), _unit(v), str(v.causality),
                       _start(v))
 
@@ -321,7 +349,8 @@ def describe_interface(fi: FmuInterface) -> list[str]:
         f"FMU {fi.path}",
         f"  FMI {fi.fmi_version} co-simulation, model {fi.model_name!r} (identifier "
         f"{fi.model_identifier}), generated by {md.generationTool or 'unknown tool'}",
-        f"  guid {fi.guid}; binary for {fmpy.platform}: yes",
+        (f"  instantiation token {fi.guid}" if fi.is_fmi3 else f"  guid {fi.guid}")
+        + f"; binary for {binary_platform(md)}: yes",
         f"  inputs ({fi.input_kind}): {fmt(fi.controls)}",
         "  disturbance: " + (fmt(fi.disturbance) if fi.disturbance else "none (sigma must be 0)"),
         f"  outputs (state): {fmt(fi.outputs)}",
@@ -343,6 +372,8 @@ def describe_interface(fi: FmuInterface) -> list[str]:
     lines.append("  parameters: " + ("; ".join(params) if params else "none"))
     step = fi.step_size
     cs = md.coSimulation
-    lines.append(f"  step size: {f'{step:g} s (DefaultExperiment)' if step else 'not given'}; variable "
-                 f"communication step: {'yes' if cs.canHandleVariableCommunicationStepSize else 'no'}")
+    fixed = getattr(cs, "fixedInternalStepSize", None) if fi.is_fmi3 else None
+    lines.append(f"  step size: {f'{step:g} s (DefaultExperiment)' if step else 'not given'}; "
+                 + (f"fixed internal step: {float(fixed):g} s; " if fixed else "")
+                 + f"variable communication step: {'yes' if cs.canHandleVariableCommunicationStepSize else 'no'}")
     return lines
