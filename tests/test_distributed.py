@@ -166,3 +166,23 @@ def test_a_dead_peer_in_lockstep_ends_the_run_with_a_clear_error(
                                           r"from the attitude stage within 2 s"):
         launcher.wait(60)
     assert "Traceback" not in (tmp_path / "plant.log").read_text()
+
+
+def test_sigint_stops_every_service_cleanly_and_keeps_what_was_written(
+        tmp_path: Path, launched: list[Launcher]) -> None:
+    launcher = Launcher(RunArgs(scenario="step", mode="lockstep", duration=30.0), tmp_path)
+    launched.append(launcher)
+    launcher.start()
+    wait_for_line(tmp_path / "bridge.log", "telemetry from the plant")
+    time.sleep(1.5)
+    t0 = time.monotonic()
+    codes = launcher.stop(grace=10.0)
+    assert time.monotonic() - t0 < 8.0  # nobody needed the SIGKILL
+    assert codes["plant"] == 0 and codes["attitude"] == 0 and codes["position"] == 0
+    assert codes["bridge"] == 4  # the run did not end: no metrics, and the bridge says so
+    plant = json.loads((tmp_path / "plant.json").read_text())
+    assert plant["interrupted"] and not plant["complete"] and 0 < plant["ticks"] < 30000
+    with np.load(tmp_path / "plant.npz") as data:
+        assert len(data["X"]) == plant["ticks"] + 1
+    for s in ("plant", "attitude", "position", "bridge"):
+        assert "Traceback" not in (tmp_path / f"{s}.log").read_text()
