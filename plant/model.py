@@ -19,6 +19,7 @@ Conventions (docs/conventions.md has the full text):
 
 from __future__ import annotations
 
+import functools
 from typing import TypeVar
 
 import casadi as ca
@@ -40,10 +41,11 @@ ATT = slice(6, 13)  #: attitude-stage rows of x (q, Omega)
 S = TypeVar("S", ca.SX, ca.MX)
 
 
+@functools.lru_cache(maxsize=16)
 def drive_map(af: Airframe) -> np.ndarray:
-    """M of eq. 1 (thrust row +a): ``[F, tau] = M @ omega**2``."""
+    """M of eq. 1 (thrust row +a): ``[F, tau] = M @ omega**2`` (read-only, cached per airframe)."""
     a, b, c = af.a, af.b, af.c
-    return np.array([
+    return _frozen([
         [a, a, a, a],
         [-b, -b, b, b],
         [b, -b, -b, b],
@@ -51,15 +53,22 @@ def drive_map(af: Airframe) -> np.ndarray:
     ])
 
 
+@functools.lru_cache(maxsize=16)
 def inverse_drive_map(af: Airframe) -> np.ndarray:
-    """M^-1 of eq. 2: ``omega**2 = M^-1 @ [F, tau]``, in closed form."""
+    """M^-1 of eq. 2: ``omega**2 = M^-1 @ [F, tau]``, in closed form (read-only, cached)."""
     a, b, c = af.a, af.b, af.c
-    return 0.25 * np.array([
+    return _frozen(0.25 * np.array([
         [1 / a, -1 / b, 1 / b, -1 / c],
         [1 / a, -1 / b, -1 / b, 1 / c],
         [1 / a, 1 / b, -1 / b, -1 / c],
         [1 / a, 1 / b, 1 / b, 1 / c],
-    ])
+    ]))
+
+
+def _frozen(rows: object) -> np.ndarray:
+    arr = np.array(rows, dtype=float)
+    arr.setflags(write=False)
+    return arr
 
 
 def quat_mul(a: S, b: S) -> S:
