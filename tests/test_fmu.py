@@ -165,8 +165,8 @@ def test_build_rejects_bad_arguments(tmp_path: Path) -> None:
         build_fmu(tmp_path / "x.fmu", variant="motorlag_gyro", inputs="wrench")
     with pytest.raises(FmuError, match="dt"):
         build_fmu(tmp_path / "x.fmu", dt=0.0)
-    with pytest.raises(FmuError, match=r"FMI 3\.0"):
-        build_fmu(tmp_path / "x.fmu", fmi_version=3)
+    with pytest.raises(FmuError, match=r"unsupported FMI version 4: allowed 2, 3"):
+        build_fmu(tmp_path / "x.fmu", fmi_version=4)  # type: ignore[arg-type]
 
 
 def test_step_function_is_the_builtin_model() -> None:
@@ -545,7 +545,7 @@ def test_cli(fmus: Fmus, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
         (["check", str(junk)], 1, "not a zip archive"),
         (["build", "--param", "mass=heavy", "-o", str(out)], 1, "is not a number"),
         (["build", "--param", "tau_motor=0.1", "-o", str(out)], 1, "unknown parameter 'tau_motor'"),
-        (["build", "--fmi", "3", "-o", str(out)], 1, "FMI 3.0"),
+        (["build", "--fmi", "4", "-o", str(out)], 2, "invalid choice"),
         (["build", "--variant", "nope", "-o", str(out)], 2, "invalid choice"),
         (["frobnicate"], 2, "invalid choice"),
     ):
@@ -559,3 +559,307 @@ def test_bench_runs() -> None:
 
     res = bench_fmu(n_steps=500)
     assert res["fmu"]["median_us"] > 0 and res["builtin"]["median_us"] > 0 and res["ratio"] > 0
+
+
+# --- FMI 3.0 ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Fmus3:
+    nominal: Path
+    wrench: Path
+    variant: Path
+
+
+@pytest.fixture(scope="session")
+def fmus3(tmp_path_factory: pytest.TempPathFactory) -> Fmus3:
+    d = tmp_path_factory.mktemp("fmus3")
+    return Fmus3(
+        nominal=build_fmu(d / "nominal3.fmu", fmi_version=3),
+        wrench=build_fmu(d / "wrench3.fmu", inputs="wrench", fmi_version=3),
+        variant=build_fmu(d / "variant3.fmu", variant="motorlag_gyro", fmi_version=3),
+    )
+
+
+def fmi3_functions() -> list[str]:
+    """The functions the FMI 3.0 standard's fmi3Functions.h (shipped inside fmpy) declares."""
+    import fmpy
+
+    header = Path(fmpy.__file__).parent / "c-code" / "fmi3Functions.h"
+    if not header.is_file():
+        pytest.skip("no FMI 3 headers in fmpy")
+    return re.findall(r"^FMI3_Export\s+fmi3\w+TYPE\s+(fmi3\w+);", header.read_text(), re.M)
+
+
+def test_fmi3_fmus_validate(fmus3: Fmus3) -> None:
+    import fmpy
+
+    for path, ident in ((fmus3.nominal, "qc_nominal_motors"), (fmus3.wrench, "qc_nominal_wrench"),
+                        (fmus3.variant, "qc_motorlag_gyro_motors")):
+        assert validate_fmu(str(path)) == [], path
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            xml = zf.read("modelDescription.xml").decode()
+        assert {"modelDescription.xml", f"binaries/x86_64-linux/{ident}.so", "sources/fmi3_wrapper.c",
+                "sources/qc_step.c", "sources/qc_step.h", "sources/qc_config.h",
+                "sources/buildDescription.xml"} <= names
+        assert not any(n.startswith("binaries/linux64/") for n in names)
+        assert 'fmiVersion="3.0"' in xml and "instantiationToken=" in xml and "guid=" not in xml
+        md = fmpy.read_model_description(str(path), validate=True)
+        assert md.coSimulation.modelIdentifier == ident and md.modelExchange is None
+        assert not md.coSimulation.hasEventMode
+        assert float(md.coSimulation.fixedInternalStepSize) == pytest.approx(0.001)  # fmpy keeps it a str
+        assert {v.type for v in md.modelVariables} == {"Float64"}
+        (time,) = [v for v in md.modelVariables if v.causality == "independent"]
+        assert time.name == "time" and time.unit == "s"
+        by_name = {v.name: v for v in md.modelVariables}
+        assert [u.variable.name for u in md.outputs][:13] == list(STATE_NAMES)
+        assert {u.variable.name for u in md.initialUnknowns} == {v.name for v in md.modelVariables
+                                                                 if v.causality == "output"}
+        assert by_name["mass"].causality == "parameter" and by_name["mass"].variability == "tunable"
+        assert by_name["px_start"].variability == "fixed" and by_name["px"].initial == "calculated"
+        assert {u.name for u in md.unitDefinitions} >= {"m", "rad/s", "kg", "s"}
+        (bc,) = md.buildConfigurations
+        assert bc.modelIdentifier == ident
+        assert [f for s in bc.sourceFileSets for f in s.sourceFiles] == ["fmi3_wrapper.c", "qc_step.c"]
+
+
+def test_fmi3_same_variables_as_fmi2(fmus: Fmus, fmus3: Fmus3) -> None:
+    """Same names, value references, causalities and start values as the FMI 2.0 FMU (plus time)."""
+    import fmpy
+
+    def table(path: Path) -> dict[str, tuple[int, str, str | None, str | None, str | None]]:
+        md = fmpy.read_model_description(str(path))
+        return {v.name: (v.valueReference, v.causality, v.variability, v.start, v.unit)
+                for v in md.modelVariables if v.causality != "independent"}
+
+    assert table(fmus3.nominal) == table(fmus.nominal)
+    assert table(fmus3.variant) == table(fmus.variant)
+
+
+def test_fmi3_wrapper_matches_the_standard_headers(fmus3: Fmus3, tmp_path: Path) -> None:
+    """Our own FMI 3 declarations agree with the standard's headers, and the binary exports every
+    function the standard declares (the unsupported ones as stubs)."""
+    import ctypes
+
+    import fmpy
+
+    headers = Path(fmpy.__file__).parent / "c-code"
+    if not (headers / "fmi3Functions.h").is_file() or shutil.which("gcc") is None:
+        pytest.skip("no FMI 3 headers in fmpy or no gcc")
+    with zipfile.ZipFile(fmus3.nominal) as zf:
+        zf.extractall(tmp_path)
+    src = tmp_path / "sources"
+    for extra in ([], ["-DQC_STANDARD_HEADERS", f"-I{headers}"]):
+        proc = subprocess.run(["gcc", "-c", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", *extra,
+                               f"-I{src}", str(src / "fmi3_wrapper.c"), "-o", str(tmp_path / "w.o")],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+    names = fmi3_functions()
+    assert len(names) > 70 and "fmi3DoStep" in names and "fmi3InstantiateCoSimulation" in names
+    lib = ctypes.CDLL(str(tmp_path / "binaries" / "x86_64-linux" / "qc_nominal_motors.so"))
+    missing = [n for n in names if not hasattr(lib, n)]
+    assert missing == []
+    lib.fmi3GetVersion.restype = ctypes.c_char_p
+    assert lib.fmi3GetVersion() == b"3.0"
+
+
+def test_fmpy_simulates_the_fmi3_fmu(fmus3: Fmus3) -> None:
+    """fmpy.simulate_fmu (FMU3Slave) runs it: at the default inputs it hovers; a step that is not a
+    multiple of the internal step is refused."""
+    import fmpy
+    from fmpy.fmi1 import FMICallException
+
+    res = fmpy.simulate_fmu(str(fmus3.nominal), stop_time=0.2, output_interval=0.01,
+                            start_values={"pz_start": -1.0}, output=["pz", "qw"])
+    assert res["time"][-1] == pytest.approx(0.2)
+    assert res["pz"][-1] == pytest.approx(-1.0, abs=1e-9)
+    assert np.allclose(res["qw"], 1.0)
+    res = fmpy.simulate_fmu(str(fmus3.variant), stop_time=0.1, output_interval=0.002,
+                            start_values={"omega0": 800.0}, output=["wz", "omega_m0"])
+    assert res["omega_m0"][-1] > res["omega_m0"][0] and abs(res["wz"][-1]) > 0.0
+    logged: list[bytes] = []
+    with pytest.raises(FMICallException, match="fmi3DoStep"):
+        fmpy.simulate_fmu(str(fmus3.nominal), stop_time=0.01, output_interval=0.0015,
+                          logger=lambda env, status, cat, msg: logged.append(msg))
+    assert any(b"not a whole multiple of the internal step" in m for m in logged)
+
+
+def test_fmi3_build_is_cached(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cache = tmp_path / "cache"
+    calls: list[list[str]] = []
+    real = fmu_build._run_gcc
+
+    def counting(cmd: list[str], cwd: Path) -> None:
+        calls.append(cmd)
+        real(cmd, cwd)
+
+    monkeypatch.setattr(fmu_build, "_run_gcc", counting)
+    a = build_fmu(tmp_path / "a.fmu", cache_dir=cache, fmi_version=3)
+    b = build_fmu(tmp_path / "b.fmu", cache_dir=cache, fmi_version=3)
+    assert len(calls) == 1 and "fmi3_wrapper.c" in calls[0] and "-O2" in calls[0]
+    assert a.read_bytes() == b.read_bytes()  # deterministic archive
+    build_fmu(tmp_path / "c.fmu", cache_dir=cache)  # the FMI 2 FMU of the same model is another binary
+    assert len(calls) == 2 and "fmi2_wrapper.c" in calls[1]
+
+
+def test_fmi3_open_loop_matches_builtin(fmus: Fmus, fmus3: Fmus3) -> None:
+    n = 2000
+    builtin = BuiltinPlant(AF, SIM, sigma=SIGMA)
+    with FmuPlant(fmus3.nominal, AF, SIM, sigma=SIGMA) as fmu:
+        assert fmu.interface.fmi_version == "3.0" and fmu.interface.is_fmi3
+        xb, xf = run(builtin, n), run(fmu, n)
+        assert fmu.tick == n and fmu.stats.steps == n
+        assert fmu.stats.saturated_commands == builtin.stats.saturated_commands > 0
+        assert fmu.get(["time"])[0] == pytest.approx(n * SIM.dt)
+    assert np.max(np.abs(xb[:, model.P] - xf[:, model.P])) < 1e-9
+    assert np.max(np.abs(xb - xf)) < 1e-9
+    assert np.ptp(xb[:, model.P], axis=0).max() > 0.5
+    assert np.allclose(np.linalg.norm(xf[:, model.Q], axis=1), 1.0, atol=1e-15)
+    with FmuPlant(fmus.nominal, AF, SIM, sigma=SIGMA) as fmu2:
+        assert np.array_equal(run(fmu2, n), xf)  # the same compiled step as the FMI 2.0 FMU
+
+
+def test_fmi3_wrench_variant_and_other_airframe(fmus3: Fmus3) -> None:
+    builtin = BuiltinPlant(AF, SIM, sigma=SIGMA)
+    with FmuPlant(fmus3.wrench, AF, SIM, sigma=SIGMA) as fmu:
+        assert fmu.interface.input_kind == "wrench"
+        assert np.max(np.abs(run(builtin, 800) - run(fmu, 800))) < 1e-9
+    af = Airframe(mass=1.9, inertia=(0.017, 0.012, 0.03), a=1.2e-5, b=1.5e-6, c=2e-7)
+    with FmuPlant(fmus3.nominal, af, SIM, sigma=SIGMA) as fmu:
+        assert np.max(np.abs(run(BuiltinPlant(af, SIM, sigma=SIGMA), 800) - run(fmu, 800))) < 1e-9
+    n = 500
+    fn = fmu_build.step_function("motors", "motorlag_gyro", SIM.dt, SIM.substeps, AF.g)
+    p = [AF.mass, *AF.inertia, AF.a, AF.b, AF.c, 0.03]
+    with FmuPlant(fmus3.variant, AF, SIM, sigma=SIGMA, params={"tau_motor": 0.03}) as fmu:
+        assert fmu.interface.motor_initial
+        xf = run(fmu, n)
+        motors = fmu.get(["omega_m0", "omega_m1", "omega_m2", "omega_m3"])
+    dist = Disturbance(SIGMA, 11)
+    x = np.concatenate([xf[0], HOVER])
+    for k in range(n):
+        x = np.asarray(fn(x, np.clip(command(k), 0.0, AF.omega_max), dist.sample(), p)).reshape(-1)
+    assert np.max(np.abs(x[: model.NX] - xf[-1])) < 1e-9
+    assert np.max(np.abs(x[model.NX:] - motors)) < 1e-9
+
+
+def test_fmi3_reset_reproduces_without_reinstantiating(fmus3: Fmus3, monkeypatch: pytest.MonkeyPatch) -> None:
+    with FmuPlant(fmus3.nominal, AF, SIM, sigma=SIGMA) as fmu:
+        first = run(fmu, 600, seed=5)
+        component = fmu._fmu.component if fmu._fmu else None
+        monkeypatch.setattr(fmu._fmu, "instantiate", lambda *a, **k: pytest.fail("re-instantiated"))
+        second = run(fmu, 600, seed=5)
+        other_seed = run(fmu, 600, seed=6)
+        assert (fmu._fmu.component if fmu._fmu else None) == component
+        assert fmu.tick == 600 and fmu.stats.steps == 600
+        x0 = model.hover_state((0.0, 0.0, -5.0))
+        assert np.array_equal(fmu.reset(x0, 0), x0) and fmu.tick == 0
+    assert np.array_equal(first, second)
+    assert not np.array_equal(first, other_seed)
+    with FmuPlant(fmus3.nominal, AF, SIM, sigma=SIGMA) as fresh:
+        assert np.array_equal(run(fresh, 600, seed=5), first)
+
+
+def test_fmi3_dostep_error_includes_the_fmu_log(fmus3: Fmus3) -> None:
+    """Plant tick 1.5 ms on an FMU with a 1 ms internal step: fmi3DoStep fails and says why."""
+    with FmuPlant(fmus3.nominal, AF, Sim(dt=0.0015)) as fmu, pytest.raises(FmuError) as info:
+        fmu.step(HOVER)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("nominal3.fmu: ")
+    assert "fmi3DoStep failed at tick 0" in msg and "status ERROR" in msg
+    assert "FMU log:" in msg and "not a whole multiple of the internal step 0.001 s" in msg
+
+
+def test_fmi3_instantiate_and_initialisation_errors_include_the_fmu_log(fmus3: Fmus3, tmp_path: Path) -> None:
+    def other_token(xml: str) -> str:
+        return re.sub(r'instantiationToken="\{[^}]*\}"',
+                      'instantiationToken="{00000000-0000-0000-0000-000000000000}"', xml)
+
+    wrong = rewrite(fmus3.nominal, tmp_path / "token.fmu", other_token)
+    with pytest.raises(FmuError, match=r"fmi3InstantiateCoSimulation failed; FMU log: \[ERROR\] .*instantiation "
+                                       r"token \{00000000-0000-0000-0000-000000000000\} does not match"):
+        FmuPlant(wrong, AF, SIM)
+    with pytest.raises(FmuError, match=r"fmi3SetFloat64.*FMU log: .*parameter mass = -2 must be > 0"):
+        FmuPlant(fmus3.nominal, AF, SIM, params={"mass": -2.0})
+    with FmuPlant(fmus3.nominal, AF, SIM) as fmu, pytest.raises(FmuError, match="no Real variable 'nope'"):
+        fmu.get(["nope"])
+
+
+def test_fmi3_logs_go_to_the_right_plant(fmus: Fmus, fmus3: Fmus3) -> None:
+    """FMI 3 and FMI 2 plants in one process, and fmpy's own loggers registered in between."""
+    import fmpy
+
+    good3 = FmuPlant(fmus3.nominal, AF, SIM)
+    bad3 = FmuPlant(fmus3.nominal, AF, Sim(dt=0.0007))
+    bad2 = FmuPlant(fmus.nominal, AF, Sim(dt=0.0009))
+    fmpy.simulate_fmu(str(fmus3.nominal), stop_time=0.01)
+    fmpy.simulate_fmu(str(fmus.nominal), stop_time=0.01)
+    good3.step(HOVER)
+    with pytest.raises(FmuError, match=r"fmi3DoStep.*0\.0007 s is not a whole multiple"):
+        bad3.step(HOVER)
+    with pytest.raises(FmuError, match=r"fmi2DoStep.*0\.0009 s is not a whole multiple"):
+        bad2.step(HOVER)
+    assert good3.log == [] and bad3.log == [] and bad2.log == []
+    for p in (good3, bad3, bad2):
+        p.close()
+    with pytest.raises(FmuError, match="closed"):
+        good3.step(HOVER)
+
+
+def test_fmi3_checks(fmus3: Fmus3, tmp_path: Path) -> None:
+    """The checks of inspect_fmu for FMI 3.0 FMUs: binaries under the platform tuple, Float64
+    scalars, the same one-line messages."""
+    in_linux64 = tmp_path / "linux64.fmu"
+    with zipfile.ZipFile(fmus3.nominal) as zin, zipfile.ZipFile(in_linux64, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            zout.writestr(item.filename.replace("binaries/x86_64-linux/", "binaries/linux64/"), data)
+    with pytest.raises(FmuError, match=r"no binary for this platform \(x86_64-linux\).*binaries found: linux64"):
+        FmuPlant(in_linux64, AF, SIM)
+    renamed = rewrite(fmus3.nominal, tmp_path / "renamed.fmu", lambda s: rename_var(s, "vz", "v_down"))
+    with pytest.raises(FmuError, match=r"^renamed\.fmu: not a quadrotor plant: missing output 'vz'$"):
+        FmuPlant(renamed, AF, SIM)
+    f32 = rewrite(fmus3.nominal, tmp_path / "f32.fmu",
+                  lambda s: re.sub(r'<Float64 (name="omega2" [^>]*)/>', r"<Float32 \1/>", s))
+    with pytest.raises(FmuError, match="input 'omega2' is of type Float32, expected Float64"):
+        check_fmu(f32)
+    v31 = rewrite(fmus3.nominal, tmp_path / "v4.fmu", lambda s: s.replace('fmiVersion="3.0"', 'fmiVersion="4.0"'))
+    with pytest.raises(FmuError, match=r"unsupported FMI version '4\.0'.*supports FMI 2\.0, 3\.0"):
+        check_fmu(v31)
+    third = rewrite(fmus3.nominal, tmp_path / "third.fmu", lambda s: rename_var(s, "mass", "m_total"))
+    with FmuPlant(third, AF, SIM, mapping=FmuMapping(names={"mass": "m_total"})) as fmu:
+        assert fmu.interface.airframe_params["mass"].name == "m_total"
+        fmu.step(HOVER)
+
+
+def test_fmi3_check_report_and_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cli3.fmu"
+    assert fmu_main(["build", "--fmi", "3", "--variant", "motorlag_gyro", "--param", "mass=1.6", "tau_motor=0.03",
+                     "--dt", "0.002", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert out.is_file() and "built" in text and "FMI 3.0 co-simulation" in text
+    assert validate_fmu(str(out)) == []
+    assert fmu_main(["check", str(out)]) == 0
+    report = capsys.readouterr().out
+    for part in ("FMI 3.0 co-simulation", "qc_motorlag_gyro_motors", "instantiation token {",
+                 "binary for x86_64-linux: yes", "inputs (motors): omega0 [rad/s]", "mass = 1.6 kg",
+                 "tau_motor = 0.03 s (tunable)", "step size: 0.002 s", "fixed internal step: 0.002 s",
+                 "load test", "OK"):
+        assert part in report, part
+    assert fmu_main(["check", "--no-load", str(out)]) == 0
+    assert "load test" not in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_fmi3_closed_loop_matches_builtin(fmus3: Fmus3) -> None:
+    from quadcascade import cosim, scenarios
+    from quadcascade.config import Config
+
+    cfg = Config()
+    rb = cosim.run(cfg, scenarios.get("step"), "cascade", plant=BuiltinPlant(cfg.airframe, cfg.sim, 2.0),
+                   duration=2.0, sigma=2.0, seed=3)
+    with FmuPlant(fmus3.nominal, cfg.airframe, cfg.sim, 2.0) as fmu:
+        rf = cosim.run(cfg, scenarios.get("step"), "cascade", plant=fmu, plant_name="fmu3", duration=2.0,
+                       sigma=2.0, seed=3)
+    assert np.ptp(rb.X[:, model.P], axis=0).max() > 0.5
+    assert np.max(np.abs(rb.X - rf.X)) < 1e-9

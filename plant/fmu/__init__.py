@@ -1,6 +1,6 @@
 """The plant as an FMI co-simulation FMU: build it from the one model, check it, run it.
 
-* :func:`build_fmu` -- generate, compile (gcc, cached) and zip an FMI 2.0 co-simulation FMU of
+* :func:`build_fmu` -- generate, compile (gcc, cached) and zip an FMI 2.0 or 3.0 co-simulation FMU of
   eq. 3 (or a variant) from :mod:`plant.model`.
 * :func:`check_fmu` -- a report of what :class:`plant.fmu_plant.FmuPlant` would use, or an
   :class:`FmuError`.

@@ -1,6 +1,6 @@
 """Per-step cost of :class:`plant.fmu_plant.FmuPlant` against :class:`plant.simulator.BuiltinPlant`.
 
-Run ``python -m plant.fmu.bench [N_STEPS]``. Both plants step the same varying motor command
+Run ``python -m plant.fmu.bench [N_STEPS] [FMI_VERSION]``. Both plants step the same varying motor command
 with a nonzero disturbance in the same process; each ``step`` call is timed with
 ``time.perf_counter_ns``.
 """
@@ -11,7 +11,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -38,16 +38,17 @@ def _summary(us: np.ndarray) -> dict[str, float]:
             "min_us": float(us.min()), "max_us": float(us.max())}
 
 
-def bench_fmu(n_steps: int = 5000, fmu: Path | None = None) -> dict[str, Any]:
+def bench_fmu(n_steps: int = 5000, fmu: Path | None = None, fmi_version: Literal[2, 3] = 2) -> dict[str, Any]:
     """Time ``n_steps`` plant steps of each plant; returns per-step statistics in µs and the ratio
-    of the medians (FMU / built-in). Builds (or takes from the cache) the nominal FMU if ``fmu``
-    is not given."""
+    of the medians (FMU / built-in). Builds (or takes from the cache) the nominal FMU of FMI
+    version ``fmi_version`` if ``fmu`` is not given."""
     af, sim = Airframe(), Sim()
     hover = model.motor_speeds(af, model.hover_control(af))
     k = np.arange(n_steps)[:, None]
     commands = hover + 5.0 * np.sin(0.01 * k + np.arange(4))
     with tempfile.TemporaryDirectory(prefix="qc_bench_") as tmp:
-        path = fmu or build_fmu(Path(tmp) / "plant.fmu", airframe=af, dt=sim.dt, substeps=sim.substeps)
+        path = fmu or build_fmu(Path(tmp) / "plant.fmu", airframe=af, dt=sim.dt, substeps=sim.substeps,
+                                fmi_version=fmi_version)
         builtin = BuiltinPlant(af, sim, sigma=0.1)
         with FmuPlant(path, af, sim, sigma=0.1) as fmu_plant:
             _time_steps(fmu_plant, commands[: min(200, n_steps)])  # warm-up
@@ -61,8 +62,9 @@ def bench_fmu(n_steps: int = 5000, fmu: Path | None = None) -> dict[str, Any]:
 
 def main(argv: list[str]) -> int:
     n = int(argv[0]) if argv else 5000
-    res = bench_fmu(n)
-    print(f"plant step cost over {res['n_steps']} steps (µs): median / p99 / min / max")
+    version: Literal[2, 3] = 3 if len(argv) > 1 and argv[1] == "3" else 2
+    res = bench_fmu(n, fmi_version=version)
+    print(f"plant step cost over {res['n_steps']} steps (µs, FMI {version}.0 FMU): median / p99 / min / max")
     for name in ("fmu", "builtin"):
         r = res[name]
         print(f"  {name:8s} {r['median_us']:8.2f} {r['p99_us']:8.2f} {r['min_us']:8.2f} {r['max_us']:9.2f}")

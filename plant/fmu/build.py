@@ -521,8 +521,8 @@ def _build_description(model_identifier: str, c_files: tuple[str, ...]) -> str:
         "modelIdentifier": model_identifier,
         "description": "the C sources of the FMU; they need no headers besides those in sources/",
     })
-    sfs = ET.SubElement(bc, "SourceFileSet", {"language": "C99", "compiler": "gcc",
-                                              "compilerOptions": " ".join(f for f in CFLAGS if f not in ("-shared", "-fPIC"))})
+    options = " ".join(f for f in CFLAGS if f not in ("-shared", "-fPIC"))  # linking is the importer's
+    sfs = ET.SubElement(bc, "SourceFileSet", {"language": "C99", "compiler": "gcc", "compilerOptions": options})
     for name in c_files:
         ET.SubElement(sfs, "SourceFile", {"name": name})
     ET.SubElement(sfs, "IncludeDirectory", {"name": "."})
