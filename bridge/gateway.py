@@ -50,7 +50,6 @@ def main(argv: list[str] | None = None) -> int:
     service.zenoh_default(ns, "listen")
     spec = service.run_spec(ns)
     log = service.Logger("bridge")
-    service.lower_priority(5, log)
     stop = service.StopFlag().install()
     keys = keys_from_args(ns)
     counter = RejectCounter()

@@ -182,21 +182,6 @@ class StopFlag:
         return self._event.wait(timeout)
 
 
-def lower_priority(increment: int, log: Logger) -> None:
-    """Raise this process's nice value by ``increment`` (never needs privileges).
-
-    The position stage's solves are CPU bursts of tens of ms; on a machine with fewer cores
-    than services they would delay the 2 ms attitude loop, which on a real vehicle runs on a
-    processor of its own. ``QUADCASCADE_NICE=0`` turns this off.
-    """
-    increment = int(os.environ.get("QUADCASCADE_NICE", increment))
-    if increment > 0:
-        try:
-            os.nice(increment)
-        except OSError as exc:
-            log(f"could not lower the priority: {exc}")
-
-
 def zenoh_default(ns: argparse.Namespace, attr: str) -> None:
     """Give ``--connect`` / ``--listen`` the loopback router endpoint when the flag is absent.
 

@@ -40,7 +40,6 @@ def main(argv: list[str] | None = None) -> int:
     service.zenoh_default(ns, "connect")
     spec = service.run_spec(ns)
     log = service.Logger("position")
-    service.lower_priority(10, log)
     stop = service.StopFlag().install()
     handler = PositionHandler(spec.config, scenarios.get(spec.scenario).setpoint, spec.mode,  # type: ignore[arg-type]
                               spec.preview)

@@ -62,7 +62,14 @@ def _pos_float(text: str) -> float:
     return v
 
 
-def _add_run_args(p: argparse.ArgumentParser, controller: bool = True) -> None:
+def _probability(text: str) -> float:
+    v = _nonneg_float(text)
+    if v >= 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a probability in [0, 1)")
+    return v
+
+
+def _add_run_args(p: argparse.ArgumentParser, controller: bool = True, in_process: bool = True) -> None:
     from quadcascade.scenarios import SCENARIOS
 
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="step")
@@ -77,6 +84,11 @@ def _add_run_args(p: argparse.ArgumentParser, controller: bool = True) -> None:
                    help="the position stage sees only the current set point, not the future ones")
     p.add_argument("--plant", default="builtin", metavar="builtin|PATH.fmu",
                    help="the built-in model or a plant FMU")
+    if in_process:
+        p.add_argument("--ref-delay", type=_nonneg_float, default=0.0, metavar="MS",
+                       help="delay of the position stage's references to the attitude stage, ms (in process)")
+        p.add_argument("--ref-loss", type=_probability, default=0.0, metavar="P",
+                       help="probability that a reference is lost (seeded by --seed; in process)")
     p.add_argument("--out", type=Path, help="folder for trajectory (.npz), metrics (.json) and plot (.png); "
                    "default results/<scenario>-<controller>")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
@@ -92,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_args(p)
 
     p = sub.add_parser("run", help="the four services as separate processes over MAVLink and Zenoh")
-    _add_run_args(p)
+    _add_run_args(p, in_process=False)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: the plant is the clock master (deterministic); realtime: wall-clock paced")
     p.add_argument("--peer-timeout", type=_pos_float, default=10.0, help="s to wait for a peer (default 10)")
@@ -146,7 +158,8 @@ def _run_one(ns: argparse.Namespace, cfg: config_mod.Config, controller: str) ->
     progress = None if ns.quiet else cosim.stderr_progress(f"{scenario.name}/{controller}")
     return cosim.run(cfg, scenario, controller,  # type: ignore[arg-type]
                      duration=ns.duration, sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview,
-                     plant=plant, plant_name=plant_name, progress=progress)
+                     plant=plant, plant_name=plant_name, ref_delay=ns.ref_delay / 1e3, ref_loss=ns.ref_loss,
+                     progress=progress)
 
 
 def cmd_sim(ns: argparse.Namespace, out: TextIO) -> int:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -26,7 +27,8 @@ from typing import Literal
 import numpy as np
 
 from attitude_ctrl.handler import AttitudeHandler
-from bridge.messages import M, StateMsg, decode, encode
+from bridge.messages import ActuatorMsg, M, ReferenceMsg, RejectCounter, StateMsg, decode, encode, try_decode
+from plant import model
 from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant, Plant
 from position_ctrl.handler import PositionHandler
@@ -59,40 +61,102 @@ class RunResult:
     qp_failures: int = 0
     wall_s: float = 0.0
     plant_name: str = "builtin"
+    ref_delay: float = 0.0  #: s, in-process impairment of the position -> attitude link
+    ref_loss: float = 0.0  #: probability
+    refs_lost: int = 0
+    refs_rejected: int = 0  #: references the attitude stage refused (non-finite, |q| far from 1)
 
 
 def run(cfg: Config, scenario: Scenario, controller: ControllerName = "cascade", *,
         duration: float | None = None, sigma: float = 0.0, seed: int = 0, preview: bool = True,
-        plant: Plant | None = None, plant_name: str = "builtin",
+        plant: Plant | None = None, plant_name: str = "builtin", ref_delay: float = 0.0, ref_loss: float = 0.0,
         progress: Callable[[float], None] | None = None) -> RunResult:
-    """Fly ``scenario`` with ``controller`` from hover at the origin, in lockstep, in one process.
+    """Fly ``scenario`` with ``controller`` from hover at the origin, in one process.
 
     The three handlers are the ones the services run; here they exchange the same encoded
-    messages through memory instead of MAVLink and Zenoh (:class:`MemoryWire`).
+    messages through memory instead of MAVLink and Zenoh (:class:`MemoryWire`). Without
+    impairments the run is lockstep (as ``quadcascade run --mode lockstep``). ``ref_delay``
+    (s) and ``ref_loss`` (probability) impair the position -> attitude link deterministically
+    (:class:`ReferenceLink`); the attitude stage then works as in a realtime run, with the
+    newest reference it has (and, before the first one, hover thrust).
     """
     if controller not in ("cascade", "monolithic"):
         raise ValueError(f"unknown controller {controller!r}; use cascade or monolithic")
     n = ticks_for(cfg, scenario, duration)
+    impaired = ref_delay != 0.0 or ref_loss != 0.0
+    link = ReferenceLink(cfg, ref_delay, ref_loss, seed) if impaired else None
     plant = BuiltinPlant(cfg.airframe, cfg.sim, sigma) if plant is None else plant
     plant_h = PlantHandler(cfg, plant, "lockstep", n, seed)
     pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview)
-    att_h = AttitudeHandler(cfg, controller, "lockstep")
+    att_h = AttitudeHandler(cfg, controller, "realtime" if impaired else "lockstep")
     wire = MemoryWire()
     wall0 = time.perf_counter()
     next_report = wall0 + 1.0
     state: StateMsg | None = plant_h.state_msg()
     while state is not None:
         ref = pos_h.on_state(wire.carry(state))  # plant -> bridge -> Zenoh -> position stage
-        cmd = att_h.on_reference(wire.carry(ref)) if ref is not None else None
+        cmd: ActuatorMsg | None = None
+        arrived = [ref] if link is None and ref is not None else []
+        if link is not None:
+            if ref is not None:
+                link.send(ref, state.tick)
+            arrived = link.deliver(state.tick)
+        for r in arrived:
+            received = wire.carry_reference(r)
+            if received is not None:
+                cmd = att_h.on_reference(received) or cmd
         cmd = att_h.on_state(wire.carry(state)) or cmd  # plant -> MAVLink -> attitude stage
         if cmd is None:
-            raise RuntimeError(f"attitude stage gave no command for tick {state.tick}")
+            if link is None:
+                raise RuntimeError(f"attitude stage gave no command for tick {state.tick}")
+            cmd = hover_command(cfg, state.tick)  # no reference has arrived yet
         state = plant_h.on_actuator(wire.carry(cmd))
         if progress is not None and time.perf_counter() >= next_report:
             progress(plant_h.tick / n)
             next_report += 1.0
-    return assemble(cfg, scenario, controller, seed, sigma, preview, plant_h, pos_h.solve_ms, att_h,
-                    time.perf_counter() - wall0, plant_name)
+    result = assemble(cfg, scenario, controller, seed, sigma, preview, plant_h, pos_h.solve_ms, att_h,
+                      time.perf_counter() - wall0, plant_name)
+    if link is not None:
+        result.ref_delay, result.ref_loss, result.refs_lost = ref_delay, ref_loss, link.lost
+    result.refs_rejected = wire.rejected.total
+    return result
+
+
+class ReferenceLink:
+    """A deterministic impaired position -> attitude link: fixed delay, seeded random loss.
+
+    A reference sent at tick k arrives at the first attitude sample at or after
+    ``k + round(delay / dt)``; each one is lost with probability ``loss``, drawn from a
+    generator of its own (seeded by ``seed``, independent of the plant's disturbance).
+    """
+
+    def __init__(self, cfg: Config, delay: float, loss: float, seed: int) -> None:
+        if not (np.isfinite(delay) and delay >= 0):
+            raise ValueError(f"reference delay {delay!r} s must be a finite number >= 0")
+        if not (np.isfinite(loss) and 0 <= loss < 1):
+            raise ValueError(f"reference loss {loss!r} must be a probability in [0, 1)")
+        self.delay_ticks = round(delay / cfg.sim.dt)
+        self.loss = loss
+        self._rng = np.random.default_rng([seed, 0x5EED])
+        self._queue: deque[tuple[int, ReferenceMsg]] = deque()
+        self.lost = 0
+
+    def send(self, ref: ReferenceMsg, tick: int) -> None:
+        if self.loss and self._rng.random() < self.loss:
+            self.lost += 1
+            return
+        self._queue.append((tick + self.delay_ticks, ref))
+
+    def deliver(self, tick: int) -> list[ReferenceMsg]:
+        out = []
+        while self._queue and self._queue[0][0] <= tick:
+            out.append(self._queue.popleft()[1])
+        return out
+
+
+def hover_command(cfg: Config, tick: int) -> ActuatorMsg:
+    u = model.hover_control(cfg.airframe)
+    return ActuatorMsg(tick, 0, 0, model.motor_speeds(cfg.airframe, u), u)
 
 
 def ticks_for(cfg: Config, scenario: Scenario, duration: float | None) -> int:
@@ -105,10 +169,21 @@ def ticks_for(cfg: Config, scenario: Scenario, duration: float | None) -> int:
 
 
 class MemoryWire:
-    """The in-memory transport: every message is encoded and decoded as on the real wires."""
+    """The in-memory transport: every message is encoded and decoded as on the real wires.
+
+    A reference the receiver rejects (e.g. the prediction of a solver that broke down while
+    the vehicle crashes) is dropped and counted, as the attitude service does; states and
+    commands come from this process's own plant and stages and must always be valid.
+    """
+
+    def __init__(self) -> None:
+        self.rejected = RejectCounter()
 
     def carry(self, msg: M) -> M:
         return decode(encode(msg), type(msg))
+
+    def carry_reference(self, msg: ReferenceMsg) -> ReferenceMsg | None:
+        return try_decode(encode(msg), self.rejected, ReferenceMsg)
 
 
 def assemble(cfg: Config, scenario: Scenario, controller: str, seed: int, sigma: float, preview: bool,

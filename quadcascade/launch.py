@@ -29,10 +29,16 @@ class LaunchError(RuntimeError):
     """A service failed, or the run did not finish in time (one line, names the service)."""
 
 
-def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def free_ports(kind: int, n: int) -> list[int]:
+    """``n`` distinct free loopback ports (all held open while choosing, so none repeats)."""
+    socks = [socket.socket(socket.AF_INET, kind) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 @dataclass
@@ -73,8 +79,8 @@ class Launcher:
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.killed: set[str] = set()  #: services stopped on purpose (their exit is no failure)
         self._logs: dict[str, Any] = {}
-        udp = {s: free_port(socket.SOCK_DGRAM) for s in ("plant", "attitude", "bridge")}
-        zenoh_port = free_port(socket.SOCK_STREAM)
+        udp = dict(zip(("plant", "attitude", "bridge"), free_ports(socket.SOCK_DGRAM, 3), strict=True))
+        zenoh_port = free_ports(socket.SOCK_STREAM, 1)[0]
         self.zenoh = f"tcp/127.0.0.1:{zenoh_port}"
         self.ports = udp
         self.commands = self._commands(udp)

@@ -58,9 +58,12 @@ def summarize(r: RunResult) -> dict[str, Any]:
         "final_error_cm": float(np.linalg.norm(err[-1]) * 100),
         "motor_limit_violations": motor_limit_violations(r),
         "qp_failures": r.qp_failures,
+        "rejected_references": r.refs_rejected,
         "solve_ms": {stage: timing_stats(ms) for stage, ms in r.solve_ms.items()},
         "wall_s": r.wall_s,
     }
+    if r.ref_delay or r.ref_loss:
+        out["reference_link"] = {"delay_s": r.ref_delay, "loss": r.ref_loss, "lost": r.refs_lost}
     return out
 
 

@@ -109,6 +109,12 @@ def table(metrics: dict[str, Any]) -> str:
     ]
     if metrics.get("qp_failures"):
         lines.append(f"  attitude QP failures                {metrics['qp_failures']:10d}")
+    if metrics.get("rejected_references"):
+        lines.append(f"  references refused by the attitude  {metrics['rejected_references']:10d}")
+    link = metrics.get("reference_link")
+    if link:
+        lines.append(f"  reference link: delay {link['delay_s'] * 1e3:g} ms, loss {link['loss']:g} "
+                     f"({link['lost']} lost)")
     lines.append("  compute time per iteration [ms]     median       Q1       Q3      min      max      n")
     for stage, s in metrics["solve_ms"].items():
         if not s.get("n"):

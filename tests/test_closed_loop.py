@@ -77,3 +77,31 @@ def test_rectangle_tracks_all_four_corners(cfg: Config) -> None:
         assert dist.min() < 0.15, (i, dist.min())
     m = metrics.summarize(r)
     assert m["mse_cm2"] < 50 and m["motor_limit_violations"] == 0
+
+
+def test_an_unimpaired_reference_link_is_the_lockstep_run(cfg: Config, step_runs: dict[str, RunResult]) -> None:
+    """The realtime semantics of the attitude stage with a perfect link give the lockstep run."""
+    for controller in ("cascade", "monolithic"):
+        r = cosim.run(cfg, get("step"), controller, ref_delay=1e-9)  # type: ignore[arg-type]
+        assert np.array_equal(r.X, step_runs[controller].X)
+
+
+def test_the_cascade_tolerates_reference_delay_that_breaks_the_monolithic_controller(
+        cfg: Config, step_runs: dict[str, RunResult]) -> None:
+    """What latency does to a cascade: 60 ms between the stages cost the cascade nothing."""
+    base = {c: metrics.mse_cm2(r.X[:, 0:3], r.P_ref) for c, r in step_runs.items()}
+    late = {c: cosim.run(cfg, get("step"), c, ref_delay=0.06) for c in ("cascade", "monolithic")}  # type: ignore[misc]
+    mse = {c: metrics.mse_cm2(r.X[:, 0:3], r.P_ref) for c, r in late.items()}
+    assert abs(mse["cascade"] - base["cascade"]) / base["cascade"] < 0.1, mse
+    assert mse["monolithic"] > 3 * base["monolithic"], mse
+    assert np.linalg.norm(late["cascade"].X[-1, 0:3] - [0, 1, 0]) < 0.02
+
+
+def test_lost_references_are_seeded_and_survived(cfg: Config, step_runs: dict[str, RunResult]) -> None:
+    runs = [cosim.run(cfg, get("step"), "cascade", ref_loss=0.3, seed=s) for s in (1, 1, 2)]
+    assert runs[0].refs_lost > 0 and np.array_equal(runs[0].X, runs[1].X)
+    assert runs[2].refs_lost != runs[0].refs_lost or not np.array_equal(runs[2].X, runs[0].X)
+    base = metrics.mse_cm2(step_runs["cascade"].X[:, 0:3], step_runs["cascade"].P_ref)
+    for r in runs:
+        assert metrics.mse_cm2(r.X[:, 0:3], r.P_ref) < 1.5 * base
+        assert np.linalg.norm(r.X[-1, 0:3] - [0, 1, 0]) < 0.05
