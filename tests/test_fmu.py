@@ -105,7 +105,7 @@ def test_fmus_validate(fmus: Fmus) -> None:
         ident = {fmus.nominal: "qc_nominal_motors", fmus.wrench: "qc_nominal_wrench",
                  fmus.variant: "qc_motorlag_gyro_motors", fmus.substeps3: "qc_nominal_motors"}[path]
         assert {"modelDescription.xml", f"binaries/linux64/{ident}.so", "sources/fmi2_wrapper.c",
-                "sources/qc_step.c", "sources/qc_step.h", "sources/qc_config.h"} <= names
+                "sources/qc_step.c", "sources/qc_step.h", "sources/qc_config.h", "sources/qc_core.h"} <= names
 
 
 def test_fmpy_simulates_the_fmu(fmus: Fmus) -> None:
@@ -601,7 +601,7 @@ def test_fmi3_fmus_validate(fmus3: Fmus3) -> None:
             names = set(zf.namelist())
             xml = zf.read("modelDescription.xml").decode()
         assert {"modelDescription.xml", f"binaries/x86_64-linux/{ident}.so", "sources/fmi3_wrapper.c",
-                "sources/qc_step.c", "sources/qc_step.h", "sources/qc_config.h",
+                "sources/qc_step.c", "sources/qc_step.h", "sources/qc_config.h", "sources/qc_core.h",
                 "sources/buildDescription.xml"} <= names
         assert not any(n.startswith("binaries/linux64/") for n in names)
         assert 'fmiVersion="3.0"' in xml and "instantiationToken=" in xml and "guid=" not in xml

@@ -3,10 +3,10 @@
 The FMU's model is a CasADi step function ``qc_step(x, u, d, p) -> x_next`` over one fixed
 internal step ``dt`` (``substeps`` RK4 sub-steps, quaternion renormalised at the end, exactly
 as :class:`plant.simulator.BuiltinPlant` does per tick). CasADi generates its C code; a hand
-written FMI wrapper (``fmi2_wrapper.c`` or ``fmi3_wrapper.c``) and a generated
-``qc_config.h`` turn it into an FMU. The physical parameters are inputs of the step function,
-so one compiled binary serves every parameter value; they are FMI parameters
-(``causality="parameter"``, ``variability="tunable"``).
+written FMI wrapper (``fmi2_wrapper.c`` or ``fmi3_wrapper.c``, both including the shared,
+version-independent ``qc_core.h``) and a generated ``qc_config.h`` turn it into an FMU. The
+physical parameters are inputs of the step function, so one compiled binary serves every
+parameter value; they are FMI parameters (``causality="parameter"``, ``variability="tunable"``).
 
 Variables (value references in this order):
 
@@ -76,6 +76,7 @@ MOTOR_STATES = ("omega_m0", "omega_m1", "omega_m2", "omega_m3")
 STEP_NAME = "qc_step"
 WRAPPER = Path(__file__).with_name("fmi2_wrapper.c")
 WRAPPER3 = Path(__file__).with_name("fmi3_wrapper.c")
+CORE = Path(__file__).with_name("qc_core.h")  #: the wrappers' shared, version-independent core (included)
 CFLAGS = ("-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-std=c99")
 PLATFORM = "linux64"  #: FMI 2.0 platform folder under binaries/
 PLATFORM3 = "x86_64-linux"  #: FMI 3.0 platform tuple under binaries/
@@ -540,7 +541,8 @@ def _generate(inputs: Inputs, variant: str, params: dict[str, float], airframe: 
     files["qc_config.h"] = _config_header(model_identifier, lay, dt, starts)
     wrapper = WRAPPER if fmi_version == 2 else WRAPPER3
     files[wrapper.name] = wrapper.read_text()
-    c_files = (wrapper.name, f"{STEP_NAME}.c")
+    files[CORE.name] = CORE.read_text()
+    c_files = (wrapper.name, f"{STEP_NAME}.c")  # qc_core.h is included by the wrapper, not compiled
     model_name = f"quadcascade quadrotor plant ({variant}, {inputs} inputs)"
     description = (f"{VARIANTS[variant]}; internal step {dt:g} s with {substeps} RK4 sub-step(s), "
                    f"g = {airframe.g:g} m/s2; initial state via the *_start parameters")

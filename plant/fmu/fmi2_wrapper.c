@@ -6,6 +6,8 @@
  * internal step QC_H (RK4 sub-steps and the quaternion renormalisation included).
  * Everything model-specific (sizes, names, start values, value references) comes from the
  * generated header qc_config.h, so this file is the same for every FMU that is built.
+ * This file is the FMI 2.0 API surface; what FMI 2.0 and 3.0 share (the instance, the value
+ * references, logging, the checks and the stepping) is in qc_core.h.
  *
  * Value references index one array of reals, in this order:
  *   [0, NX)                 states            (causality output, initial calculated)
@@ -19,14 +21,8 @@
  * standard's fmi2Functions.h on the include path to check them against the official headers.
  */
 
-#include <math.h>
-#include <stdarg.h>
 #include <stddef.h>
-#include <stdio.h>
 #include <string.h>
-
-#include "qc_config.h"
-#include "qc_step.h"
 
 #ifdef QC_STANDARD_HEADERS
 #include "fmi2Functions.h"
@@ -75,119 +71,39 @@ typedef struct {
 #endif /* QC_STANDARD_HEADERS */
 
 /* ------------------------------------------------------------------------------------------ */
+/* The version-independent core (qc_core.h) for FMI 2.0                                        */
 
-#define QC_NV (2 * QC_NX + QC_NU + QC_ND + QC_NP)
-#define QC_VR_X 0
-#define QC_VR_X0 (QC_NX)
-#define QC_VR_U (2 * QC_NX)
-#define QC_VR_D (QC_VR_U + QC_NU)
-#define QC_VR_P (QC_VR_D + QC_ND)
-#define QC_MAX1(n) ((n) > 0 ? (n) : 1)
-#define QC_MSG 1024
-
-typedef enum { QC_INSTANTIATED, QC_INIT, QC_STEP, QC_TERMINATED, QC_ERROR } qc_mode;
+#define QC_FMI "fmi2"
+#define QC_EXPORT FMI2_Export
+typedef fmi2Status qc_status;
+#define QC_STATUS_OK fmi2OK
+#define QC_STATUS_ERROR fmi2Error
 
 typedef struct {
     fmi2CallbackLogger logger;
     fmi2CallbackAllocateMemory allocate;
     fmi2CallbackFreeMemory release;
     fmi2ComponentEnvironment env;
-    char *name;
-    int log_calls; /* debug logging of the "logCalls" category */
-    qc_mode mode;
-    double r[QC_NV];
-    double start_time;
-    int stop_defined;
-    double stop_time;
-    long long n; /* internal steps since start_time */
-    double x_next[QC_NX];
-    const casadi_real *arg[QC_MAX1(qc_step_SZ_ARG)];
-    casadi_real *res[QC_MAX1(qc_step_SZ_RES)];
-    casadi_int iw[QC_MAX1(qc_step_SZ_IW)];
-    casadi_real w[QC_MAX1(qc_step_SZ_W)];
-} qc_instance;
+} qc_callbacks;
 
-static const char *const qc_mode_name[] = {"instantiated", "initialization mode", "step mode",
-                                          "terminated", "error"};
+#include "qc_core.h"
 
-/* Log a message. Errors are always reported (if a logger was given); other messages only when
- * debug logging is on. The message is formatted here and '%' is escaped, so the environment
- * may treat it as a format string. */
-static void qc_log(const qc_instance *c, fmi2Status status, const char *category, const char *fmt, ...) {
-    char raw[QC_MSG], esc[2 * QC_MSG];
-    va_list args;
+/* The FMI 2 logger takes a format string: the message is passed with '%' escaped. */
+static void qc_emit(const qc_callbacks *cb, const char *name, qc_status status, const char *category,
+                    const char *msg) {
+    char esc[2 * QC_MSG];
     size_t i, j = 0;
-    if (c == NULL || c->logger == NULL) return;
-    if (status < fmi2Error && !c->log_calls) return;
-    va_start(args, fmt);
-    vsnprintf(raw, sizeof raw, fmt, args);
-    va_end(args);
-    for (i = 0; raw[i] != '\0' && j + 2 < sizeof esc; i++) {
-        if (raw[i] == '%') esc[j++] = '%';
-        esc[j++] = raw[i];
+    for (i = 0; msg[i] != '\0' && j + 2 < sizeof esc; i++) {
+        if (msg[i] == '%') esc[j++] = '%';
+        esc[j++] = msg[i];
     }
     esc[j] = '\0';
-    c->logger(c->env, c->name != NULL ? c->name : QC_MODEL_IDENTIFIER, status, category, esc);
+    cb->logger(cb->env, name != NULL ? name : QC_MODEL_IDENTIFIER, status, category, esc);
 }
 
-#define QC_ERROR_LOG(c, ...) qc_log((c), fmi2Error, "logStatusError", __VA_ARGS__)
-#define QC_TRACE(c, ...) qc_log((c), fmi2OK, "logCalls", __VA_ARGS__)
+static void *qc_calloc(const qc_callbacks *cb, size_t nobj, size_t size) { return cb->allocate(nobj, size); }
 
-/* Fail with a message if the instance is not in one of the allowed modes (bit mask). */
-static int qc_allowed(qc_instance *c, const char *fname, unsigned mask) {
-    if (c == NULL) return 0;
-    if (mask & (1u << c->mode)) return 1;
-    QC_ERROR_LOG(c, "%s: not allowed in %s", fname, qc_mode_name[c->mode]);
-    return 0;
-}
-
-#define M_INST (1u << QC_INSTANTIATED)
-#define M_INIT (1u << QC_INIT)
-#define M_STEP (1u << QC_STEP)
-#define M_TERM (1u << QC_TERMINATED)
-#define M_ERR (1u << QC_ERROR)
-
-static void qc_defaults(qc_instance *c) {
-    memcpy(c->r, qc_start, sizeof c->r);
-    c->start_time = 0.0;
-    c->stop_defined = 0;
-    c->stop_time = 0.0;
-    c->n = 0;
-    c->mode = QC_INSTANTIATED;
-}
-
-/* The state at the start: the *_start parameters with the quaternion renormalised. */
-static fmi2Status qc_initial_state(qc_instance *c) {
-    double x[QC_NX];
-    double s, nrm;
-    int i;
-    memcpy(x, c->r + QC_VR_X0, sizeof x);
-    s = x[QC_IQ] * x[QC_IQ];
-    s = s + x[QC_IQ + 1] * x[QC_IQ + 1];
-    s = s + x[QC_IQ + 2] * x[QC_IQ + 2];
-    s = s + x[QC_IQ + 3] * x[QC_IQ + 3];
-    nrm = sqrt(s);
-    if (!(nrm > 0.0) || !isfinite(nrm)) {
-        QC_ERROR_LOG(c, "initial quaternion (%s .. %s) has norm %g; it must be nonzero and finite",
-                     qc_names[QC_VR_X0 + QC_IQ], qc_names[QC_VR_X0 + QC_IQ + 3], nrm);
-        return fmi2Error;
-    }
-    for (i = 0; i < 4; i++) x[QC_IQ + i] = x[QC_IQ + i] / nrm;
-    memcpy(c->r + QC_VR_X, x, sizeof x);
-    return fmi2OK;
-}
-
-static fmi2Status qc_check_parameters(qc_instance *c, const char *fname) {
-    int i;
-    for (i = 0; i < QC_NP; i++) {
-        double v = c->r[QC_VR_P + i];
-        if (!(v > 0.0) || !isfinite(v)) {
-            QC_ERROR_LOG(c, "%s: parameter %s = %g must be finite and > 0", fname, qc_names[QC_VR_P + i], v);
-            return fmi2Error;
-        }
-    }
-    return fmi2OK;
-}
+static void qc_release(const qc_callbacks *cb, void *p) { cb->release(p); }
 
 /* ------------------------------------------------------------------------------------------ */
 /* Inquire version numbers and set debug logging                                             */
@@ -198,23 +114,7 @@ FMI2_Export const char *fmi2GetVersion(void) { return "2.0"; }
 
 FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t nCategories,
                                            const fmi2String categories[]) {
-    qc_instance *c = (qc_instance *)comp;
-    size_t i;
-    if (c == NULL) return fmi2Error;
-    if (nCategories == 0) {
-        c->log_calls = loggingOn ? 1 : 0;
-        return fmi2OK;
-    }
-    for (i = 0; i < nCategories; i++) {
-        if (categories[i] != NULL && strcmp(categories[i], "logCalls") == 0) {
-            c->log_calls = loggingOn ? 1 : 0;
-        } else if (categories[i] == NULL || strcmp(categories[i], "logStatusError") != 0) {
-            QC_ERROR_LOG(c, "fmi2SetDebugLogging: unknown log category '%s' (known: logStatusError, logCalls)",
-                         categories[i] != NULL ? categories[i] : "(null)");
-            return fmi2Error;
-        }
-    }
-    return fmi2OK;
+    return qc_set_debug_logging((qc_instance *)comp, "fmi2SetDebugLogging", loggingOn, nCategories, categories);
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -224,59 +124,31 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
                                           fmi2String fmuResourceLocation,
                                           const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                                           fmi2Boolean loggingOn) {
-    qc_instance tmp;
-    qc_instance *c;
-    size_t len;
+    qc_callbacks cb;
     (void)fmuResourceLocation;
     (void)visible;
     if (functions == NULL) return NULL;
-    memset(&tmp, 0, sizeof tmp);
-    tmp.logger = functions->logger;
-    tmp.env = functions->componentEnvironment;
-    tmp.name = NULL;
-    if (functions->allocateMemory == NULL || functions->freeMemory == NULL) {
-        QC_ERROR_LOG(&tmp, "fmi2Instantiate: allocateMemory and freeMemory callbacks are required");
+    cb.logger = functions->logger;
+    cb.allocate = functions->allocateMemory;
+    cb.release = functions->freeMemory;
+    cb.env = functions->componentEnvironment;
+    if (cb.allocate == NULL || cb.release == NULL) {
+        qc_log_env(&cb, "fmi2Instantiate: allocateMemory and freeMemory callbacks are required");
         return NULL;
     }
     if (fmuType != fmi2CoSimulation) {
-        QC_ERROR_LOG(&tmp, "fmi2Instantiate: %s supports co-simulation only (fmi2CoSimulation)",
-                     QC_MODEL_IDENTIFIER);
+        qc_log_env(&cb, "fmi2Instantiate: %s supports co-simulation only (fmi2CoSimulation)", QC_MODEL_IDENTIFIER);
         return NULL;
     }
     if (fmuGUID == NULL || strcmp(fmuGUID, QC_GUID) != 0) {
-        QC_ERROR_LOG(&tmp, "fmi2Instantiate: GUID %s does not match the binary's %s",
-                     fmuGUID != NULL ? fmuGUID : "(null)", QC_GUID);
+        qc_log_env(&cb, "fmi2Instantiate: GUID %s does not match the binary's %s",
+                   fmuGUID != NULL ? fmuGUID : "(null)", QC_GUID);
         return NULL;
     }
-    c = (qc_instance *)functions->allocateMemory(1, sizeof(qc_instance));
-    if (c == NULL) {
-        QC_ERROR_LOG(&tmp, "fmi2Instantiate: out of memory");
-        return NULL;
-    }
-    memset(c, 0, sizeof *c);
-    c->logger = functions->logger;
-    c->allocate = functions->allocateMemory;
-    c->release = functions->freeMemory;
-    c->env = functions->componentEnvironment;
-    if (instanceName == NULL) instanceName = QC_MODEL_IDENTIFIER;
-    len = strlen(instanceName);
-    c->name = (char *)c->allocate(len + 1, 1);
-    if (c->name != NULL) memcpy(c->name, instanceName, len + 1);
-    c->log_calls = loggingOn ? 1 : 0;
-    qc_defaults(c);
-    QC_TRACE(c, "fmi2Instantiate: %s (%s)", c->name != NULL ? c->name : "", QC_MODEL_IDENTIFIER);
-    return (fmi2Component)c;
+    return (fmi2Component)qc_new(&cb, "fmi2Instantiate", instanceName, loggingOn);
 }
 
-FMI2_Export void fmi2FreeInstance(fmi2Component comp) {
-    qc_instance *c = (qc_instance *)comp;
-    fmi2CallbackFreeMemory release;
-    if (c == NULL) return;
-    QC_TRACE(c, "fmi2FreeInstance");
-    release = c->release;
-    if (c->name != NULL) release(c->name);
-    release(c);
-}
+FMI2_Export void fmi2FreeInstance(fmi2Component comp) { qc_free((qc_instance *)comp, "fmi2FreeInstance"); }
 
 /* ------------------------------------------------------------------------------------------ */
 /* Initialisation, termination, reset                                                         */
@@ -284,19 +156,10 @@ FMI2_Export void fmi2FreeInstance(fmi2Component comp) {
 FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
                                            fmi2Real tolerance, fmi2Real startTime,
                                            fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    qc_instance *c = (qc_instance *)comp;
     (void)toleranceDefined;
     (void)tolerance;
-    if (!qc_allowed(c, "fmi2SetupExperiment", M_INST)) return fmi2Error;
-    if (!isfinite(startTime) || (stopTimeDefined && (!isfinite(stopTime) || stopTime < startTime))) {
-        QC_ERROR_LOG(c, "fmi2SetupExperiment: invalid start time %g / stop time %g", startTime, stopTime);
-        return fmi2Error;
-    }
-    c->start_time = startTime;
-    c->stop_defined = stopTimeDefined ? 1 : 0;
-    c->stop_time = stopTime;
-    QC_TRACE(c, "fmi2SetupExperiment: start %g s", startTime);
-    return fmi2OK;
+    return qc_setup((qc_instance *)comp, "fmi2SetupExperiment", startTime, stopTimeDefined, stopTime,
+                    QC_INSTANTIATED);
 }
 
 FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component comp) {
@@ -308,34 +171,12 @@ FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component comp) {
 }
 
 FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
-    qc_instance *c = (qc_instance *)comp;
-    if (!qc_allowed(c, "fmi2ExitInitializationMode", M_INIT)) return fmi2Error;
-    if (qc_check_parameters(c, "fmi2ExitInitializationMode") != fmi2OK ||
-        qc_initial_state(c) != fmi2OK) {
-        c->mode = QC_ERROR;
-        return fmi2Error;
-    }
-    c->n = 0;
-    c->mode = QC_STEP;
-    QC_TRACE(c, "fmi2ExitInitializationMode");
-    return fmi2OK;
+    return qc_exit_initialization((qc_instance *)comp, "fmi2ExitInitializationMode");
 }
 
-FMI2_Export fmi2Status fmi2Terminate(fmi2Component comp) {
-    qc_instance *c = (qc_instance *)comp;
-    if (!qc_allowed(c, "fmi2Terminate", M_STEP)) return fmi2Error;
-    c->mode = QC_TERMINATED;
-    QC_TRACE(c, "fmi2Terminate");
-    return fmi2OK;
-}
+FMI2_Export fmi2Status fmi2Terminate(fmi2Component comp) { return qc_terminate((qc_instance *)comp, "fmi2Terminate"); }
 
-FMI2_Export fmi2Status fmi2Reset(fmi2Component comp) {
-    qc_instance *c = (qc_instance *)comp;
-    if (!qc_allowed(c, "fmi2Reset", M_INST | M_INIT | M_STEP | M_TERM | M_ERR)) return fmi2Error;
-    qc_defaults(c);
-    QC_TRACE(c, "fmi2Reset");
-    return fmi2OK;
-}
+FMI2_Export fmi2Status fmi2Reset(fmi2Component comp) { return qc_reset((qc_instance *)comp, "fmi2Reset"); }
 
 /* ------------------------------------------------------------------------------------------ */
 /* Getting and setting values                                                                 */
@@ -346,13 +187,9 @@ FMI2_Export fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference 
     size_t i;
     if (!qc_allowed(c, "fmi2GetReal", M_INIT | M_STEP | M_TERM | M_ERR)) return fmi2Error;
     if (nvr > 0 && (vr == NULL || value == NULL)) return fmi2Error;
-    if (c->mode == QC_INIT && qc_initial_state(c) != fmi2OK) return fmi2Error;
+    if (qc_begin_get(c) != fmi2OK) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        if (vr[i] >= QC_NV) {
-            QC_ERROR_LOG(c, "fmi2GetReal: unknown value reference %u", vr[i]);
-            return fmi2Error;
-        }
-        value[i] = c->r[vr[i]];
+        if (qc_get_real(c, "fmi2GetReal", vr[i], &value[i]) != fmi2OK) return fmi2Error;
     }
     return fmi2OK;
 }
@@ -364,169 +201,51 @@ FMI2_Export fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference 
     if (!qc_allowed(c, "fmi2SetReal", M_INST | M_INIT | M_STEP)) return fmi2Error;
     if (nvr > 0 && (vr == NULL || value == NULL)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        fmi2ValueReference k = vr[i];
-        double v = value[i];
-        if (k >= QC_NV) {
-            QC_ERROR_LOG(c, "fmi2SetReal: unknown value reference %u", k);
-            return fmi2Error;
-        }
-        if (k < QC_VR_X0) {
-            QC_ERROR_LOG(c, "fmi2SetReal: %s is an output and cannot be set (set %s_start instead)",
-                         qc_names[k], qc_names[k]);
-            return fmi2Error;
-        }
-        if (k < QC_VR_U && c->mode == QC_STEP) {
-            QC_ERROR_LOG(c, "fmi2SetReal: %s is a fixed parameter; it can only be set before "
-                         "initialisation (use fmi2Reset)", qc_names[k]);
-            return fmi2Error;
-        }
-        if (!isfinite(v)) {
-            QC_ERROR_LOG(c, "fmi2SetReal: %s = %g is not finite", qc_names[k], v);
-            return fmi2Error;
-        }
-        if (k >= QC_VR_P && !(v > 0.0)) {
-            QC_ERROR_LOG(c, "fmi2SetReal: parameter %s = %g must be > 0", qc_names[k], v);
-            return fmi2Error;
-        }
-        c->r[k] = v;
+        if (qc_set_real(c, "fmi2SetReal", vr[i], value[i]) != fmi2OK) return fmi2Error;
     }
     return fmi2OK;
 }
 
-FMI2_Export fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                                      fmi2Integer value[]) {
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    QC_ERROR_LOG((qc_instance *)comp, "fmi2GetInteger: this FMU has no Integer variables");
-    return fmi2Error;
-}
+/* The FMU has Real variables only. */
+#define QC_NO_GET(T)                                                                                   \
+    QC_NO_VARIABLES(fmi2Get##T, #T, (fmi2Component instance, const fmi2ValueReference vr[], size_t nvr, \
+                                     fmi2##T value[]), nvr, vr, value)
+#define QC_NO_SET(T)                                                                                   \
+    QC_NO_VARIABLES(fmi2Set##T, #T, (fmi2Component instance, const fmi2ValueReference vr[], size_t nvr, \
+                                     const fmi2##T value[]), nvr, vr, value)
 
-FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                                      fmi2Boolean value[]) {
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    QC_ERROR_LOG((qc_instance *)comp, "fmi2GetBoolean: this FMU has no Boolean variables");
-    return fmi2Error;
-}
-
-FMI2_Export fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                                     fmi2String value[]) {
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    QC_ERROR_LOG((qc_instance *)comp, "fmi2GetString: this FMU has no String variables");
-    return fmi2Error;
-}
-
-FMI2_Export fmi2Status fmi2SetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                                      const fmi2Integer value[]) {
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    QC_ERROR_LOG((qc_instance *)comp, "fmi2SetInteger: this FMU has no Integer variables");
-    return fmi2Error;
-}
-
-FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                                      const fmi2Boolean value[]) {
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    QC_ERROR_LOG((qc_instance *)comp, "fmi2SetBoolean: this FMU has no Boolean variables");
-    return fmi2Error;
-}
-
-FMI2_Export fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                                     const fmi2String value[]) {
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    QC_ERROR_LOG((qc_instance *)comp, "fmi2SetString: this FMU has no String variables");
-    return fmi2Error;
-}
+QC_NO_GET(Integer)
+QC_NO_GET(Boolean)
+QC_NO_GET(String)
+QC_NO_SET(Integer)
+QC_NO_SET(Boolean)
+QC_NO_SET(String)
 
 /* ------------------------------------------------------------------------------------------ */
 /* Unsupported optional features (canGetAndSetFMUstate, directional derivatives, ...)         */
 
-#define QC_UNSUPPORTED(comp, fname)                                                             \
-    do {                                                                                        \
-        QC_ERROR_LOG((qc_instance *)(comp), "%s: not supported by %s", fname, QC_MODEL_IDENTIFIER); \
-        return fmi2Error;                                                                       \
-    } while (0)
-
-FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
-    (void)FMUstate;
-    QC_UNSUPPORTED(comp, "fmi2GetFMUstate");
-}
-
-FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
-    (void)FMUstate;
-    QC_UNSUPPORTED(comp, "fmi2SetFMUstate");
-}
-
-FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
-    (void)FMUstate;
-    QC_UNSUPPORTED(comp, "fmi2FreeFMUstate");
-}
-
-FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate, size_t *size) {
-    (void)FMUstate;
-    (void)size;
-    QC_UNSUPPORTED(comp, "fmi2SerializedFMUstateSize");
-}
-
-FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstate,
-                                             fmi2Byte serializedState[], size_t size) {
-    (void)FMUstate;
-    (void)serializedState;
-    (void)size;
-    QC_UNSUPPORTED(comp, "fmi2SerializeFMUstate");
-}
-
-FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serializedState[],
-                                               size_t size, fmi2FMUstate *FMUstate) {
-    (void)serializedState;
-    (void)size;
-    (void)FMUstate;
-    QC_UNSUPPORTED(comp, "fmi2DeSerializeFMUstate");
-}
-
-FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueReference vUnknown_ref[],
-                                                    size_t nUnknown, const fmi2ValueReference vKnown_ref[],
-                                                    size_t nKnown, const fmi2Real dvKnown[],
-                                                    fmi2Real dvUnknown[]) {
-    (void)vUnknown_ref;
-    (void)nUnknown;
-    (void)vKnown_ref;
-    (void)nKnown;
-    (void)dvKnown;
-    (void)dvUnknown;
-    QC_UNSUPPORTED(comp, "fmi2GetDirectionalDerivative");
-}
-
-FMI2_Export fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueReference vr[],
-                                                   size_t nvr, const fmi2Integer order[],
-                                                   const fmi2Real value[]) {
-    (void)vr;
-    (void)nvr;
-    (void)order;
-    (void)value;
-    QC_UNSUPPORTED(comp, "fmi2SetRealInputDerivatives");
-}
-
-FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueReference vr[],
-                                                    size_t nvr, const fmi2Integer order[],
-                                                    fmi2Real value[]) {
-    (void)vr;
-    (void)nvr;
-    (void)order;
-    (void)value;
-    QC_UNSUPPORTED(comp, "fmi2GetRealOutputDerivatives");
-}
-
-FMI2_Export fmi2Status fmi2CancelStep(fmi2Component comp) { QC_UNSUPPORTED(comp, "fmi2CancelStep"); }
+QC_UNSUPPORTED(fmi2GetFMUstate, (fmi2Component instance, fmi2FMUstate *FMUstate), FMUstate)
+QC_UNSUPPORTED(fmi2SetFMUstate, (fmi2Component instance, fmi2FMUstate FMUstate), FMUstate)
+QC_UNSUPPORTED(fmi2FreeFMUstate, (fmi2Component instance, fmi2FMUstate *FMUstate), FMUstate)
+QC_UNSUPPORTED(fmi2SerializedFMUstateSize, (fmi2Component instance, fmi2FMUstate FMUstate, size_t *size),
+               FMUstate, size)
+QC_UNSUPPORTED(fmi2SerializeFMUstate, (fmi2Component instance, fmi2FMUstate FMUstate,
+                                       fmi2Byte serializedState[], size_t size),
+               FMUstate, serializedState, size)
+QC_UNSUPPORTED(fmi2DeSerializeFMUstate, (fmi2Component instance, const fmi2Byte serializedState[], size_t size,
+                                         fmi2FMUstate *FMUstate),
+               serializedState, size, FMUstate)
+QC_UNSUPPORTED(fmi2GetDirectionalDerivative, (fmi2Component instance, const fmi2ValueReference vUnknown_ref[],
+                                              size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                              size_t nKnown, const fmi2Real dvKnown[], fmi2Real dvUnknown[]),
+               vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown, dvUnknown)
+QC_UNSUPPORTED(fmi2SetRealInputDerivatives, (fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
+                                             const fmi2Integer order[], const fmi2Real value[]),
+               vr, nvr, order, value)
+QC_UNSUPPORTED(fmi2GetRealOutputDerivatives, (fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
+                                              const fmi2Integer order[], fmi2Real value[]),
+               vr, nvr, order, value)
+QC_UNSUPPORTED(fmi2CancelStep, (fmi2Component instance), instance)
 
 /* ------------------------------------------------------------------------------------------ */
 /* Stepping                                                                                   */
@@ -534,55 +253,9 @@ FMI2_Export fmi2Status fmi2CancelStep(fmi2Component comp) { QC_UNSUPPORTED(comp,
 FMI2_Export fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
                                   fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     qc_instance *c = (qc_instance *)comp;
-    double ratio, t_fmu;
-    long long k, j;
-    int i;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!qc_allowed(c, "fmi2DoStep", M_STEP)) return fmi2Error;
-    ratio = communicationStepSize / QC_H;
-    k = (long long)llround(ratio);
-    if (!(communicationStepSize > 0.0) || !isfinite(ratio) || k < 1 ||
-        fabs((double)k * QC_H - communicationStepSize) > 1e-9 * QC_H * (double)k) {
-        QC_ERROR_LOG(c, "fmi2DoStep: communication step size %.15g s is not a whole multiple of the "
-                     "internal step %.15g s", communicationStepSize, QC_H);
-        return fmi2Error;
-    }
-    t_fmu = c->start_time + (double)c->n * QC_H;
-    if (fabs(currentCommunicationPoint - t_fmu) > 1e-6 * QC_H) {
-        QC_ERROR_LOG(c, "fmi2DoStep: currentCommunicationPoint %.15g s does not match the FMU's time "
-                     "%.15g s (after %lld internal steps)", currentCommunicationPoint, t_fmu, c->n);
-        return fmi2Error;
-    }
-    if (c->stop_defined && t_fmu + communicationStepSize > c->stop_time + 1e-6 * QC_H) {
-        QC_ERROR_LOG(c, "fmi2DoStep: step to %.15g s goes past the stop time %.15g s",
-                     t_fmu + communicationStepSize, c->stop_time);
-        return fmi2Error;
-    }
-    c->arg[0] = c->r + QC_VR_X;
-    c->arg[1] = c->r + QC_VR_U;
-    c->arg[2] = c->r + QC_VR_D;
-    c->arg[3] = c->r + QC_VR_P;
-    c->res[0] = c->x_next;
-    for (j = 0; j < k; j++) {
-        if (qc_step(c->arg, c->res, c->iw, c->w, 0) != 0) {
-            QC_ERROR_LOG(c, "fmi2DoStep: the step function failed at t = %.15g s",
-                         c->start_time + (double)c->n * QC_H);
-            c->mode = QC_ERROR;
-            return fmi2Error;
-        }
-        for (i = 0; i < QC_NX; i++) {
-            if (!isfinite(c->x_next[i])) {
-                QC_ERROR_LOG(c, "fmi2DoStep: state %s = %g is not finite after the step from t = %.15g s",
-                             qc_names[QC_VR_X + i], c->x_next[i], c->start_time + (double)c->n * QC_H);
-                c->mode = QC_ERROR;
-                return fmi2Error;
-            }
-        }
-        memcpy(c->r + QC_VR_X, c->x_next, sizeof c->x_next);
-        c->n += 1;
-    }
-    QC_TRACE(c, "fmi2DoStep: t = %.15g s, %lld internal step(s)", currentCommunicationPoint, k);
-    return fmi2OK;
+    return qc_do_step(c, "fmi2DoStep", currentCommunicationPoint, communicationStepSize);
 }
 
 FMI2_Export fmi2Status fmi2GetStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Status *value) {
@@ -600,7 +273,7 @@ FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKin
     qc_instance *c = (qc_instance *)comp;
     if (c == NULL || value == NULL) return fmi2Error;
     if (s == fmi2LastSuccessfulTime) {
-        *value = c->start_time + (double)c->n * QC_H;
+        *value = qc_time(c);
         return fmi2OK;
     }
     QC_ERROR_LOG(c, "fmi2GetRealStatus: status kind %d not supported", (int)s);
