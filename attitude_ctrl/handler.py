@@ -132,8 +132,3 @@ class AttitudeHandler:
         elif age <= limit and self._lost:
             self._lost = False
             self.rec.events.append(f"tick {tick}: reference back (computed at tick {self._active_tick})")
-
-    def hold_command(self, tick: int, now_ns: int) -> ActuatorMsg:
-        """The command currently held, restamped (for a service that must keep sending)."""
-        omega = model.motor_speeds(self.cfg.airframe, self._u)
-        return ActuatorMsg(tick, now_ns, 0, omega, self._u)

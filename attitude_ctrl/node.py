@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
                     send(handler.on_reference(msg, now_ns))
             msgs = rx.poll(0.0)
             status = service.status_in(msgs)
-            states = service.states_in(msgs, dt_us, counter)
+            states = mav.states_from_messages(msgs, dt_us, counter)
             if not lockstep:  # only the newest state on this stage's grid matters
                 states = [st for st in states if st.tick % cfg.ticks_a == 0][-1:]
             for st in states:

@@ -110,7 +110,10 @@ class AttitudeRTI:
         dX = [ms[:, k] + ca.mtimes(mS[:, k * nU:(k + 1) * nU], dU) for k in range(N + 1)]
         Xnew = ca.horzcat(*dX) + m_Xh
         Unew = m_Uh + ca.reshape(dU, nu, N)
-        self._rti = ca.Function("rti_step", [m_xa0, m_Xh, m_Uh, m_Xr, m_Ur], [Xnew, Unew])
+        # ... and the next sample's linearisation point: the new iterate shifted by one sample
+        Xshift = ca.horzcat(Xnew[:, 1:], fa(Xnew[:, N], Unew[:, N - 1]))
+        Ushift = ca.horzcat(Unew[:, 1:], Unew[:, N - 1])
+        self._rti = ca.Function("rti_step", [m_xa0, m_Xh, m_Uh, m_Xr, m_Ur], [Xnew, Unew, Xshift, Ushift])
         self._A_con = A_con
         with contextlib.redirect_stdout(io.StringIO()):  # ... and again when its memory is made
             self._rti(np.r_[1.0, np.zeros(nx - 1)], np.zeros((nx, N + 1)), np.zeros((nu, N)),
@@ -131,12 +134,6 @@ class AttitudeRTI:
             return X, U_ref.copy()
         return self._Xh, self._Uh
 
-    def _shift(self, X: np.ndarray, U: np.ndarray) -> None:
-        """Keep the solution shifted by one sample as the next linearisation point."""
-        x_last = np.asarray(self._fa(X[-1], U[-1])).reshape(-1)
-        self._Xh = np.vstack([X[1:], x_last])
-        self._Uh = np.vstack([U[1:], U[-1:]])
-
     def feasible(self, U: np.ndarray, tol: float = 1e-7) -> bool:
         """Every control of ``U`` (N, 4) is inside the motor box (tolerance in omega_max^2)."""
         s = self._A_con @ U.reshape(-1)
@@ -146,8 +143,14 @@ class AttitudeRTI:
     def iterate(self, xa0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray,
                 X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One Gauss-Newton SQP iteration from the iterate ``(X (N+1, 7), U (N, 4))``."""
-        Xn, Un = self._rti(xa0, X.T, U.T, X_ref.T, U_ref.T)
-        return np.asarray(Xn).T.copy(), np.asarray(Un).T.copy()
+        X_new, U_new, _, _ = self._iterate(xa0, X_ref, U_ref, X, U)
+        return X_new, U_new
+
+    def _iterate(self, xa0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray, X: np.ndarray,
+                 U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The new iterate and, shifted by one sample, the next linearisation point (one call)."""
+        out = self._rti(xa0, X.T, U.T, X_ref.T, U_ref.T)
+        return tuple(np.asarray(o).T.copy() for o in out)  # type: ignore[return-value]
 
     def step(self, xa0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray) -> AttitudeSolution:
         """One RTI step from the measured attitude ``xa0 = (q, Omega)``.
@@ -161,10 +164,10 @@ class AttitudeRTI:
             raise ValueError(f"attitude stage: state {xa0!r} is not 7 finite numbers (q, Omega)")
         t0 = time.perf_counter()
         Xg, Ug = self._guess(xa0, X_ref, U_ref)
-        X, U = self.iterate(xa0, X_ref, U_ref, Xg, Ug)
+        X, U, X_next, U_next = self._iterate(xa0, X_ref, U_ref, Xg, Ug)
         ok = bool(np.all(np.isfinite(X))) and self.feasible(U)
         if ok:
-            self._shift(X, U)
+            self._Xh, self._Uh = X_next, U_next
         else:
             self.reset()
             U = np.tile(saturate(self.airframe, U_ref[0]), (self.N, 1))

@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         while not stop and status is None:
             msgs = rx.poll(0.05)
             status = service.status_in(msgs)
-            states = service.states_in(msgs, dt_us, counter)
+            states = mav.states_from_messages(msgs, dt_us, counter)
             for st in states:
                 pub_state.put(encode(st))
                 relayed += 1

@@ -430,6 +430,40 @@ def _newest(msgs: Iterable[Any], standard: str, kind: type, convert: Callable[[A
     return best
 
 
+def states_from_messages(msgs: Iterable[Any], dt_us: int,
+                         counter: RejectCounter | None = None) -> list[StateMsg]:
+    """Every state of a batch of messages, oldest first, one per tick (exact TUNNEL preferred).
+
+    A datagram carries ODOMETRY and the exact TUNNEL of the same state; an ODOMETRY is
+    converted only when no TUNNEL of its tick came along (a third-party simulator). Messages
+    that do not convert are skipped and counted with their reason.
+    """
+    exact: dict[int, StateMsg] = {}
+    odometry: list[Any] = []
+    for m in msgs:
+        try:
+            if is_exact_tunnel(m):
+                inner = from_tunnel(m)
+                if isinstance(inner, StateMsg):
+                    exact[inner.tick] = inner
+            elif m.get_type() == "ODOMETRY":
+                odometry.append(m)
+        except MessageError as exc:
+            if counter is not None:
+                counter.reject(exc.reason, exc.detail)
+    for m in odometry:
+        if m.time_usec % dt_us == 0 and m.time_usec // dt_us in exact:
+            continue
+        try:
+            st = odometry_to_state(m, dt_us)
+        except MessageError as exc:
+            if counter is not None:
+                counter.reject(exc.reason, exc.detail)
+            continue
+        exact.setdefault(st.tick, st)
+    return [exact[t] for t in sorted(exact)]
+
+
 def state_from_messages(msgs: Iterable[Any], dt_us: int,
                         counter: RejectCounter | None = None) -> StateMsg | None:
     """The newest state among ODOMETRY and exact-TUNNEL messages (exact wins at equal tick).
@@ -437,8 +471,8 @@ def state_from_messages(msgs: Iterable[Any], dt_us: int,
     Messages that do not convert are skipped (and counted with their reason); ``None`` if
     there is no state at all.
     """
-    return _newest(msgs, "ODOMETRY", StateMsg,
-                   lambda m: odometry_to_state(m, dt_us), dt_us, counter)
+    states = states_from_messages(msgs, dt_us, counter)
+    return states[-1] if states else None
 
 
 def actuator_from_messages(msgs: Iterable[Any], af: Airframe, dt_us: int,

@@ -283,41 +283,6 @@ def status_in(msgs: list[Any]) -> str | None:
     return None
 
 
-def states_in(msgs: list[Any], dt_us: int, counter: Any = None) -> list[Any]:
-    """Every state of a batch of MAVLink messages, in arrival order (exact TUNNEL preferred).
-
-    A datagram carries ODOMETRY and the exact TUNNEL of the same state; the ODOMETRY is used
-    only when no TUNNEL of that tick is present (a third-party simulator).
-    """
-    from bridge import mavlink_map as mav
-    from bridge.messages import MessageError, StateMsg
-
-    exact: dict[int, StateMsg] = {}
-    odometry: list[Any] = []
-    for m in msgs:
-        try:
-            if mav.is_exact_tunnel(m):
-                inner = mav.from_tunnel(m)
-                if isinstance(inner, StateMsg):
-                    exact[inner.tick] = inner
-            elif m.get_type() == "ODOMETRY":
-                odometry.append(m)
-        except MessageError as exc:
-            if counter is not None:
-                counter.reject(exc.reason, exc.detail)
-    for m in odometry:  # converted only where no exact state of that time came along (the usual case)
-        if m.time_usec % dt_us == 0 and m.time_usec // dt_us in exact:
-            continue
-        try:
-            st = mav.odometry_to_state(m, dt_us)
-        except MessageError as exc:
-            if counter is not None:
-                counter.reject(exc.reason, exc.detail)
-            continue
-        exact.setdefault(st.tick, st)
-    return [exact[t] for t in sorted(exact)]
-
-
 class Waker:
     """A pipe that lets a Zenoh callback thread wake a ``select`` in the service's loop."""
 

@@ -59,7 +59,6 @@ class PlantHandler:
         self._omega = model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
         self._u = model.hover_control(cfg.airframe)
         self._cmd_tick = -1
-        self._last_state: StateMsg = StateMsg(0, 0, x0)
         self.clock_start: float | None = None  #: perf_counter() when the run's clock started (services)
 
     @property
@@ -72,9 +71,7 @@ class PlantHandler:
 
     def state_msg(self, stamp_ns: int = 0) -> StateMsg:
         """The current state as a message (``stamp_ns``: wall-clock send time, 0 in lockstep)."""
-        msg = StateMsg(self.plant.tick, stamp_ns, self.plant.state)
-        self._last_state = msg
-        return msg
+        return StateMsg(self.plant.tick, stamp_ns, self.plant.state)
 
     def _step(self, omega: np.ndarray, u: np.ndarray) -> None:
         self.rec.omega.append(np.array(omega, dtype=float))

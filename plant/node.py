@@ -24,7 +24,7 @@ import numpy as np
 
 from bridge import mavlink_map as mav
 from bridge import service
-from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
+from bridge.messages import RejectCounter, StateMsg
 from plant.handler import PlantHandler
 from plant.select import make_plant
 from quadcascade import scenarios
@@ -73,12 +73,6 @@ class _Links:
             link.close()
 
 
-def _commands(msgs: list[Any], af: Any, dt_us: int) -> list[ActuatorMsg]:
-    """Actuator commands of a batch, oldest first (exact TUNNEL preferred over plain HIL)."""
-    newest = mav.actuator_from_messages(msgs, af, dt_us)
-    return [] if newest is None else [newest]
-
-
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
     spec = service.run_spec(ns)
@@ -110,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             _write(spec.out, handler, counter, plant_name, wall, failure, bool(stop))
         status = service.RUN_COMPLETE if handler.done else service.RUN_FAILED
         for _ in range(3):
-            links.send(mav.heartbeat(mav.PLANT), _statustext(status))
+            links.send(mav.heartbeat(mav.PLANT), service.statustext(status))
             time.sleep(0.05)
         links.close()
         log(f"{'done' if handler.done else 'stopped'} at tick {handler.tick}/{n} after {wall:.2f} s on the clock "
@@ -118,10 +112,6 @@ def main(argv: list[str] | None = None) -> int:
             f"{counter.total} {counter.counts() or ''}")
     service.linger(spec, stop, log)
     return 0
-
-
-def _statustext(text: str) -> Any:
-    return mav.mavlink.MAVLink_statustext_message(mav.mavlink.MAV_SEVERITY_INFO, text.encode()[:50], 0, 0)
 
 
 def _lockstep(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: service.StopFlag,
@@ -135,9 +125,9 @@ def _lockstep(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: servi
     while not h.done and not stop:
         msgs = links.rx.poll(0.05)
         now = time.monotonic()
-        for cmd in _commands(msgs, af, dt_us):
-            new = h.on_actuator(cmd, service.now_ns())
-            if new is not None:
+        cmd = mav.actuator_from_messages(msgs, af, dt_us)
+        if cmd is not None:
+            if h.on_actuator(cmd, service.now_ns()) is not None:
                 state = h.state_msg(service.now_ns())
                 links.send_state(state)
                 last_send = last_progress = now
@@ -166,10 +156,9 @@ def _realtime(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: servi
     waited = time.monotonic()
     while not stop:
         links.send_state(state)
-        cmds = _commands(links.rx.poll(0.1), af, dt_us)
-        if cmds:
-            for cmd in cmds:
-                h.on_actuator(cmd, service.now_ns())
+        first = mav.actuator_from_messages(links.rx.poll(0.1), af, dt_us)
+        if first is not None:
+            h.on_actuator(first, service.now_ns())
             break
         if time.monotonic() - waited > spec.peer_timeout:
             raise service.PeerError(f"no actuator command from the attitude stage within {spec.peer_timeout:g} s "
@@ -186,8 +175,8 @@ def _realtime(h: PlantHandler, links: _Links, spec: service.RunSpec, stop: servi
         target = t0 + (h.tick + 1) * dt
         while True:
             remaining = target - time.perf_counter()
-            msgs = links.rx.poll(max(0.0, remaining))
-            for cmd in _commands(msgs, af, dt_us):
+            cmd = mav.actuator_from_messages(links.rx.poll(max(0.0, remaining)), af, dt_us)
+            if cmd is not None:
                 h.on_actuator(cmd, service.now_ns())
                 last_cmd = time.monotonic()
             if remaining <= 0:

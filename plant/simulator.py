@@ -11,7 +11,7 @@ is drawn every plant step from a generator seeded by ``seed`` and held over that
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import casadi as ca
@@ -31,7 +31,6 @@ class PlantStats:
 
     saturated_commands: int = 0  #: motor commands outside [0, omega_max] (saturated)
     steps: int = 0
-    notes: list[str] = field(default_factory=list)
 
 
 class Plant(Protocol):

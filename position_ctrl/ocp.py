@@ -104,7 +104,6 @@ class PositionOCP:
         n_motor = g_motor.numel()
         self._lbg = np.concatenate([np.zeros(self._n_dyn), np.zeros(n_motor)])
         self._ubg = np.concatenate([np.zeros(self._n_dyn), np.ones(n_motor)])
-        self._nx_total = nx * (N + 1) + nu * N
         self._w0: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None

@@ -22,7 +22,9 @@ from typing import Any
 from bridge import service
 
 SERVICES = ("bridge", "position", "attitude", "plant")  #: start order
-MODULES = {"bridge": "bridge", "position": "position_ctrl", "attitude": "attitude_ctrl", "plant": "plant"}
+#: each service's module (its ``main``); ``python -m <package>`` runs the same
+MODULES = {"bridge": "bridge.gateway", "position": "position_ctrl.node", "attitude": "attitude_ctrl.node",
+           "plant": "plant.node"}
 
 
 class LaunchError(RuntimeError):
@@ -88,14 +90,16 @@ class Launcher:
     def _commands(self, udp: dict[str, int]) -> dict[str, list[str]]:
         common = self.args.flags(self.out)
         z = self.zenoh
-        py = [sys.executable, "-m"]
+        def py(s: str) -> list[str]:
+            return [sys.executable, "-m", MODULES[s].split(".")[0]]
+
         cmds = {
-            "bridge": [*py, "bridge", "--mavlink-listen", f"udpin:127.0.0.1:{udp['bridge']}", "--mode", "router",
+            "bridge": [*py("bridge"), "--mavlink-listen", f"udpin:127.0.0.1:{udp['bridge']}", "--mode", "router",
                        "--listen", z],
-            "position": [*py, "position_ctrl", "--mode", "client", "--connect", z],
-            "attitude": [*py, "attitude_ctrl", "--mavlink-listen", f"udpin:127.0.0.1:{udp['attitude']}",
+            "position": [*py("position"), "--mode", "client", "--connect", z],
+            "attitude": [*py("attitude"), "--mavlink-listen", f"udpin:127.0.0.1:{udp['attitude']}",
                          "--mavlink-plant", f"udpout:127.0.0.1:{udp['plant']}", "--mode", "client", "--connect", z],
-            "plant": [*py, "plant", "--mavlink-listen", f"udpin:127.0.0.1:{udp['plant']}",
+            "plant": [*py("plant"), "--mavlink-listen", f"udpin:127.0.0.1:{udp['plant']}",
                       "--mavlink-attitude", f"udpout:127.0.0.1:{udp['attitude']}",
                       "--mavlink-telemetry", f"udpout:127.0.0.1:{udp['bridge']}", "--plant", self.args.plant],
         }
@@ -198,6 +202,5 @@ def service_main(name: str, argv: list[str]) -> int:
     """``quadcascade <service> ...``: run one service in this process."""
     import importlib
 
-    module = importlib.import_module({"bridge": "bridge.gateway", "position": "position_ctrl.node",
-                                      "attitude": "attitude_ctrl.node", "plant": "plant.node"}[name])
+    module = importlib.import_module(MODULES[name])
     return service.run_service(name, module.main, argv)

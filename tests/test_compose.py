@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers import wait_for_line
 
 from quadcascade import cosim, metrics
 from quadcascade.config import Config
@@ -87,15 +88,6 @@ def in_process_mse(duration: float) -> float:
     return metrics.mse_cm2(r.X[:, 0:3], r.P_ref)
 
 
-def wait_for(path: Path, text: str, timeout: float = 120) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors="replace"):
-            return
-        time.sleep(0.2)
-    pytest.fail(f"{path} never said {text!r}")
-
-
 def test_compose_up_flies_the_step_in_realtime(tmp_path: Path, project: list[Project]) -> None:
     p = Project(tmp_path, SCENARIO="step", DURATION="5", RUN_MODE="realtime")
     project.append(p)
@@ -118,10 +110,10 @@ def test_stopping_the_position_container_holds_and_restarting_resumes(
     p = Project(tmp_path, SCENARIO="step", DURATION="14", RUN_MODE="realtime")
     project.append(p)
     p.run("up", "-d", timeout=300)
-    wait_for(p.results / "logs" / "plant.log", "clock started")
+    wait_for_line(p.results / "logs" / "plant.log", "clock started", timeout=120)
     time.sleep(3.0)
     p.run("stop", "-t", "5", "position")
-    wait_for(p.results / "events.log", "no reference for", timeout=30)
+    wait_for_line(p.results / "events.log", "no reference for", timeout=30)
     time.sleep(2.0)
     p.run("start", "position")
     bridge = p.run("ps", "-q", "bridge").stdout.strip()

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import wait_for_line
 
 from bridge import mavlink_map as mav
 from quadcascade import cosim, metrics
@@ -45,15 +46,6 @@ def launched(tmp_path: Path) -> Iterator[list[Launcher]]:
     for launcher in started:
         launcher.stop()
         no_leftovers(launcher)
-
-
-def wait_for_line(path: Path, text: str, timeout: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors="replace"):
-            return
-        time.sleep(0.05)
-    pytest.fail(f"{path.name} never said {text!r}")
 
 
 @pytest.mark.parametrize(("controller", "duration"), [("cascade", 5.0), ("monolithic", 2.0)])
