@@ -197,9 +197,14 @@ class PositionStage:
                                    lo=0.0, hi=MAX_WEIGHT, length=3)
     R: tuple[float, ...] = param((1e-5, 1e-5, 1e-5, 1e-5), unit="", doc="weights on (F, tau) error",
                                  lo=MIN_CONTROL_WEIGHT, hi=MAX_WEIGHT, length=4)
-    solver: str = param("ipopt", unit="", doc="NLP solver", choices=("ipopt", "fatrop"))
-    max_iter: int = param(200, unit="", doc="solver iteration limit per sample", lo=1, hi=10000)
-    tol: float = param(1e-8, unit="", doc="solver convergence tolerance", lo=0.0, lo_open=True, hi=1.0)
+    solver: str = param("sqp_rti", unit="", doc="OCP solver: sqp_rti (real-time iteration, HPIPM, compiled), "
+                        "ipopt (the paper's), fatrop", choices=("ipopt", "fatrop", "sqp_rti"))
+    max_iter: int = param(200, unit="", doc="solver iteration limit per sample (ipopt, fatrop; sqp_rti: at a "
+                          "cold start)", lo=1, hi=10000)
+    tol: float = param(1e-8, unit="", doc="solver convergence tolerance (sqp_rti: on the largest step)", lo=0.0,
+                       lo_open=True, hi=1.0)
+    sqp_iter: int = param(1, unit="", doc="sqp_rti: SQP iterations per sample (1 = the real-time iteration)",
+                          lo=1, hi=100)
 
     def __post_init__(self) -> None:
         _validate(self, "position")
@@ -218,6 +223,8 @@ class AttitudeStage:
                                  lo=0.0, hi=MAX_WEIGHT, length=4)
     R: tuple[float, ...] = param((1e-3, 1e-3, 1e-3, 1e-3), unit="", doc="weights on (F, tau) error",
                                  lo=MIN_CONTROL_WEIGHT, hi=MAX_WEIGHT, length=4)
+    solver: str = param("daqp", unit="", doc="RTI's QP solver: daqp (the step compiled to C), qpoases (in "
+                        "CasADi, the paper's)", choices=("daqp", "qpoases"))
 
     def __post_init__(self) -> None:
         _validate(self, "attitude")
@@ -229,6 +236,11 @@ class Sim:
 
     dt: float = param(0.001, unit="s", doc="plant step = one tick", lo=1e-6, hi=1.0)
     substeps: int = param(1, unit="", doc="RK4 sub-steps per plant step", lo=1, hi=1000)
+    command_timeout: float = param(0.25, unit="s", doc="realtime: the plant holds the last motor command at most "
+                                   "this long, then cuts the motors (failsafe)", lo=0.0, lo_open=True, hi=60.0)
+    accept_window: float = param(0.1, unit="s", doc="realtime: inputs stamped further than this ahead of (or "
+                                 "behind) what a receiver expects from its own clock are rejected",
+                                 lo=0.0, lo_open=True, hi=60.0)
 
     def __post_init__(self) -> None:
         _validate(self, "sim")

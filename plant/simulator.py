@@ -11,7 +11,10 @@ is drawn every plant step from a generator seeded by ``seed`` and held over that
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import casadi as ca
@@ -20,7 +23,7 @@ import numpy as np
 from foundation.config import Airframe, Sim
 from foundation.errors import RunError
 from foundation.state import STATE_NAMES, hover_state
-from plant import model
+from plant import codegen, model
 
 
 class PlantError(RunError):
@@ -87,28 +90,49 @@ class Disturbance:
 def check_motor_command(omega: np.ndarray, omega_max: float, stats: PlantStats) -> np.ndarray:
     """Validate 4 motor speeds (rad/s); saturate to [0, omega_max] and count if outside."""
     w = np.asarray(omega, dtype=float).reshape(-1)
-    if w.shape != (4,) or not np.all(np.isfinite(w)):
+    if w.shape != (4,):
         raise PlantError(f"motor command {w!r} is not 4 finite motor speeds")
-    if np.any(w < 0.0) or np.any(w > omega_max):
+    lo, hi = float(w.min()), float(w.max())  # NaN propagates into both, inf into one
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise PlantError(f"motor command {w!r} is not 4 finite motor speeds")
+    if lo < 0.0 or hi > omega_max:
         stats.saturated_commands += 1
         w = np.clip(w, 0.0, omega_max)
     return w
 
 
-class BuiltinPlant:
-    """Eq. 3 integrated by RK4 on ``sim.dt`` (``sim.substeps`` sub-steps), |q| renormalised."""
+@functools.lru_cache(maxsize=8)
+def _compiled_step(airframe: Airframe, sim: Sim) -> Path | None:
+    """The compiled library of the plant step for ``airframe`` and ``sim`` (generated once per process)."""
+    x, omega, d = ca.SX.sym("x", model.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", model.ND)
+    return codegen.compile_functions("qc_plant_step", [_step_function(airframe, sim, x, omega, d)])
 
-    def __init__(self, airframe: Airframe, sim: Sim, sigma: float = 0.0) -> None:
+
+def _step_function(airframe: Airframe, sim: Sim, x: ca.SX, omega: ca.SX, d: ca.SX) -> ca.Function:
+    step = model.rk4(model.dynamics(airframe), sim.dt, sim.substeps, name="plant_step")
+    u = ca.mtimes(ca.DM(model.drive_map(airframe)), omega * omega)
+    return ca.Function("plant_motor_step", [x, omega, d], [step(x, u, d)])
+
+
+class BuiltinPlant:
+    """Eq. 3 integrated by RK4 on ``sim.dt`` (``sim.substeps`` sub-steps), |q| renormalised.
+
+    ``compiled`` (default): the step function generated as C and compiled (:mod:`plant.codegen`,
+    cached), called through ctypes on buffers allocated once; it does the same floating-point
+    operations as CasADi evaluating :attr:`_step_fn` (``compiled=False``) and gives the same
+    trajectories bit for bit (tested), about ten times faster.
+    """
+
+    def __init__(self, airframe: Airframe, sim: Sim, sigma: float = 0.0, compiled: bool = True) -> None:
         self.airframe = airframe
         self.dt = sim.dt
         self.disturbance = Disturbance(sigma)
-        f = model.dynamics(airframe)
-        step = model.rk4(f, sim.dt, sim.substeps, name="plant_step")
-        x = ca.SX.sym("x", model.NX)
-        omega = ca.SX.sym("omega", 4)
-        d = ca.SX.sym("d", model.ND)
-        u = ca.mtimes(ca.DM(model.drive_map(airframe)), omega * omega)
-        self._step_fn = ca.Function("plant_motor_step", [x, omega, d], [step(x, u, d)])
+        x, omega, d = ca.SX.sym("x", model.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", model.ND)
+        self._step_fn = _step_function(airframe, sim, x, omega, d)
+        self._compiled: codegen.GeneratedFunction | None = None
+        if compiled:
+            so = _compiled_step(airframe, sim)
+            self._compiled = codegen.load(so, [self._step_fn])[self._step_fn.name()]
         self._omega_max = airframe.omega_max
         self.tick = 0
         self._x = hover_state()
@@ -131,9 +155,17 @@ class BuiltinPlant:
         """Hold motor speeds ``omega`` (rad/s) for one tick; return the new state."""
         w = check_motor_command(omega, self._omega_max, self.stats)
         d = self.disturbance.sample()
-        x = np.asarray(self._step_fn(self._x, w, d)).reshape(-1)
+        fn = self._compiled
+        if fn is None:
+            x = np.asarray(self._step_fn(self._x, w, d)).reshape(-1)
+        else:
+            fn.inputs[0][:], fn.inputs[1][:], fn.inputs[2][:] = self._x, w, d
+            fn.run()
+            x = fn.outputs[0].copy()
         x[model.Q] /= np.linalg.norm(x[model.Q])
-        self._x = check_state(x, f"plant state at tick {self.tick + 1}")
+        if not math.isfinite(float(x.sum())):  # the fast test; check_state names the culprit
+            check_state(x, f"plant state at tick {self.tick + 1}")
+        self._x = x
         self.tick += 1
         self.stats.steps += 1
         return self.state

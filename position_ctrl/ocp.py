@@ -6,10 +6,15 @@ scaled); stage cost eq. 7 with the 10-entry ``Q_p`` read as weights on
 ``[p - p_ref, q_ref^-1 q (w, x, y, z), Omega - Omega_ref]`` (see
 :class:`foundation.config.PositionStage`); terminal cost ``Omega_N' Q_pN Omega_N``.
 
-Solved by IPOPT (MUMPS) as in the paper, warm-started from the previous solution shifted by
-one sample. With ``[position] solver = "fatrop"`` the same NLP goes to fatrop, whose
-structure detection needs it laid out stage by stage (:func:`_stagewise_layout`); the
-trajectories agree with IPOPT's to the solver tolerance.
+Three solvers behind the one :class:`PositionOCP` interface, chosen by ``[position] solver``
+(docs/solvers.md has the measurements):
+
+* ``ipopt``: IPOPT (MUMPS) as in the paper, warm-started from the previous solution shifted by
+  one sample; the reference of Table 2 and of the pinned regression trajectories;
+* ``fatrop``: the same NLP to fatrop, whose structure detection needs it laid out stage by
+  stage (:func:`_stagewise_layout`); the trajectories agree with IPOPT's to the solver tolerance;
+* ``sqp_rti``: the real-time iteration, one Gauss-Newton QP per sample solved by HPIPM, the whole
+  step compiled to C (:mod:`position_ctrl.sqp_rti`).
 
 This module imports no transport: :meth:`PositionOCP.step` is a pure function of the state
 and the reference (plus the warm start it keeps).
@@ -28,6 +33,7 @@ from foundation.config import Airframe, PositionStage
 from foundation.errors import RunError
 from foundation.state import Prediction
 from plant import model
+from position_ctrl.sqp_rti import SqpRti
 
 
 class SolverError(RunError):
@@ -44,7 +50,7 @@ class SolveInfo:
 
 
 class PositionOCP:
-    """Eq. 5-7 solved by IPOPT (or fatrop); ``step(x0, X_ref, U_ref)`` returns the optimal trajectory as a
+    """Eq. 5-7 solved by ``[position] solver``; ``step(x0, X_ref, U_ref)`` returns the trajectory as a
     :class:`foundation.state.Prediction`; :attr:`info` says how the solver fared."""
 
     def __init__(self, airframe: Airframe, cfg: PositionStage) -> None:
@@ -52,6 +58,11 @@ class PositionOCP:
         self.cfg = cfg
         N, nx, nu = cfg.N, model.NX, model.NU
         self.N = N
+        self.info: SolveInfo | None = None
+        #: the real-time iteration, when ``solver = "sqp_rti"`` (then no NLP is built)
+        self.rti: SqpRti | None = SqpRti(airframe, cfg) if cfg.solver == "sqp_rti" else None
+        if self.rti is not None:
+            return
         f = model.dynamics(airframe)
         fd = model.rk4(f, cfg.h, 1, name="position_rk4")
         x_sym = ca.SX.sym("x", nx)
@@ -120,10 +131,11 @@ class PositionOCP:
         self._w0: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
-        self.info: SolveInfo | None = None
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from the reference)."""
+        if self.rti is not None:
+            self.rti.reset()
         self._w0 = self._lam_g = self._lam_x = None
 
     def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -154,6 +166,10 @@ class PositionOCP:
                               f"N = {self.N}")
         if not (np.all(np.isfinite(X_ref)) and np.all(np.isfinite(U_ref))):
             raise SolverError("position stage: reference is not finite")
+        if self.rti is not None:
+            pred, status, iterations, success = self.rti.step(x0, X_ref, U_ref, tick)
+            self.info = SolveInfo(status=status, iterations=iterations, success=success)
+            return pred
         w0 = self._shifted_guess(x0, X_ref, U_ref)
         p = np.concatenate([x0, X_ref.reshape(-1), U_ref.reshape(-1)])
         if self._perm is not None:

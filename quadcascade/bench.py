@@ -1,20 +1,29 @@
-"""The paper's experiments that are measured, not asserted: Table 2 and the disturbance study.
+"""The paper's experiments that are measured, not asserted: Table 2, the solvers' growth with the
+horizon, and the disturbance study.
 
-These print figures; they are not tests (the machines are shared and noisy).
+These print figures; they are not tests (the machines are shared and noisy). Speeds are compared
+within one run only: the cases alternate and the ratios are taken between cases of the same run.
 """
 
 from __future__ import annotations
 
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from attitude_ctrl.rti import AttitudeRTI
 from foundation import scenarios
 from foundation.config import Config
 from foundation.runargs import CONTROLLERS, Controller, RunMode, RunSpec
+from foundation.state import hover_state
 from foundation.stats import summary
+from plant.model import hover_control
+from position_ctrl.ocp import PositionOCP
+from position_ctrl.reference import reference_trajectory
 from quadcascade import cosim, metrics
 
 #: Table 2 of the paper, ms: median, Q1, Q3, min, max
@@ -25,44 +34,297 @@ PAPER_TABLE2 = {
 }
 
 
-def table2(cfg: Config, runs: int, progress: bool = False) -> dict[str, Any]:
-    """Compute time per iteration over ``runs`` disturbance-free step simulations per controller."""
+#: the position-stage solvers, the reference (IPOPT) first
+POSITION_SOLVERS: tuple[str, ...] = ("ipopt", "sqp_rti", "fatrop")
+#: the attitude RTI's QP solvers
+ATTITUDE_SOLVERS: tuple[str, ...] = ("daqp", "qpoases")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One configuration of :func:`table2`: a controller with a position solver and an attitude solver."""
+
+    controller: Controller
+    solver: str  #: ``[position] solver``
+    attitude: str  #: ``[attitude] solver`` (unused by the monolithic controller)
+
+    @property
+    def name(self) -> str:
+        return (f"{self.controller} {self.solver}" if self.controller == "monolithic"
+                else f"cascade {self.solver}/{self.attitude}")
+
+
+def table2_cases(cfg: Config, solvers: tuple[str, ...] = POSITION_SOLVERS) -> list[Case]:
+    """Every position solver with both controllers (the configured attitude solver), and the paper's
+    configuration (IPOPT with qpOASES) when it is not among them."""
+    att = cfg.attitude.solver
+    cases = [Case(c, s, att) for s in solvers for c in ("monolithic", "cascade")]
+    paper = Case("cascade", "ipopt", "qpoases")
+    if "ipopt" in solvers and paper not in cases:
+        cases.append(paper)
+    return cases
+
+
+def table2(cfg: Config, runs: int, progress: bool = False, solvers: tuple[str, ...] = POSITION_SOLVERS,
+           warmup: int = 1) -> dict[str, Any]:
+    """Table 2, measured fairly: compute time per control-loop iteration over ``runs`` disturbance-free
+    step simulations of every case of :func:`table2_cases`.
+
+    * one warm-up round first, discarded whole (compilation and caches, first touches);
+    * then ``runs`` rounds, each running every case once in an order rotated by one each round, so
+      no case always runs first or after the same neighbour;
+    * in every run the first ``warmup`` position solves (the cold start the paper's maxima come from)
+      and the attitude steps until the second position sample are discarded;
+    * medians, quartiles, min/max per case, and the ratios against IPOPT (same controller, same run).
+
+    ``solve_ms`` keeps Table 2's three rows (the paper's configuration: IPOPT, and qpOASES for the
+    attitude RTI when it is measured) for comparison with :data:`PAPER_TABLE2`.
+    """
     step = scenarios.get("step")
-    times: dict[str, list[float]] = {k: [] for k in PAPER_TABLE2}
-    mse: dict[str, list[float]] = {"monolithic": [], "cascade": []}
-    for i in range(runs):
-        for controller in CONTROLLERS[::-1]:
-            r = cosim.run(cfg, step, controller)
-            mse[controller].append(metrics.mse_cm2(r.X[:, 0:3], r.P_ref))
-            if controller == "monolithic":
-                times["monolithic"] += r.solve_ms["position"]
-            else:
-                times["cascade position"] += r.solve_ms["position"]
-                times["cascade attitude"] += r.solve_ms["attitude"]
+    cases = table2_cases(cfg, solvers)
+    configs = {c: cfg.replace(position={"solver": c.solver}, attitude={"solver": c.attitude}) for c in cases}
+    pos: dict[Case, list[float]] = {c: [] for c in cases}
+    att: dict[Case, list[float]] = {c: [] for c in cases}
+    rtf: dict[Case, list[float]] = {c: [] for c in cases}
+    mse: dict[Case, list[float]] = {c: [] for c in cases}
+    failures: dict[Case, int] = dict.fromkeys(cases, 0)
+    skip_att = warmup * (cfg.ticks_p // cfg.ticks_a)
+    for i in range(runs + 1):
+        k = i % len(cases)
+        for case in cases[k:] + cases[:k]:
+            r = cosim.run(configs[case], step, case.controller)
+            if i == 0:
+                continue  # the warm-up round
+            pos[case] += r.solve_ms["position"][warmup:]
+            att[case] += r.solve_ms.get("attitude", [])[skip_att:]
+            rtf[case].append(float(r.t[-1]) / r.wall_s)
+            mse[case].append(metrics.mse_cm2(r.X[:, 0:3], r.P_ref))
+            failures[case] += r.position_solver_failures
         if progress:
-            print(f"bench: run {i + 1}/{runs}", file=sys.stderr, flush=True)
-    stats = {k: summary(v) for k, v in times.items()}
-    pos_med, mono_med = stats["cascade position"]["median"], stats["monolithic"]["median"]
-    ratio = pos_med / mono_med if pos_med is not None and mono_med is not None else None
-    return {"runs": runs, "solve_ms": stats, "paper_ms": {k: dict(zip(("median", "q1", "q3", "min", "max"), v,
-                                                                      strict=True))
-                                                         for k, v in PAPER_TABLE2.items()},
+            print(f"bench: {'warm-up round' if i == 0 else f'round {i}/{runs}'} done", file=sys.stderr, flush=True)
+
+    def med(values: list[float]) -> float | None:
+        return float(np.median(values)) if values else None
+
+    rows = {}
+    for c in cases:
+        rows[c.name] = {"controller": c.controller, "solver": c.solver, "attitude_solver": c.attitude,
+                        "position_ms": summary(pos[c]),
+                        "attitude_ms": summary(att[c]) if c.controller == "cascade" else None,
+                        "realtime_factor": summary(rtf[c]), "mse_cm2": med(mse[c]),
+                        "position_solver_failures": failures[c]}
+    speedup: dict[str, dict[str, float | None]] = {}
+    for c in cases:
+        ref = next((r for r in cases if r.controller == c.controller and r.solver == "ipopt"
+                    and r.attitude == c.attitude), None)
+        if ref is None:
+            continue
+        p, p_ref = med(pos[c]), med(pos[ref])
+        m, m_ref = med(mse[c]), med(mse[ref])
+        speedup[c.name] = {"position_speedup_vs_ipopt": p_ref / p if p and p_ref else None,
+                           "mse_vs_ipopt": m / m_ref - 1 if m is not None and m_ref else None}
+    paper_cases = {"monolithic": Case("monolithic", "ipopt", cfg.attitude.solver),
+                   "cascade": next((c for c in cases if c == Case("cascade", "ipopt", "qpoases")),
+                                   Case("cascade", "ipopt", cfg.attitude.solver))}
+    solve_ms = {}
+    if "ipopt" in solvers:
+        solve_ms = {"monolithic": summary(pos[paper_cases["monolithic"]]),
+                    "cascade position": summary(pos[paper_cases["cascade"]]),
+                    "cascade attitude": summary(att[paper_cases["cascade"]])}
+    att_ratio = None
+    fast, slow = Case("cascade", "ipopt", "daqp"), Case("cascade", "ipopt", "qpoases")
+    if fast in att and slow in att and att[fast] and att[slow]:
+        att_ratio = float(np.median(att[slow]) / np.median(att[fast]))
+    ratio = None
+    if solve_ms and solve_ms["cascade position"]["median"] and solve_ms["monolithic"]["median"]:
+        ratio = solve_ms["cascade position"]["median"] / solve_ms["monolithic"]["median"]
+    return {"runs": runs, "warmup_solves_discarded": warmup, "order": "rotated each round, after a discarded "
+            "warm-up round", "cases": rows, "vs_ipopt": speedup, "attitude_qpoases_over_daqp": att_ratio,
+            "solve_ms": solve_ms,
+            "paper_ms": {k: dict(zip(("median", "q1", "q3", "min", "max"), v, strict=True))
+                         for k, v in PAPER_TABLE2.items()},
             "ratio_cascade_position_to_monolithic": ratio,
-            "mse_cm2": {k: float(np.median(v)) for k, v in mse.items()}}
+            "mse_cm2": {"monolithic": med(mse[paper_cases["monolithic"]]),
+                        "cascade": med(mse[paper_cases["cascade"]])}}
+
+
+def _f(v: Any, fmt: str = "8.3f") -> str:
+    return format(v, fmt) if isinstance(v, (int, float)) else " " * (int(fmt.split(".")[0]) - 1) + "-"
 
 
 def format_table2(res: dict[str, Any]) -> str:
-    lines = [f"Table 2 on this machine: compute time per control-loop iteration [ms], "
-             f"{res['runs']} disturbance-free step runs per controller",
-             f"{'':18s} {'median':>8s} {'Q1':>8s} {'Q3':>8s} {'min':>8s} {'max':>8s} {'n':>6s}   "
-             f"paper: median / max"]
-    for k, s in res["solve_ms"].items():
-        p = res["paper_ms"][k]
-        lines.append(f"{k:18s} {s['median']:8.3f} {s['q1']:8.3f} {s['q3']:8.3f} {s['min']:8.3f} "
-                     f"{s['max']:8.3f} {s['n']:6d}   {p['median']:7.3f} / {p['max']:.3f}")
-    lines.append(f"cascade position / monolithic median: {res['ratio_cascade_position_to_monolithic']:.3f}")
-    lines.append(f"median MSE: monolithic {res['mse_cm2']['monolithic']:.2f} cm², "
-                 f"cascade {res['mse_cm2']['cascade']:.2f} cm²")
+    lines = [f"Compute time per control-loop iteration [ms], {res['runs']} disturbance-free step runs per case, "
+             f"cases alternated ({res['order']}), first {res['warmup_solves_discarded']} solve(s) of each run "
+             "discarded",
+             f"{'case':26s} {'stage':9s} {'median':>8s} {'Q1':>8s} {'Q3':>8s} {'min':>8s} {'max':>8s} "
+             f"{'n':>6s}  {'RT factor':>9s}  {'MSE cm²':>8s}  {'fails':>5s}"]
+    for name, row in res["cases"].items():
+        for stage in ("position", "attitude"):
+            s = row[f"{stage}_ms"]
+            if s is None:
+                continue
+            tail = (f"  {_f(row['realtime_factor']['median'], '9.2f')}  {_f(row['mse_cm2'], '8.2f')}  "
+                    f"{row['position_solver_failures']:5d}" if stage == "position" else "")
+            lines.append(f"{name if stage == 'position' else '':26s} {stage:9s} {_f(s['median'])} {_f(s['q1'])} "
+                         f"{_f(s['q3'])} {_f(s['min'])} {_f(s['max'])} {s['n']:6d}{tail}")
+    lines.append("against IPOPT in the same run (same controller and attitude solver):")
+    for name, v in res["vs_ipopt"].items():
+        if name.split()[-1].startswith("ipopt"):
+            continue
+        mse = v["mse_vs_ipopt"]
+        lines.append(f"  {name:26s} position solve {_f(v['position_speedup_vs_ipopt'], '6.1f')}x faster, "
+                     f"MSE {'-' if mse is None else f'{mse * 100:+.3f} %'}")
+    if res["attitude_qpoases_over_daqp"] is not None:
+        lines.append(f"  attitude RTI step: qpOASES (CasADi) / DAQP (compiled) medians = "
+                     f"{res['attitude_qpoases_over_daqp']:.1f}")
+    if res["solve_ms"]:
+        lines.append("Table 2's rows (IPOPT; the cascade with qpOASES when measured) beside the paper's:")
+        for k, s in res["solve_ms"].items():
+            p = res["paper_ms"][k]
+            lines.append(f"  {k:18s} median {_f(s['median'])} max {_f(s['max'])}   paper: median {p['median']:7.3f} "
+                         f"max {p['max']:.3f}")
+        if res["ratio_cascade_position_to_monolithic"] is not None:
+            lines.append(f"  cascade position / monolithic median: {res['ratio_cascade_position_to_monolithic']:.3f}")
+    return "\n".join(lines)
+
+
+#: the runs :func:`accuracy` compares the solvers on: name, scenario, sigma (rad/s^2)
+ACCURACY_CASES: tuple[tuple[str, str, float], ...] = (("step", "step", 0.0), ("rectangle", "rectangle", 0.0),
+                                                      ("sigma 20", "step", 20.0))
+
+
+def accuracy(cfg: Config, solvers: tuple[str, ...] = POSITION_SOLVERS, seeds: int = 10,
+             controllers: tuple[Controller, ...] = ("cascade", "monolithic"), progress: bool = False) -> dict[str, Any]:
+    """Tracking MSE of every position solver against IPOPT's: the step, the rectangle and the disturbed
+    step (sigma 20 rad/s^2, seeds ``0..seeds-1``), each controller. The solvers alternate run by run
+    (same scenario, seed and controller in a row); per case the median and mean over the seeds, their
+    relative differences to IPOPT's and the largest per-seed difference."""
+    rows: dict[str, Any] = {}
+    for controller in controllers:
+        for name, scen, sigma in ACCURACY_CASES:
+            seed_list = list(range(seeds)) if sigma else [0]
+            mse: dict[str, list[float]] = {s: [] for s in solvers}
+            walls: dict[str, list[float]] = {s: [] for s in solvers}
+            for seed in seed_list:
+                for s in solvers:
+                    r = cosim.run(cfg.replace(position={"solver": s}), scenarios.get(scen), controller, sigma=sigma,
+                                  seed=seed)
+                    mse[s].append(metrics.mse_cm2(r.X[:, 0:3], r.P_ref))
+                    walls[s].append(float(r.t[-1]) / r.wall_s)
+            row: dict[str, Any] = {"controller": controller, "case": name, "seeds": len(seed_list), "solvers": {}}
+            ref = mse.get("ipopt")
+            for s in solvers:
+                v = np.asarray(mse[s])
+                entry: dict[str, Any] = {"mse_cm2": v.tolist(), "median": float(np.median(v)), "mean": float(v.mean()),
+                                         "realtime_factor_median": float(np.median(walls[s]))}
+                if ref is not None:
+                    r0 = np.asarray(ref)
+                    entry["median_vs_ipopt"] = float(np.median(v) / np.median(r0) - 1)
+                    entry["mean_vs_ipopt"] = float(v.mean() / r0.mean() - 1)
+                    entry["worst_seed_vs_ipopt"] = float(np.max(np.abs(v / r0 - 1)))
+                row["solvers"][s] = entry
+            rows[f"{controller} {name}"] = row
+            if progress:
+                print(f"bench --accuracy: {controller} {name} done", file=sys.stderr, flush=True)
+    return {"seeds": seeds, "rows": rows}
+
+
+def format_accuracy(res: dict[str, Any]) -> str:
+    lines = [f"Tracking MSE [cm²] against IPOPT's (the disturbed step over {res['seeds']} seeds: median, mean, "
+             "the largest per-seed difference); solvers alternated run by run",
+             f"{'case':24s} {'solver':8s} {'median':>9s} {'mean':>9s} {'median vs':>10s} {'mean vs':>9s} "
+             f"{'|worst seed|':>12s} {'RT factor':>9s}"]
+    for name, row in res["rows"].items():
+        for s, e in row["solvers"].items():
+            def pct(key: str, e: dict[str, Any] = e) -> str:
+                sign = "" if key == "worst_seed_vs_ipopt" else "+"  # the worst seed is an absolute difference
+                return f"{e[key] * 100:{sign}.3f}%" if key in e else "-"
+            lines.append(f"{name if s == next(iter(row['solvers'])) else '':24s} {s:8s} {e['median']:9.3f} "
+                         f"{e['mean']:9.3f} {pct('median_vs_ipopt'):>10s} {pct('mean_vs_ipopt'):>9s} "
+                         f"{pct('worst_seed_vs_ipopt'):>12s} {e['realtime_factor_median']:9.2f}")
+    return "\n".join(lines)
+
+
+def _nominal_position_solves(cfg: Config, samples: int) -> list[float]:
+    """Wall time (ms) of ``samples`` position solves in a nominal receding-horizon loop on the step
+    scenario (the next state is the prediction's ``X[1]``), from 0.6 s so the horizon sees the step."""
+    ocp = PositionOCP(cfg.airframe, cfg.position)
+    x = hover_state()
+    step = scenarios.get("step")
+    times = []
+    for k in range(samples):
+        t = 0.6 + k * cfg.position.h
+        X_ref, U_ref = reference_trajectory(step.setpoint, t, cfg.position.N, cfg.position.h, cfg.airframe)
+        t0 = time.perf_counter()
+        pred = ocp.step(x, X_ref, U_ref)
+        times.append((time.perf_counter() - t0) * 1e3)
+        x = pred.X[1].copy()
+        x[6:10] /= np.linalg.norm(x[6:10])
+    return times
+
+
+def _nominal_attitude_steps(cfg: Config, samples: int) -> list[float]:
+    """Wall time (ms) of ``samples`` RTI steps (the call included) tracking a 0.3 rad tilt, the next
+    attitude being the prediction's ``X[1]``."""
+    rti = AttitudeRTI(cfg.airframe, cfg.attitude)
+    N = cfg.attitude.N
+    X_ref = np.zeros((N + 1, 7))
+    X_ref[:, 0:4] = [np.cos(0.15), np.sin(0.15) * 0.6, np.sin(0.15) * 0.8, 0.0]
+    U_ref = np.tile(hover_control(cfg.airframe), (N, 1))
+    xa = np.r_[1.0, 0.0, 0.0, 0.0, 0.2, -0.1, 0.05]
+    times = []
+    for _ in range(samples):
+        t0 = time.perf_counter()
+        sol = rti.step(xa, X_ref, U_ref)
+        times.append((time.perf_counter() - t0) * 1e3)
+        xa = sol.X[1].copy()
+    return times
+
+
+def scaling(cfg: Config, position_N: tuple[int, ...] = (10, 20, 30, 60, 120),
+            attitude_N: tuple[int, ...] = (5, 10, 20, 40), solvers: tuple[str, ...] = POSITION_SOLVERS,
+            attitude_solvers: tuple[str, ...] = ATTITUDE_SOLVERS, samples: int = 20, warmup: int = 3,
+            progress: bool = False) -> dict[str, Any]:
+    """Time per solve against the horizon: the position stage for every ``N_p`` and solver, the attitude
+    RTI for every ``N_a`` and QP solver; the solvers alternate at each N, the first ``warmup`` solves of
+    each are discarded; the log-log slope of the medians is fitted per solver (1: linear growth)."""
+
+    def table(stage: str, Ns: tuple[int, ...], names: tuple[str, ...]) -> dict[str, Any]:
+        rows: dict[str, dict[int, Any]] = {s: {} for s in names}
+        for N in Ns:
+            for s in names:
+                if stage == "position":
+                    c = cfg.replace(position={"N": N, "solver": s})
+                    ms = _nominal_position_solves(c, samples + warmup)[warmup:]
+                else:
+                    c = cfg.replace(attitude={"N": N, "solver": s})
+                    ms = _nominal_attitude_steps(c, samples + warmup)[warmup:]
+                rows[s][N] = summary(ms)
+            if progress:
+                print(f"bench --scaling: {stage} N = {N} done", file=sys.stderr, flush=True)
+        slopes = {}
+        for s in names:
+            med = [rows[s][N]["median"] for N in Ns]
+            slopes[s] = float(np.polyfit(np.log(Ns), np.log(med), 1)[0]) if len(Ns) > 1 else None
+        return {"N": list(Ns), "ms": {s: {str(N): v for N, v in r.items()} for s, r in rows.items()},
+                "loglog_slope": slopes}
+
+    return {"samples": samples, "warmup_discarded": warmup,
+            "position": table("position", position_N, solvers),
+            "attitude": table("attitude", attitude_N, attitude_solvers)}
+
+
+def format_scaling(res: dict[str, Any]) -> str:
+    lines = [f"Time per solve against the horizon [ms, median (min-max) of {res['samples']} solves after "
+             f"{res['warmup_discarded']} discarded], log-log slope of the medians (1 = linear in N)"]
+    for stage, label in (("position", "position stage N_p"), ("attitude", "attitude RTI N_a")):
+        t = res[stage]
+        lines.append(f"{label:20s} " + " ".join(f"{N:>22d}" for N in t["N"]) + f" {'slope':>7s}")
+        for s, row in t["ms"].items():
+            cells = " ".join(f"{row[str(N)]['median']:9.3f} ({row[str(N)]['min']:.3f}-{row[str(N)]['max']:.3f})"
+                             .rjust(22) for N in t["N"])
+            slope = t["loglog_slope"][s]
+            lines.append(f"  {s:18s} {cells} {_f(slope, '7.2f')}")
     return "\n".join(lines)
 
 
@@ -108,16 +370,38 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
     runs = {}
     cases: tuple[tuple[str, Controller, RunMode], ...] = (
         ("realtime cascade", "cascade", "realtime"), ("realtime monolithic", "monolithic", "realtime"),
-        ("lockstep cascade", "cascade", "lockstep"), ("lockstep monolithic", "monolithic", "lockstep"))
-    for name, controller, mode in cases:
+        ("lockstep cascade", "cascade", "lockstep"), ("lockstep monolithic", "monolithic", "lockstep"),
+        ("realtime cascade insecure", "cascade", "realtime"), ("lockstep cascade insecure", "cascade", "lockstep"))
+    for name, controller, mode in cases:  # security on, except the "insecure" runs (the cost of signing + auth)
         spec = RunSpec(scenario="step", controller=controller, mode=mode, duration=duration)
-        m = launch.run(spec, out / name.replace(" ", "-"))
+        m = launch.run(spec, out / name.replace(" ", "-"), insecure=name.endswith("insecure"))
         runs[name] = {"latency_ms": m["latency_ms"], "deadline_misses": m["deadline_misses"],
                       "realtime_factor": m["realtime_factor"], "mse_cm2": m["mse_cm2"],
                       "solve_ms": m["solve_ms"]}
         if progress:
             print(f"bench wire: {name} done", file=sys.stderr, flush=True)
-    return {"duration_s": duration, "runs": runs}
+    return {"duration_s": duration, "runs": runs, "codec_us": _codec_cost_us()}
+
+
+def _codec_cost_us(n: int = 5000) -> dict[str, Any]:
+    """Pack + parse of one actuator datagram (HIL + exact TUNNEL), us, with and without MAVLink signing."""
+    import os
+
+    from bridge import mavlink_mapping as mav
+    from bridge.mavlink_codec import MavCodec, Signing
+    from bridge.messages import ActuatorMsg
+
+    key, out = os.urandom(32), {}
+    for name, tx_sg, rx_sg in (("unsigned", None, None), ("signed", Signing(key, 2), Signing(key, 1))):
+        tx, rx = MavCodec(mav.ATTITUDE_CTRL, signing=tx_sg), MavCodec(mav.PLANT, signing=rx_sg)
+        times = []
+        for k in range(n):
+            msgs = mav.actuator_messages(ActuatorMsg(k, 0, 0, np.full(4, 500.0)), 1000.0, 1000)
+            t0 = time.perf_counter()
+            assert len(rx.parse(tx.pack(*msgs))) == 2
+            times.append((time.perf_counter() - t0) * 1e6)
+        out[name] = summary(times)
+    return out
 
 
 def format_wire(res: dict[str, Any]) -> str:
@@ -134,4 +418,7 @@ def format_wire(res: dict[str, Any]) -> str:
                     if k == "control" else "")
             lines.append(f"{name if k == 'control' else '':22s} {k:>9s} {f(s['median'])} {f(s['p99'])} "
                          f"{f(s['max'])} {s['n']:7d}{tail}")
+    for name, s in res.get("codec_us", {}).items():
+        lines.append(f"codec pack+parse of one command datagram, {name:8s}: median {s['median']:.1f} us, "
+                     f"p99 {s['p99']:.1f} us")
     return "\n".join(lines)

@@ -16,7 +16,9 @@ from quadcascade import cosim, metrics
 
 @pytest.fixture(scope="module")
 def ocp(cfg: Config) -> PositionOCP:
-    return PositionOCP(cfg.airframe, cfg.position)
+    """IPOPT, the paper's solver, named since the default is the real-time iteration (test_sqp_rti.py)."""
+    icfg = cfg.replace(position={"solver": "ipopt"})
+    return PositionOCP(icfg.airframe, icfg.position)
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,12 @@
 """Behaviour pinned across refactors: in-process trajectories bit-identical to stored digests.
 
 The digests were recorded on main before the ground floor moved the files (issue 8): step
-(both controllers), the disturbed step (sigma 20, seed 1, both) and the rectangle.
+(both controllers), the disturbed step (sigma 20, seed 1, both) and the rectangle. They pin the
+paper's solvers: IPOPT for the position stage and qpOASES (through CasADi) for the attitude RTI,
+named explicitly since the defaults are now the real-time iteration and the compiled DAQP RTI
+(issue 11; their own agreement with these runs is tested in test_sqp_rti.py and
+test_attitude_compiled.py). The built-in plant's compiled step is the default here: it gives the
+CasADi step's trajectories bit for bit.
 """
 
 from __future__ import annotations
@@ -27,6 +32,10 @@ CASES = {
 }
 
 
+#: the configuration the digests were recorded with: Table 1 and the paper's solvers
+PINNED = Config().replace(position={"solver": "ipopt"}, attitude={"solver": "qpoases"})
+
+
 def _sha(a: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(a, dtype="<f8").tobytes()).hexdigest()
 
@@ -35,7 +44,7 @@ def _sha(a: np.ndarray) -> str:
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_trajectory_bit_identical_to_recorded(name: str) -> None:
     scenario, controller, sigma, seed = CASES[name]
-    r = cosim.run(Config(), scenarios.get(scenario), controller, sigma=sigma, seed=seed)  # type: ignore[arg-type]
+    r = cosim.run(PINNED, scenarios.get(scenario), controller, sigma=sigma, seed=seed)  # type: ignore[arg-type]
     want = DIGESTS[name]
     assert len(r.X) == want["ticks"]
     if _sha(r.X) != want["X_sha256"]:

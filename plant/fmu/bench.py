@@ -1,4 +1,5 @@
-"""Per-step cost of :class:`plant.fmu_plant.FmuPlant` against :class:`plant.simulator.BuiltinPlant`.
+"""Per-step cost of :class:`plant.fmu_plant.FmuPlant` against :class:`plant.simulator.BuiltinPlant`
+(its compiled step, the default, and CasADi's evaluation of the same step, ``compiled=False``).
 
 Run ``python -m plant.fmu.bench [N_STEPS] [FMI_VERSION]``. Both plants step the same varying motor command
 with a nonzero disturbance in the same process; each ``step`` call is timed with
@@ -51,14 +52,17 @@ def bench_fmu(n_steps: int = 5000, fmu: Path | None = None, fmi_version: Literal
         path = fmu or build_fmu(Path(tmp) / "plant.fmu", airframe=af, dt=sim.dt, substeps=sim.substeps,
                                 fmi_version=fmi_version)
         builtin = BuiltinPlant(af, sim, sigma=0.1)
+        casadi = BuiltinPlant(af, sim, sigma=0.1, compiled=False)
         with FmuPlant(path, af, sim, sigma=0.1) as fmu_plant:
-            _time_steps(fmu_plant, commands[: min(200, n_steps)])  # warm-up
-            _time_steps(builtin, commands[: min(200, n_steps)])
+            for p in (fmu_plant, builtin, casadi):  # warm-up
+                _time_steps(p, commands[: min(200, n_steps)])
             t_fmu = _time_steps(fmu_plant, commands)
             t_builtin = _time_steps(builtin, commands)
-    res_fmu, res_builtin = _summary(t_fmu), _summary(t_builtin)
-    return {"n_steps": n_steps, "fmu": res_fmu, "builtin": res_builtin,
-            "ratio": res_fmu["median_us"] / res_builtin["median_us"]}
+            t_casadi = _time_steps(casadi, commands)
+    res_fmu, res_builtin, res_casadi = _summary(t_fmu), _summary(t_builtin), _summary(t_casadi)
+    return {"n_steps": n_steps, "fmu": res_fmu, "builtin": res_builtin, "builtin_casadi": res_casadi,
+            "ratio": res_fmu["median_us"] / res_builtin["median_us"],
+            "ratio_casadi_to_compiled": res_casadi["median_us"] / res_builtin["median_us"]}
 
 
 def main(argv: list[str]) -> int:
@@ -66,10 +70,11 @@ def main(argv: list[str]) -> int:
     version: Literal[2, 3] = 3 if len(argv) > 1 and argv[1] == "3" else 2
     res = bench_fmu(n, fmi_version=version)
     print(f"plant step cost over {res['n_steps']} steps (µs, FMI {version}.0 FMU): median / p99 / min / max")
-    for name in ("fmu", "builtin"):
+    for name in ("fmu", "builtin", "builtin_casadi"):
         r = res[name]
-        print(f"  {name:8s} {r['median_us']:8.2f} {r['p99_us']:8.2f} {r['min_us']:8.2f} {r['max_us']:9.2f}")
-    print(f"  ratio FmuPlant / BuiltinPlant (medians): {res['ratio']:.2f}")
+        print(f"  {name:14s} {r['median_us']:8.2f} {r['p99_us']:8.2f} {r['min_us']:8.2f} {r['max_us']:9.2f}")
+    print(f"  ratio FmuPlant / BuiltinPlant (compiled step, medians): {res['ratio']:.2f}")
+    print(f"  ratio BuiltinPlant CasADi step / compiled step (medians): {res['ratio_casadi_to_compiled']:.2f}")
     return 0
 
 

@@ -30,17 +30,14 @@ mode, and ``sources/buildDescription.xml`` describing how to compile ``sources/`
 
 Builds are cached under ``~/.cache/quadcascade/fmu/<hash>/`` (``$XDG_CACHE_HOME`` honoured)
 by a hash of the generated sources and the compiler command, so an identical build does not
-run gcc again.
+run gcc again (the mechanism of :mod:`plant.codegen`, shared with the compiled plant step and
+the stages' compiled solvers).
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
-import platform
-import shutil
-import subprocess
 import tempfile
 import uuid
 import zipfile
@@ -54,7 +51,7 @@ import casadi as ca
 from foundation import __version__
 from foundation.config import Airframe
 from foundation.state import hover_state
-from plant import model
+from plant import codegen, model
 from plant.fmu.mapping import DISTURBANCE_INPUTS, MOTOR_INPUTS, START_SUFFIX, WRENCH_INPUTS, FmuError
 
 Inputs = Literal["motors", "wrench"]
@@ -462,51 +459,36 @@ def _generate(inputs: Inputs, variant: str, params: dict[str, float], airframe: 
 
 def cache_root() -> Path:
     """Where compiled FMU binaries are cached."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "quadcascade" / "fmu"
+    return codegen.cache_root("fmu")
 
 
 def _gcc() -> str:
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        raise FmuError("gcc not found: building an FMU needs a C compiler on PATH")
-    return gcc
+    try:
+        return codegen.gcc()
+    except codegen.CompileError:
+        raise FmuError("gcc not found: building an FMU needs a C compiler on PATH") from None
 
 
 def _gcc_version(gcc: str) -> str:
     try:
-        out = subprocess.run([gcc, "-dumpfullversion", "-dumpversion"], capture_output=True, text=True,
-                             check=True, timeout=60)
-    except (OSError, subprocess.SubprocessError) as exc:
-        raise FmuError(f"cannot run {gcc}: {exc}") from None
-    return out.stdout.strip()
+        return codegen.gcc_version(gcc)
+    except codegen.CompileError as exc:
+        raise FmuError(str(exc)) from None
 
 
 def _run_gcc(cmd: list[str], cwd: Path) -> None:
     """Run the compiler (separate so that tests can check it is not called on a cache hit)."""
     try:
-        proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=600)
-    except (OSError, subprocess.SubprocessError) as exc:
-        raise FmuError(f"cannot run the C compiler: {exc}") from None
-    if proc.returncode != 0:
-        first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip()[:300])
-        raise FmuError(f"gcc failed to compile the FMU ({' '.join(cmd)}): {first}")
+        codegen.run_gcc(cmd, cwd)
+    except codegen.CompileError as exc:
+        raise FmuError(str(exc).replace("gcc failed", "gcc failed to compile the FMU", 1)) from None
 
 
 def _compile(src: _Sources, guid: str, key: str, cache_dir: Path) -> Path:
-    so_name = f"{src.model_identifier}.so"
-    target = cache_dir / key / so_name
-    if target.is_file():
-        return target
-    gcc = _gcc()
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="qc_build_", dir=target.parent) as tmp:
-        tmpdir = Path(tmp)
-        for name, text in src.files.items():
-            (tmpdir / name).write_text(text.replace(_GUID_PLACEHOLDER, guid))
-        _run_gcc([gcc, *CFLAGS, "-o", so_name, *src.c_files, "-lm"], tmpdir)
-        os.replace(tmpdir / so_name, target)
-    return target
+    files = {name: text.replace(_GUID_PLACEHOLDER, guid) for name, text in src.files.items()}
+    _gcc()
+    return codegen.compile_library(f"{src.model_identifier}.so", files, src.c_files, key, cache_dir, CFLAGS,
+                                   ("-lm",), run=lambda cmd, cwd: _run_gcc(cmd, cwd))
 
 
 def _zip_write(zf: zipfile.ZipFile, name: str, data: bytes) -> None:
@@ -560,12 +542,8 @@ def build_fmu(
 
     src = _generate(inputs, variant, values, af, float(dt), substeps, fmi_version)
     gcc = _gcc()
-    digest = hashlib.sha256()
-    for part in (platform.machine(), gcc, _gcc_version(gcc), " ".join(CFLAGS),
-                 *(f"{k}\0{v}" for k, v in sorted(src.files.items()))):
-        digest.update(part.encode())
-        digest.update(b"\0\0")
-    key = digest.hexdigest()
+    _gcc_version(gcc)
+    key = codegen.source_key(src.files, CFLAGS, gcc)
     guid = "{" + str(uuid.UUID(key[:32])) + "}"
     so_path = _compile(src, guid, key[:24], cache_dir or cache_root())
 
