@@ -1,0 +1,391 @@
+"""``quadcascade paper``: run keys, the store, the suite's runs, and the suite on a Dask LocalCluster.
+
+The slow tests run the quick suite as a user does: on 2 workers (every figure and the report),
+on 1 worker (the same numbers), killed half-way and restarted (the same numbers, only the
+missing runs flown), and with a run that raises (recorded as failed, the rest complete).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from foundation import errors, scenarios
+from foundation.config import Config
+from foundation.errors import UsageError
+from foundation.runargs import RunSpec
+from quadcascade import cosim
+from quadcascade.paper import command, executor, spec, suite, task
+from quadcascade.paper.spec import PaperRun
+from quadcascade.paper.store import Store
+from quadcascade.paper.task import Outcome
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGURE_FILES = ("fig3-step.png", "fig4-difference.png", "fig5-disturbed-steps.png", "fig6-torques.png",
+                "fig7-mse-vs-sigma.png", "fig8-mse-vs-hp.png", "fig9-rectangle.png")
+
+
+def paper(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "quadcascade", "paper", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+def deterministic(obj: Any) -> Any:
+    """``obj`` without what is measured (compute and wall times): everything left must be reproducible."""
+    if isinstance(obj, dict):
+        return {k: deterministic(v) for k, v in obj.items() if k != "measured"}
+    if isinstance(obj, list):
+        return [deterministic(v) for v in obj]
+    return obj
+
+
+def records(out: Path) -> dict[str, dict[str, Any]]:
+    return {p.stem: json.loads(p.read_text()) for p in (out / "runs").glob("*/*.json")}
+
+
+# -- run specifications and keys ---------------------------------------------------------------------
+def _paper_run(**kw: Any) -> PaperRun:
+    run_kw = {k: kw.pop(k) for k in ("scenario", "controller", "duration", "sigma", "seed", "config") if k in kw}
+    return PaperRun(RunSpec(**{"duration": 1.0, **run_kw}), **kw)
+
+
+def test_the_key_covers_every_part_of_the_specification(cfg: Config) -> None:
+    base = _paper_run()
+    assert base.key == _paper_run().key and len(base.key) == 64
+    variants = [_paper_run(seed=1), _paper_run(sigma=5.0), _paper_run(controller="monolithic"),
+                _paper_run(scenario="hover"), _paper_run(duration=2.0), _paper_run(rep=1), _paper_run(trace_dt=0.002),
+                _paper_run(controls=True), _paper_run(code="0" * 16),
+                _paper_run(config=cfg.replace(position={"solver": "fatrop"})),
+                _paper_run(config=cfg.replace(position={"h": 0.1, "N": 90})),
+                _paper_run(config=cfg.replace(airframe={"mass": 1.6}))]
+    keys = {v.key for v in variants}
+    assert len(keys) == len(variants) and base.key not in keys
+    assert _paper_run(config=cfg.replace(position={"solver": "fatrop"})).canonical()["solver"].startswith("fatrop")
+
+
+def test_the_code_version_is_the_code_that_flies_a_run_not_the_figures() -> None:
+    names = [name for name, _ in spec._sources()]
+    for must in ("position_ctrl/ocp.py", "attitude_ctrl/rti.py", "plant/model.py", "bridge/messages.py",
+                 "foundation/config.py", "quadcascade/cosim.py", "quadcascade/metrics.py", "quadcascade/paper/task.py"):
+        assert must in names
+    assert not any(n.startswith(("quadcascade/paper/figures", "quadcascade/paper/report", "tests/")) for n in names)
+    assert len(spec.code_version()) == 16 and spec.code_version() == _paper_run().code
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    ({"scenario": "loop"}, "unknown scenario"), ({"sigma": -1.0}, "sigma"), ({"sigma": float("nan")}, "sigma"),
+    ({"trace_dt": 0.0015}, "whole multiple"), ({"trace_dt": 0.0}, "whole multiple"), ({"rep": -1}, "rep"),
+])
+def test_a_bad_run_specification_is_refused(kw: dict[str, Any], message: str) -> None:
+    with pytest.raises(UsageError, match=message):
+        _paper_run(**kw)
+
+
+# -- the store ---------------------------------------------------------------------------------------
+def test_the_store_keeps_done_and_failed_runs_and_ignores_half_written_ones(tmp_path: Path) -> None:
+    store = Store(tmp_path)
+    a, b, c = _paper_run(seed=1), _paper_run(seed=2), _paper_run(seed=3)
+    arrays = {"t": np.arange(3.0), "p": np.ones((3, 3))}
+    store.put(Outcome(a.key, {"key": a.key, "status": task.DONE, "metrics": {"mse_cm2": 1.5}}, arrays))
+    store.put(task.failed(b, "RuntimeError: boom", "Traceback ..."))
+    assert store.done(a.key) and not store.done(b.key) and not store.done(c.key)
+    fresh = Store(tmp_path)  # another process: reads from disk
+    assert fresh.record(a.key)["metrics"] == {"mse_cm2": 1.5} and fresh.done(a.key)
+    np.testing.assert_array_equal(fresh.arrays(a.key)["p"], arrays["p"])
+    assert fresh.record(b.key)["status"] == "failed" and fresh.record(b.key)["error"] == "RuntimeError: boom"
+    # killed while writing: a leftover temporary file or a torn record is no record
+    base = tmp_path / "runs" / c.key[:2] / c.key
+    base.parent.mkdir(parents=True, exist_ok=True)
+    base.with_suffix(".npz.tmp").write_bytes(b"half")
+    assert not Store(tmp_path).done(c.key)
+    base.with_suffix(".json").write_text('{"key": "')
+    assert Store(tmp_path).record(c.key) is None and not Store(tmp_path).done(c.key)
+    assert sorted(fresh.keys()) == sorted([a.key, b.key, c.key])
+
+
+def test_execute_records_a_run_that_raises(monkeypatch: pytest.MonkeyPatch) -> None:
+    def boom(*args: Any, **kw: Any) -> None:
+        raise RuntimeError("solver exploded")
+
+    monkeypatch.setattr(task.cosim, "run", boom)
+    out = task.execute(_paper_run())
+    assert not out.ok and out.arrays == {}
+    assert out.record["error"] == "RuntimeError: solver exploded" and "boom" in out.record["traceback"]
+    assert out.record["spec"] == _paper_run().canonical()
+
+
+def test_a_worker_with_other_code_fails_its_runs_instead_of_storing_them() -> None:
+    out = task.execute(_paper_run(code="0123456789abcdef"))
+    assert not out.ok and "code version" in out.record["error"] and "0123456789abcdef" in out.record["error"]
+
+
+def test_replaying_the_position_stage_gives_the_controls_the_run_flew(cfg: Config) -> None:
+    """Fig. 6's position-stage torques: the monolithic controller flies exactly the first control of each
+    position solution, so a faithful replay must return those controls, bit for bit."""
+    run = _paper_run(controller="monolithic", duration=1.0, sigma=20.0, seed=3, controls=True)
+    r = cosim.run(cfg, scenarios.get("step"), "monolithic", duration=1.0, sigma=20.0, seed=3)
+    t, U0 = task.position_controls(run, r)
+    ticks = np.round(t / cfg.sim.dt).astype(int)
+    assert len(ticks) == len(r.solve_ms["position"]) == 4
+    np.testing.assert_array_equal(U0, r.U[ticks])
+
+
+# -- the suite's runs ----------------------------------------------------------------------------------
+def test_the_full_suite_is_the_papers_and_figures_share_their_runs(cfg: Config) -> None:
+    s = suite.make_settings(cfg)
+    assert (s.seeds, s.table2_runs, s.step_duration, s.rectangle_duration) == (50, 200, 5.0, 19.0)
+    f7, f5, f8 = suite.fig7_runs(s), suite.fig5_runs(s), suite.fig8_runs(s)
+    assert len(f5) == 100 and len(f7) == 2 + 4 * 100 and len(f8) == 4 * 100
+    keys7 = {r.key for r in f7.values()}
+    assert {r.key for r in f5.values()} <= keys7  # Fig. 5 is Fig. 7's column at sigma_mc
+    assert {r.key for (h, _, _), r in f8.items() if h == cfg.position.h} <= keys7  # and Fig. 8's at h_p = 0.3
+    assert {h: suite.hp_config(s, h).position.N for h in s.h_ps} == {0.3: 30, 0.2: 45, 0.1: 90, 0.05: 180}
+    t2 = suite.table2_runs(s)
+    n2 = 2 * 200 * len(s.table2_configs)
+    assert len(t2) == n2 and len({r.key for r in t2.values()}) == n2  # repetitions are distinct runs
+    # Table 2: the paper's solvers (IPOPT, qpOASES) and the configured ones
+    paper = spec.paper_solvers(cfg)
+    assert paper.position.solver == "ipopt" and spec.solvers(paper).startswith("ipopt")
+    fatrop = cfg.replace(position={"solver": "fatrop"})
+    labels = [label for label, _ in suite.make_settings(fatrop).table2_configs]
+    assert labels == [spec.solvers(paper), spec.solvers(fatrop)] and labels[1].startswith("fatrop")
+
+
+def test_the_quick_suite_keeps_every_figure(cfg: Config) -> None:
+    s = suite.make_settings(cfg, quick=True)
+    runs = {r.key for f in suite.FIGURES.values() for r in f.runs(s).values()}
+    assert 20 <= len(runs) <= 35
+    assert all(f.runs(s) for f in suite.FIGURES.values())
+
+
+def test_only_selects_figures_in_the_papers_order() -> None:
+    assert suite.select("fig7, fig3") == ["fig3", "fig7"]
+    assert suite.select(None) == list(suite.FIGURES)
+    for bad in ("fig99", "", "fig3,fig2"):
+        with pytest.raises(UsageError, match="known: fig3"):
+            suite.select(bad)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--only", "fig2"], "unknown figure fig2"), (["--workers", "0"], "must be >= 1"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "--scheduler"), (["--seeds", "x"], "whole number"),
+    (["--sigmas", "-1"], "finite number >= 0"), (["--solver", "newton"], "invalid choice"),
+    (["--scheduler", "tcp://127.0.0.1:9", "--only", "fig3"], "cannot reach the Dask scheduler"),
+])
+def test_bad_input_is_one_line_and_a_non_zero_exit(args: list[str], message: str, tmp_path: Path) -> None:
+    r = paper(*args, "--out", str(tmp_path / "out"), timeout=60)
+    assert r.returncode == errors.EXIT_USAGE, r.stderr
+    errs = [ln for ln in r.stderr.splitlines() if ln.startswith("quadcascade paper: error:")]
+    assert len(errs) == 1 and message in errs[0] and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "out" / "runs").exists()
+
+
+@pytest.mark.slow
+def test_study_is_paper_only_fig7_with_its_old_output(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "quadcascade", "study", "--sigmas", "0", "30", "--seeds", "1",
+                        "--workers", "1", "--json", "--quiet", "--out", str(tmp_path)], capture_output=True, text=True,
+                       timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout)
+    assert res["seeds"] == 1 and [row["sigma"] for row in res["rows"]] == [0.0, 30.0]
+    for row in res["rows"]:
+        for c in ("cascade", "monolithic"):
+            assert row[c]["n"] == 1 and row[c]["median"] == row[c]["values"][0] > 0
+    assert res["rows"][1]["monolithic"]["median"] > res["rows"][1]["cascade"]["median"]
+    assert (tmp_path / "fig7-mse-vs-sigma.png").exists() and len(records(tmp_path)) == 4
+    table = subprocess.run([sys.executable, "-m", "quadcascade", "study", "--sigmas", "0", "30", "--seeds", "1",
+                            "--quiet", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert table.returncode == 0 and "mono/casc" in table.stdout, table.stderr[-2000:]  # all from the store
+
+
+# -- the suite on a LocalCluster ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def two_workers(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any], str]:
+    out = tmp_path_factory.mktemp("paper-w2")
+    r = paper("--quick", "--workers", "2", "--json", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 1
+    return out, json.loads(lines[0]), r.stderr
+
+
+@pytest.mark.slow
+def test_quick_suite_on_two_workers_writes_every_figure_and_the_report(
+        two_workers: tuple[Path, dict[str, Any], str]) -> None:
+    out, result, stderr = two_workers
+    for name in FIGURE_FILES:
+        assert (out / name).stat().st_size > 10_000, name
+    assert set(result["figures"]) == set(suite.FIGURES)
+    assert result["runs"]["failed"] == 0 and result["runs"]["ran"] == result["runs"]["total"] > 20
+    assert result["measured"]["workers"] == 2
+    md = (out / "report.md").read_text()
+    for must in ("| claim | paper | ours | setting | reading | holds here |", "Where we differ and why",
+                 "Fig. 3", "Fig. 9", "Table 2", "conventions: MSE (eq. 12)", "![Fig. 5"):
+        assert must in md
+    page = (out / "report.html").read_text()
+    assert page.count('src="data:image/png;base64,') == len(FIGURE_FILES)
+    assert json.loads((out / "numbers.json").read_text())["figures"] == result["figures"]
+    # every run is in the store, with its verdict
+    recs = records(out)
+    assert len(recs) == result["runs"]["total"]
+    assert all(r["status"] == "done" and "ok" in r["metrics"]["verdict"] for r in recs.values())
+    assert "paper: 100%" in stderr and "0 failed" in stderr  # the progress bar
+    # the numbers say what the paper says, in the quick setting too
+    f = result["figures"]
+    assert f["fig4"]["max_diff_cm"] < 1.5
+    assert f["fig7"]["rows"][-1]["cascade"]["median"] < f["fig7"]["rows"][-1]["monolithic"]["median"]
+
+
+@pytest.mark.slow
+def test_one_worker_gives_the_same_numbers(two_workers: tuple[Path, dict[str, Any], str],
+                                           tmp_path: Path) -> None:
+    r = paper("--quick", "--workers", "1", "--json", "--quiet", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr[-3000:]
+    one = json.loads(r.stdout)
+    assert one["measured"]["workers"] == 1
+    assert deterministic(one["figures"]) == deterministic(two_workers[1]["figures"])
+
+
+@pytest.mark.slow
+def test_killed_half_way_it_resumes_with_only_the_missing_runs(two_workers: tuple[Path, dict[str, Any], str],
+                                                                tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "quadcascade", "paper", "--quick", "--workers", "2", "--quiet", "--out",
+           str(tmp_path)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    total = two_workers[1]["runs"]["total"]
+    try:
+        deadline = time.monotonic() + 300
+        while len(records(tmp_path)) < total // 3:
+            assert proc.poll() is None, "the suite ended before it was killed"
+            assert time.monotonic() < deadline, "no third of the runs in 300 s"
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the client, its scheduler and its workers, at once
+        proc.wait()
+    before = {k: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*/*.json") for k in [p.stem]}
+    assert 0 < len(before) < total
+    r = paper("--quick", "--workers", "2", "--json", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr[-3000:]
+    again = json.loads(r.stdout)
+    assert (again["runs"]["cached"], again["runs"]["ran"]) == (len(before), total - len(before))
+    after = {p.stem: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*/*.json")}
+    assert len(after) == total and all(after[k] == t for k, t in before.items())  # no finished run flown again
+    assert deterministic(again["figures"]) == deterministic(two_workers[1]["figures"])
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_it_with_one_line_and_keeps_the_finished_runs(tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "quadcascade", "paper", "--quick", "--only", "fig7", "--workers", "2", "--out",
+           str(tmp_path)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not records(tmp_path):
+            assert proc.poll() is None and time.monotonic() < deadline, "no run finished"
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole process group
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == errors.EXIT_INTERRUPTED, err
+    assert err.strip().splitlines()[-1] == "quadcascade paper: interrupted" and "Traceback" not in err, err
+    kept = records(tmp_path)
+    assert kept and all(r["status"] == "done" for r in kept.values())
+
+
+def explode_for_monolithic(run: PaperRun) -> Outcome:
+    """A task that raises for the monolithic runs and flies the others (pickled to the workers by reference)."""
+    if run.run.controller == "monolithic":
+        raise RuntimeError("injected failure")
+    return task.execute(run)
+
+
+@pytest.mark.slow
+def test_a_run_that_raises_is_recorded_as_failed_and_the_rest_complete(monkeypatch: pytest.MonkeyPatch,
+                                                                       tmp_path: Path) -> None:
+    ns = argparse.Namespace(quick=True, only="fig3,fig6", workers=1, scheduler=None, out=tmp_path, config=None,
+                            solver=None, seeds=None, sigmas=None, json=True, quiet=True)
+    monkeypatch.setattr(executor, "execute", explode_for_monolithic)
+    out = io.StringIO()
+    assert command.main(ns, out) == errors.EXIT_RUNTIME
+    result = json.loads(out.getvalue())
+    assert (result["runs"]["total"], result["runs"]["failed"]) == (3, 1)
+    assert "RuntimeError: injected failure" in result["runs"]["failures"][0]["error"]
+    recs = records(tmp_path)
+    assert sorted(r["status"] for r in recs.values()) == ["done", "done", "failed"]
+    assert result["figures"]["fig3"]["mse_cm2"]["monolithic"] is None
+    assert result["figures"]["fig3"]["mse_cm2"]["cascade"] > 0 and result["figures"]["fig6"]["rms_diff_mNm"]
+    assert (tmp_path / "fig3-step.png").exists() and (tmp_path / "fig6-torques.png").exists()
+    assert "| fig3 | 1 | 0 | 1 |" in (tmp_path / "report.md").read_text()
+    # the next suite flies only the failed run
+    monkeypatch.setattr(executor, "execute", task.execute)
+    out = io.StringIO()
+    assert command.main(ns, out) == errors.EXIT_OK
+    again = json.loads(out.getvalue())["runs"]
+    assert (again["cached"], again["ran"], again["failed"]) == (2, 1, 0)
+
+
+def test_figures_and_report_are_written_when_no_run_finished(cfg: Config, tmp_path: Path) -> None:
+    """Every run failed (or none ran): the figures say so and the report has no number, but both exist."""
+    from quadcascade.paper import figures, report
+
+    s = suite.make_settings(cfg, quick=True)
+    res = suite.Results(Store(tmp_path))
+    numbers = {n: f.numbers(s, res) for n, f in suite.FIGURES.items()}
+    files = {n: p for n in suite.FIGURES if (p := figures.draw(n, s, res, tmp_path)) is not None}
+    assert sorted(p.name for p in files.values()) == sorted(FIGURE_FILES)
+    claims = [c for n, f in suite.FIGURES.items() for c in f.claims(s, numbers[n])]
+    assert all(c.holds is None for c in claims)
+    report.write(tmp_path, report.blocks(s, list(suite.FIGURES), numbers, claims, files, "no run."))
+    assert "n/a" in (tmp_path / "report.md").read_text()
+
+
+@pytest.mark.docker
+@pytest.mark.slow
+def test_the_compose_dask_profile_runs_the_suite_on_a_scheduler_and_workers(tmp_path: Path) -> None:
+    """The ``dask`` profile: a scheduler, two workers and the suite's client, all from the image."""
+    import socket
+
+    from test_compose import Project
+
+    r = subprocess.run(["bash", str(ROOT / "docker" / "build.sh")], cwd=ROOT, capture_output=True, text=True,
+                       timeout=3600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    with socket.socket() as sock:  # a free host port for the scheduler
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    p = Project(tmp_path, DASK_PORT=str(port), PAPER_ARGS="--quick --only fig3,fig4,fig6 --quiet")
+    try:
+        p.run("--profile", "dask", "up", "--scale", "worker=2", "--exit-code-from", "paper", "scheduler", "worker",
+              "paper", timeout=900)
+        out = p.results / "paper"
+        result = json.loads((out / "numbers.json").read_text())
+        assert result["runs"]["failed"] == 0 and result["runs"]["ran"] == result["runs"]["total"] == 3
+        hosts = {rec["worker"].split(":")[0] for rec in records(out).values()}
+        assert socket.gethostname() not in hosts  # flown in the worker containers
+        assert result["figures"]["fig4"]["max_diff_cm"] < 1.5
+        for name in ("fig3-step.png", "fig4-difference.png", "fig6-torques.png", "report.md", "report.html"):
+            assert (out / name).exists(), name
+        # the same runs in this process give the same numbers: the code version matched on the workers
+        local = paper("--quick", "--only", "fig3,fig4,fig6", "--workers", "1", "--json", "--quiet", "--out",
+                      str(tmp_path / "local"))
+        assert local.returncode == 0, local.stderr[-2000:]
+        assert deterministic(json.loads(local.stdout)["figures"]) == deterministic(result["figures"])
+    finally:
+        p.run("--profile", "dask", "down", "-v", "--remove-orphans", "-t", "5", check=False)
+    assert p.leftovers() == []
