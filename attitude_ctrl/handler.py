@@ -8,9 +8,18 @@ and by the in-process runner (in-memory queues), so the two give the same trajec
   in between the last control is repeated (the plant waits for a command every tick). A
   repeated state (a retransmission) gets the cached answer.
 * **realtime**: answers only states on the h_a grid, with the newest reference it has
-  (resampled from the tick it was computed for); before the first reference it commands
-  hover thrust. When references stop, it keeps flying the last prediction, and beyond its
-  horizon holds the last predicted state; the loss and the recovery are reported as events.
+  (resampled from the tick it was computed for); it answers the plant's first state only
+  once the first reference is there (and a re-sent state with the same answer again). When
+  references stop, it keeps flying the last prediction, and beyond its horizon holds the
+  last predicted state; the loss and the recovery are reported as events, and how long it
+  held is in the record (a loss that lasts to the end of the run is a lost stage).
+
+**Acceptance** (docs/conventions.md): lockstep takes exactly the state it expects next (the
+tick of its last answer plus ``ticks_a``; an older one is a retransmission and gets the
+cached answer) and only references for ticks it has reached; realtime takes states within
+the window of :class:`foundation.window.TickWindow` and references no later than the newest
+state the plant can have published. Inputs from the future and stale ones are rejected and
+counted by reason (``future``, ``stale``) in :attr:`AttitudeHandler.counter`.
 
 ``controller="monolithic"`` is the baseline over the same wires: the first control of each
 reference is passed through and held until the next reference (no RTI).
@@ -18,43 +27,83 @@ reference is passed through and held until the next reference (no RTI).
 
 from __future__ import annotations
 
+import array
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from attitude_ctrl.controller import AttitudeController
-from bridge.messages import ActuatorMsg, StateMsg
+from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
 from foundation.config import Config
+from foundation.record import Column
 from foundation.runargs import CONTROLLERS, Controller, RunMode
-from foundation.state import Prediction
+from foundation.state import PREDICTION_SHIFTED, Prediction
+from foundation.window import TickWindow
 from plant import model
 
 #: a control counts as outside the motor limits above this excess (in units of omega_max^2)
 MOTOR_LIMIT_TOL = 1e-6
+#: the position stage is lost when no new reference arrived in the last this many position samples
+#: (a slow stage whose solves overrun h_p still delivers: it is an overrun, not a lost stage)
+SILENT_SAMPLES = 4
 
 
 @dataclass
 class AttitudeRecord:
-    solve_ms: list[float] = field(default_factory=list)  #: RTI steps, ms
+    """What the stage did, in compact arrays (a long realtime run must not grow the process)."""
+
+    solve_ms: array.array[float] = field(default_factory=lambda: array.array("d"))  #: RTI steps, ms
     position_solve_ms: dict[int, float] = field(default_factory=dict)  #: tick -> solve time of its reference
-    reference_latency_ms: list[float] = field(default_factory=list)  #: position publish -> receipt
+    reference_latency_ms: array.array[float] = field(default_factory=lambda: array.array("f"))  #: publish -> receipt
     qp_failures: int = 0
     references: int = 0
     events: list[str] = field(default_factory=list)
-    command_ticks: list[int] = field(default_factory=list)  #: tick of each command sent
-    U: list[np.ndarray] = field(default_factory=list)  #: its (F, tau) as computed, before the mixer saturates
+    #: each command sent: its tick and its (F, tau) as computed, before the mixer saturates
+    controls: Column = field(default_factory=lambda: Column(1 + model.NU))
     motor_limit_violations: int = 0  #: commands whose (F, tau) lies outside eq. 5d's motor box
+    fallback_references: int = 0  #: references the position stage flagged as a shifted fallback
+    hold_s: float = 0.0  #: total time flown on a prediction older than 2 h_p (the reference lost)
+    max_reference_age_s: float = 0.0  #: the oldest the active prediction ever got, s
+    lost_since_tick: int | None = None  #: flying a prediction older than 2 h_p since this tick (None: not)
+    last_reference_at: int = -1  #: the newest state tick when the newest reference arrived
+    silent_since_tick: int | None = None  #: at the end: no new reference since this tick (a lost stage)
+
+    @property
+    def commands(self) -> int:
+        return self.controls.rows
+
+    @property
+    def command_ticks(self) -> np.ndarray:
+        """(k,) the tick of each command sent."""
+        return self.controls.array()[:, 0].astype(np.int64)
+
+    @property
+    def U(self) -> np.ndarray:
+        """(k, 4) the (F, tau) of each command, as computed."""
+        return self.controls.array()[:, 1:]
 
 
 class AttitudeHandler:
-    def __init__(self, cfg: Config, controller: Controller, mode: RunMode) -> None:
+    def __init__(self, cfg: Config, controller: Controller, mode: RunMode, *,
+                 counter: RejectCounter | None = None, clock: Callable[[], float] = time.monotonic,
+                 record_dir: Path | None = None) -> None:
         if controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {controller!r}; use cascade or monolithic")
         self.cfg = cfg
+        self.counter = counter if counter is not None else RejectCounter()
+        #: realtime acceptance of states, on ``clock`` (the wall clock; the in-process runner gives its sim clock)
+        self.states = TickWindow(cfg.sim.dt, cfg.sim.accept_window, clock=clock)
+        self._window_ticks = self.states.slack_ticks
         self.controller = controller
         self.mode = mode
         self.ctrl = AttitudeController(cfg) if controller == "cascade" else None
         self.rec = AttitudeRecord()
+        if record_dir is not None:  # a service: spill the commands to the results folder as it flies
+            record_dir.mkdir(parents=True, exist_ok=True)
+            self.rec.controls = Column(1 + model.NU, record_dir / ".attitude.U.f64")
         self._pending: StateMsg | None = None
         self._newest_ref: Prediction | None = None
         self._active_tick = -1
@@ -63,26 +112,64 @@ class AttitudeHandler:
         self._lost = False
 
     @property
+    def newest_state_tick(self) -> int | None:
+        """The newest state tick taken (lockstep: answered), None before the first."""
+        if self.mode == "lockstep":
+            return None if self._last_cmd is None else self._last_cmd.tick
+        return self.states.newest
+
+    @property
     def waiting_tick(self) -> int | None:
         """The tick of a state received but not yet answered (lockstep: waiting for its reference)."""
         return None if self._pending is None else self._pending.tick
 
     # -- inputs -------------------------------------------------------------------------------
-    def on_reference(self, msg: Prediction, now_ns: int = 0) -> ActuatorMsg | None:
+    def _expected_state(self) -> int:
+        """Lockstep: the tick of the next state (0 before the first answer)."""
+        return 0 if self._last_cmd is None else self._last_cmd.tick + self.cfg.ticks_a
+
+    def on_reference(self, msg: Prediction, now_ns: int = 0, now: float | None = None) -> ActuatorMsg | None:
+        if self.mode == "lockstep":
+            hi = self._expected_state()
+        else:
+            hi = self.states.horizon(now)
+        if msg.tick > hi:
+            self.counter.reject("future", f"reference for tick {msg.tick}, but no state after tick {hi} can "
+                                          "have been published yet")
+            return None
         if msg.stamp_ns and now_ns:
             self.rec.reference_latency_ms.append((now_ns - msg.stamp_ns) / 1e6)
         if self._newest_ref is None or msg.tick > self._newest_ref.tick:
             self._newest_ref = msg
             self.rec.references += 1
+            self.rec.last_reference_at = max(self.newest_state_tick or 0, msg.tick)
+            self.rec.fallback_references += 1 if msg.flags & PREDICTION_SHIFTED else 0
             self.rec.position_solve_ms[msg.tick] = msg.solve_ms
         return self._try(now_ns)
 
-    def on_state(self, msg: StateMsg, now_ns: int = 0) -> ActuatorMsg | None:
+    def on_state(self, msg: StateMsg, now_ns: int = 0, now: float | None = None) -> ActuatorMsg | None:
         last = self._last_cmd
-        if last is not None and msg.tick <= last.tick:
-            return last if msg.tick == last.tick and self.mode == "lockstep" else None
-        if self.mode == "realtime" and msg.tick % self.cfg.ticks_a:
-            return None
+        if self.mode == "lockstep":
+            expected = self._expected_state()
+            if msg.tick > expected:
+                self.counter.reject("future", f"state for tick {msg.tick}, expected tick {expected}")
+                return None
+            if msg.tick < expected - self._window_ticks:
+                self.counter.reject("stale", f"state for tick {msg.tick}, expected tick {expected}")
+                return None
+            if last is not None and msg.tick <= last.tick:
+                return last if msg.tick == last.tick else None  # a retransmission: the same answer
+        else:
+            if msg.tick % self.cfg.ticks_a:
+                return None  # off this stage's grid (the plant publishes on it)
+            decision = self.states.decide(msg.tick, now)
+            if decision in ("future", "stale"):
+                self.counter.reject(decision, f"state for tick {msg.tick}, outside [sim] accept_window = "
+                                              f"{self.cfg.sim.accept_window:g} s of tick {self.states.newest}")
+                return None
+            if decision == "duplicate":  # the plant re-sends a state it got no answer to: answer again
+                return last if last is not None and msg.tick == last.tick else None
+            self.states.accept(msg.tick, now)
         self._pending = msg
         return self._try(now_ns)
 
@@ -126,8 +213,7 @@ class AttitudeHandler:
         af = self.cfg.airframe
         omega, excess = model.mix(af, self._u)  # one M^-1 u for the command and the motor-box check
         cmd = ActuatorMsg(tick, now_ns, st.stamp_ns, omega)
-        self.rec.command_ticks.append(tick)
-        self.rec.U.append(self._u)
+        self.rec.controls.append(np.concatenate(([float(tick)], self._u)))
         if excess > MOTOR_LIMIT_TOL:
             self.rec.motor_limit_violations += 1
         self._last_cmd = cmd
@@ -135,11 +221,26 @@ class AttitudeHandler:
 
     def _watch_age(self, tick: int) -> None:
         age = tick - self._active_tick
+        dt = self.cfg.sim.dt
+        self.rec.max_reference_age_s = max(self.rec.max_reference_age_s, age * dt)
         limit = 2 * self.cfg.ticks_p
         if age > limit and not self._lost:
             self._lost = True
-            self.rec.events.append(f"tick {tick}: no reference for {age * self.cfg.sim.dt:.2f} s: "
+            self.rec.lost_since_tick = self._active_tick + limit
+            self.rec.events.append(f"tick {tick}: no reference for {age * dt:.2f} s: "
                                    f"flying the last prediction (computed at tick {self._active_tick})")
         elif age <= limit and self._lost:
             self._lost = False
-            self.rec.events.append(f"tick {tick}: reference back (computed at tick {self._active_tick})")
+            since = self.rec.lost_since_tick or tick
+            self.rec.hold_s += (tick - since) * dt
+            self.rec.lost_since_tick = None
+            self.rec.events.append(f"tick {tick}: reference back after holding {(tick - since) * dt:.2f} s "
+                                   f"(computed at tick {self._active_tick})")
+
+    def finish(self, tick: int) -> None:
+        """At the end of the run (the last tick): count a hold that is still going on, and whether
+        the position stage is silent (no new reference for more than :data:`SILENT_SAMPLES` h_p)."""
+        if self._lost and self.rec.lost_since_tick is not None:
+            self.rec.hold_s += max(0, tick - self.rec.lost_since_tick) * self.cfg.sim.dt
+        if self.rec.references and tick - self.rec.last_reference_at > SILENT_SAMPLES * self.cfg.ticks_p:
+            self.rec.silent_since_tick = self.rec.last_reference_at

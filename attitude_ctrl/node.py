@@ -5,9 +5,9 @@
     position stage --Zenoh <prefix>/<vehicle>/reference--> attitude
 
 All decisions are :class:`attitude_ctrl.handler.AttitudeHandler`'s; this module only moves
-bytes, watches its peers and reports. At the end (the plant's STATUSTEXT, or SIGINT/SIGTERM)
-it publishes its statistics on ``<prefix>/<vehicle>/metrics/attitude`` and writes
-``attitude.json`` into ``--out``.
+bytes, watches its peers and reports. At the end (the plant's run-control message, checked
+against the run it flies, or SIGINT/SIGTERM) it publishes its statistics on
+``<prefix>/<vehicle>/metrics/attitude`` and writes ``attitude.json`` into ``--out``.
 """
 
 from __future__ import annotations
@@ -23,13 +23,22 @@ import numpy as np
 
 from attitude_ctrl.handler import AttitudeHandler
 from bridge import mavlink_mapping as mav
+from bridge import security
 from bridge.keys import Keys
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_PLANT_LISTEN, MavConnection, udpout
-from bridge.messages import ActuatorMsg, Prediction, RejectCounter, try_decode
-from bridge.session import add_zenoh_args, keys_from_args, open_retrying, zenoh_default
+from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, RejectCounter, control_fits, try_decode
+from bridge.session import (
+    add_zenoh_args,
+    check_security,
+    config_from_args,
+    keys_from_args,
+    open_retrying,
+    zenoh_default,
+)
 from foundation import runargs, service
-from foundation.errors import EXIT_RUNTIME, PeerError
+from foundation.errors import PeerError
 from foundation.stats import summary
+from foundation.ticks import ticks_for
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,26 +50,34 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink endpoint of the plant (actuator commands go there)")
     add_zenoh_args(p)
     runargs.add_run_args(p, service=True, plant=False)
+    security.add_security_args(p)
     p.set_defaults(mode="client")
     return p
 
 
 def stats(h: AttitudeHandler, counter: RejectCounter, ref_counter: RejectCounter) -> dict[str, Any]:
     rec = h.rec
+    dt = h.cfg.sim.dt
     return {"service": "attitude", "controller": h.controller, "mode": h.mode,
             "solve_ms": summary(rec.solve_ms),
             "position_solve_ms": summary(rec.position_solve_ms.values()),
             "latency_ms": {"reference": summary(rec.reference_latency_ms)},
             "qp_failures": rec.qp_failures, "references": rec.references, "events": rec.events,
-            "commands": len(rec.command_ticks), "motor_limit_violations": rec.motor_limit_violations,
-            "rejected": {"mavlink": counter.counts(), "reference": ref_counter.counts()}}
+            "commands": rec.commands, "motor_limit_violations": rec.motor_limit_violations,
+            "fallback_references": rec.fallback_references, "hold_s": rec.hold_s,
+            "max_reference_age_s": rec.max_reference_age_s,
+            "reference_lost": None if rec.silent_since_tick is None else {
+                "tick": rec.silent_since_tick, "t": rec.silent_since_tick * dt},
+            "last_state_tick": h.newest_state_tick,
+            "rejected": {"mavlink": counter.counts(), "reference": ref_counter.counts(),
+                         "window": h.counter.counts()}}
 
 
 def save_controls(path: Path, h: AttitudeHandler) -> None:
     """The commands this stage computed: ``ticks`` (k,) and ``U`` (k, 4) (F, tau) before saturation."""
     tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez_compressed(tmp, ticks=np.asarray(h.rec.command_ticks, dtype=np.int64),
-                        U=np.asarray(h.rec.U, dtype=float).reshape(-1, 4))
+    rows = h.rec.controls.array()
+    np.savez_compressed(tmp, ticks=rows[:, 0].astype(np.int64), U=rows[:, 1:])
     tmp.replace(path)
 
 
@@ -71,11 +88,16 @@ def main(argv: list[str] | None = None) -> int:
     cfg = spec.config
     log = service.Logger("attitude")
     stop = service.StopFlag().install()
-    handler = AttitudeHandler(cfg, spec.controller, spec.mode)
+    handler = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out)
+    planned = ticks_for(cfg, spec.run_duration)
     keys: Keys = keys_from_args(ns)
     counter, ref_counter = RejectCounter(), RejectCounter()
-    rx = MavConnection(ns.mav_listen, mav.ATTITUDE_CTRL, counter)
-    tx = MavConnection(ns.plant, mav.ATTITUDE_CTRL)
+    sg = security.signing(ns, mav.ATTITUDE_CTRL)  # no key, no Zenoh credentials: one line, before any socket
+    zenoh_security = check_security(config_from_args(ns), ns.insecure)
+    rx = MavConnection(ns.mav_listen, mav.ATTITUDE_CTRL, counter, impairment=spec.impairment("attitude"), signing=sg,
+                       senders=security.ids(mav.PLANT))
+    ref_line = spec.impairment("attitude.reference")
+    tx = MavConnection(ns.plant, mav.ATTITUDE_CTRL, signing=sg)
     session = open_retrying(ns, spec.peer_timeout)
     refs: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     waker = service.Waker()
@@ -92,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     dt_us, omega_max = cfg.sim.dt_us, cfg.airframe.omega_max
     log(f"{spec.controller} attitude stage, {spec.mode}; state on {ns.mav_listen}; commands to {ns.plant}; "
         f"references from Zenoh {keys.reference}")
+    log(f"{security.describe(sg, (mav.PLANT,))}; {zenoh_security}")
 
     def send(cmd: ActuatorMsg | None) -> None:
         if cmd is not None:
@@ -106,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     wait_since = started
     try:
         while not stop and status is None:
-            select.select([rx.link.fileno(), waker.r], [], [], 0.05)
+            dues = [d for d in (rx.next_due_in(), ref_line.next_due_in()) if d is not None]
+            select.select([rx.link.fileno(), waker.r], [], [], min([0.05, *dues]))
             waker.drain()
             now_ns = service.now_ns()
             while True:
@@ -114,14 +138,25 @@ def main(argv: list[str] | None = None) -> int:
                     data = refs.get_nowait()
                 except queue.Empty:
                     break
+                ref_line.push(data)
+            for data in ref_line.due():
                 msg = try_decode(data, ref_counter, Prediction)
                 if msg is not None:
                     send(handler.on_reference(msg, now_ns))
             msgs = rx.poll(0.0)
-            status = mav.status_in(msgs)
+            for control in mav.controls_from_messages(msgs, counter):
+                why = control_fits(control, planned, handler.newest_state_tick, handler.states.slack_ticks,
+                                   handler.states.horizon() if not lockstep else None)
+                if why is None:
+                    status = control.text
+                else:
+                    counter.reject("control", why)
             states = mav.states_from_messages(msgs, dt_us, counter)
-            if not lockstep:  # only the newest state on this stage's grid matters
-                states = [st for st in states if st.tick % cfg.ticks_a == 0][-1:]
+            if not lockstep:  # only the newest acceptable state on this stage's grid matters
+                hi = handler.states.horizon()
+                on_grid = [st for st in states if st.tick % cfg.ticks_a == 0]
+                newest = max((st for st in on_grid if st.tick <= hi), key=lambda st: st.tick, default=None)
+                states = [st for st in on_grid if st.tick > hi or st is newest]  # the others to be counted
             for st in states:
                 seen_state = True
                 last_state = time.monotonic()
@@ -144,19 +179,22 @@ def main(argv: list[str] | None = None) -> int:
                 raise PeerError(f"{what} for {spec.peer_timeout:g} s (is it running and sending to "
                                         f"{ns.mav_listen}?)")
     finally:
+        handler.finish(handler.newest_state_tick or 0)
         if spec.out is not None:  # before the summary: the recorder reads it once the summary is out
             save_controls(spec.out / "attitude.npz", handler)
+        handler.rec.controls.close()
         service.publish_summary(metrics.put, spec, "attitude", stats(handler, counter, ref_counter))
         reason = status or ("signal" if stop else "error")
         log(f"stopping ({reason}); {len(handler.rec.solve_ms)} RTI "
-            f"steps, {handler.rec.references} references, rejected {counter.total + ref_counter.total}")
+            f"steps, {handler.rec.references} references, rejected "
+            f"{counter.total + ref_counter.total + handler.counter.total}")
         sub.undeclare()
         session.close()
         rx.close()
         tx.close()
         waker.close()
-    if status == mav.RUN_FAILED:
-        return EXIT_RUNTIME
+    if status == RUN_FAILED:  # stopped on the plant's word: the failure is the plant's, not this stage's
+        log("the plant reports the run failed")
     service.linger(spec, stop, log)
     return 0
 

@@ -5,8 +5,10 @@
 
 It opens the Zenoh session in router mode (there is no separate ``zenohd``), so the other
 services connect to it. It logs every service's events (``.../events/*``) to stderr and
-``events.log``. When the plant announces the end of the run it tells the stages, waits (at
-most :data:`COLLECT_S`) until both have published their statistics, writes its own
+``events.log``. It relays states within its acceptance window (foundation.window) and drops
+others (counted). When the plant announces the end of the run (a run-control message that
+fits the run) it relays it to the stages on ``.../control``, waits (at most
+:data:`COLLECT_S`) until both have published their statistics, writes its own
 ``bridge.json`` (what it relayed and rejected, the stages' statistics as heard on Zenoh) and
 exits: 0 if the plant completed the run, 4 if it failed or the run was cut short.
 
@@ -17,6 +19,7 @@ Merging the record into ``metrics.json`` is not the relay's job: the top layer's
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -25,11 +28,22 @@ import time
 from typing import Any
 
 from bridge import mavlink_mapping as mav
+from bridge import security
+from bridge.mavlink_codec import VEHICLE_MOVING
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
-from bridge.messages import RUN_FAILED, RejectCounter, encode
-from bridge.session import add_zenoh_args, keys_from_args, open_retrying, zenoh_default
+from bridge.messages import RUN_FAILED, RejectCounter, control_fits, encode
+from bridge.session import (
+    add_zenoh_args,
+    check_security,
+    config_from_args,
+    keys_from_args,
+    open_retrying,
+    zenoh_default,
+)
 from foundation import runargs, service
 from foundation.errors import EXIT_OK, EXIT_RUNTIME, PeerError
+from foundation.ticks import ticks_for
+from foundation.window import TickWindow
 
 GCS_PERIOD_S = 0.05  #: ground-station telemetry rate (20 Hz)
 COLLECT_S = 5.0  #: how long to wait for the stages' statistics after the end of the run
@@ -45,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
                    f"udpout:127.0.0.1:{GCS_PORT} when given without a value)")
     add_zenoh_args(p)
     runargs.add_run_args(p, service=True, plant=False)
+    security.add_security_args(p, gcs=True)
     p.set_defaults(mode="router")
     return p
 
@@ -57,11 +72,27 @@ def main(argv: list[str] | None = None) -> int:
     stop = service.StopFlag().install()
     keys = keys_from_args(ns)
     counter = RejectCounter()
-    rx = MavConnection(ns.mavlink, mav.BRIDGE, counter)
-    gcs = MavConnection(ns.gcs, mav.BRIDGE) if ns.gcs else None
+    sg = security.signing(ns, mav.BRIDGE)  # no key, no authentication and ACL: one line, before any socket
+    zenoh_security = check_security(config_from_args(ns), ns.insecure)
+    gcs_sg = security.gcs_signing(ns) if ns.gcs else None
+    rx = MavConnection(ns.mavlink, mav.BRIDGE, counter, impairment=spec.impairment("bridge"), signing=sg,
+                       senders=security.ids(mav.PLANT))
+    cfg = spec.config
+    # lockstep: the plant cannot pass the next position sample before this relay's state reached the stage
+    window = TickWindow(cfg.sim.dt, cfg.sim.accept_window,
+                        max_step=cfg.ticks_p if spec.mode == "lockstep" else None)
+    planned = ticks_for(cfg, spec.run_duration)
+    gcs_counter = RejectCounter()
+    # the ground station: signed with its own key if given; never a vehicle-moving command unsigned
+    gcs = MavConnection(ns.gcs, mav.BRIDGE, gcs_counter, refuse_unsigned=VEHICLE_MOVING,
+                        signing=None if gcs_sg is None else dataclasses.replace(
+                            gcs_sg, allow_unsigned=frozenset({mav.mavlink.MAVLINK_MSG_ID_HEARTBEAT}))) \
+        if ns.gcs else None
+    gcs_heard: dict[str, int] = {}
     session = open_retrying(ns, spec.peer_timeout)
     pub_state = session.declare_publisher(keys.state)
     pub_events = session.declare_publisher(keys.event("bridge"))
+    pub_control = session.declare_publisher(keys.control)
     lock = threading.Lock()
     heard: dict[str, dict[str, Any]] = {}
     event_log = (spec.out / "events.log") if spec.out is not None else None
@@ -97,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     log.sink = lambda text: record_event("bridge", text)
     log(f"Zenoh {ns.mode} on {', '.join(ns.listen or ['default'])}; telemetry on {ns.mavlink} -> {keys.state}"
         + (f"; ground station {ns.gcs}" if ns.gcs else ""))
+    log(f"{security.describe(sg, (mav.PLANT,))}; {zenoh_security}"
+        + ("" if gcs is None else "; ground station " + ("signed" if gcs_sg is not None else
+                                                          "UNSIGNED: commands that move the vehicle refused")))
     status: str | None = None
     dt_us = spec.config.sim.dt_us
     next_gcs = 0.0
@@ -106,11 +140,25 @@ def main(argv: list[str] | None = None) -> int:
     try:
         while not stop and status is None:
             msgs = rx.poll(0.05)
-            status = mav.status_in(msgs)
-            states = mav.states_from_messages(msgs, dt_us, counter)
-            for st in states:
+            states = []
+            for st in mav.states_from_messages(msgs, dt_us, counter):
+                decision = window.decide(st.tick)
+                if decision in ("future", "stale"):
+                    counter.reject(decision, f"state for tick {st.tick}, outside [sim] accept_window of tick "
+                                             f"{window.newest}")
+                    continue
+                window.accept(st.tick)
+                states.append(st)
                 pub_state.put(encode(st))
                 relayed += 1
+            for control in mav.controls_from_messages(msgs, counter):
+                why = control_fits(control, planned, window.newest, window.slack_ticks, window.horizon())
+                if why is not None:
+                    counter.reject("control", why)
+                    continue
+                status = control.text
+                for _ in range(3):
+                    pub_control.put(encode(control))
             if states:
                 if not plant.heard:
                     log(f"telemetry from the plant: relaying to {keys.state}")
@@ -119,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
                 beats = [m for m in msgs if m.get_type() == "HEARTBEAT"]
                 gcs.send(*(beats[-1:] or [mav.heartbeat(mav.PLANT)]), *mav.telemetry(states[-1], dt_us))
                 next_gcs = time.monotonic() + GCS_PERIOD_S
+            if gcs is not None:  # the bridge acts on no ground-station message: count them, refuse commands
+                for m in gcs.poll(0.0):
+                    gcs_heard[m.get_type()] = gcs_heard.get(m.get_type(), 0) + 1
             if status is None and plant.heard:
                 plant.check()
         if status is not None:
@@ -140,7 +191,9 @@ def main(argv: list[str] | None = None) -> int:
             stages = dict(heard)
         if spec.out is not None:
             service.write_json(spec.out / "bridge.json", {
-                "service": "bridge", "relayed": relayed, "rejected": counter.counts(), "status": status,
+                "service": "bridge", "relayed": relayed, "status": status,
+                "rejected": {"mavlink": counter.counts(), **({"gcs": gcs_counter.counts()} if gcs else {})},
+                "gcs_heard": gcs_heard,
                 "stages_heard": sorted(stages), "stages": stages})
         sub_events.undeclare()
         sub_metrics.undeclare()

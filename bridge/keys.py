@@ -5,6 +5,7 @@ key                                   payload
 ====================================  =======================================================
 ``<prefix>/<vehicle>/state``          :class:`bridge.messages.StateMsg` (bridge -> position stage)
 ``<prefix>/<vehicle>/reference``      :class:`foundation.state.Prediction` (position -> attitude)
+``<prefix>/<vehicle>/control``        :class:`bridge.messages.ControlMsg` (bridge -> stages: run over)
 ``<prefix>/<vehicle>/events/<svc>``   service status / log events of service ``<svc>``
 ``<prefix>/<vehicle>/metrics/<svc>``  metrics of service ``<svc>``
 ====================================  =======================================================
@@ -83,6 +84,11 @@ class Keys:
     def reference(self) -> str:
         """Key of the position stage's predicted trajectory (a Prediction)."""
         return f"{self.root}/reference"
+
+    @property
+    def control(self) -> str:
+        """Key of the run-control messages (ControlMsg) the bridge relays from the plant."""
+        return f"{self.root}/control"
 
     @property
     def events(self) -> str:

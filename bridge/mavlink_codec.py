@@ -5,11 +5,31 @@ truncated frames, bad CRCs, unknown message ids, NaN/Inf in any float field (exc
 ODOMETRY's covariances, where NaN means "unknown") and quaternions with ``|norm - 1| > 1e-3``
 are dropped and counted in a :class:`bridge.messages.RejectCounter` (reasons
 :data:`MAVLINK_REJECT_REASONS`). It never raises on bad input.
+
+With a :class:`Signing` (a 32-byte secret key and this sender's link id) the codec signs what
+it packs (MAVLink 2 signing through pymavlink's ``MAVLink.signing``: link id, a 48-bit
+timestamp in 10 us since 2015-01-01 kept at least the wall clock, SHA-256 truncated to 48
+bits) and accepts only frames signed with the same key, each stream (link id, system,
+component) with timestamps that only go forward: unsigned frames are ``mavlink_unsigned``,
+wrongly signed ones ``mavlink_bad_signature``, re-sent (or too old) ones ``mavlink_replay``.
+The signature is checked before the timestamp, so a frame with a wrong signature cannot move
+a stream's timestamp (pymavlink's own check records the timestamp first; we override it).
+``senders`` is an allowlist of (system id, component id): frames from anyone else, signed or
+not, are ``mavlink_sender``. Without a key, ``refuse_unsigned`` names message ids that are
+never accepted (the ground-station link: commands that move the vehicle,
+``mavlink_unsigned_command``).
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
+import struct
+import time
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
 from typing import Any
 
 from bridge.mavlink_mapping import TUNNEL_PAYLOAD_TYPE, Component, MAVLinkMessage, from_tunnel, mavlink
@@ -26,7 +46,52 @@ MAVLINK_REJECT_REASONS: tuple[str, ...] = (
     "mavlink_nonfinite",  # a NaN/Inf float field
     "mavlink_quaternion",  # a quaternion field with |norm - 1| > QUAT_NORM_TOL
     "mavlink_tunnel",  # a TUNNEL of our payload type whose payload does not decode
+    "mavlink_unsigned",  # an unsigned frame on a signed link
+    "mavlink_bad_signature",  # signed, but not with our key (or altered)
+    "mavlink_replay",  # correctly signed, but its timestamp is not newer than its stream's (a re-sent frame)
+    "mavlink_sender",  # a (system, component) id not in the link's allowlist
+    "mavlink_unsigned_command",  # a command that moves the vehicle on an unsigned (ground-station) link
 )
+KEY_BYTES = 32  #: MAVLink 2 signing keys are 32 bytes
+#: signing timestamps count 10 us from 2015-01-01 00:00:00 UTC
+SIGNING_EPOCH_S = 1_420_070_400
+#: a stream not seen before is accepted only if its timestamp is at most this much (10 us units)
+#: older than the newest timestamp this receiver knows (the MAVLink spec's one minute)
+NEW_STREAM_AGE = 60 * 100_000
+#: messages that move the vehicle or change what it does: never accepted unsigned from a ground station
+VEHICLE_MOVING: frozenset[int] = frozenset(
+    getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
+        "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_LOCAL_NED",
+        "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET",
+        "HIL_ACTUATOR_CONTROLS", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "MISSION_ITEM", "MISSION_ITEM_INT",
+        "MISSION_COUNT", "MISSION_SET_CURRENT", "MISSION_CLEAR_ALL", "SET_HOME_POSITION", "PARAM_SET",
+        "SETUP_SIGNING", "TUNNEL", "FILE_TRANSFER_PROTOCOL", "SET_GPS_GLOBAL_ORIGIN")
+    if hasattr(mavlink, f"MAVLINK_MSG_ID_{name}"))
+
+
+def signing_timestamp(now: float | None = None) -> int:
+    """The MAVLink 2 signing timestamp of wall-clock time ``now`` (s since the Unix epoch)."""
+    t = time.time() if now is None else now
+    return max(0, int((t - SIGNING_EPOCH_S) * 100_000))
+
+
+@dataclass(frozen=True)
+class Signing:
+    """MAVLink 2 signing of one link end: the shared secret ``key``, the ``link_id`` this end
+    signs with, and the message ids it accepts unsigned (none by default)."""
+
+    key: bytes
+    link_id: int
+    allow_unsigned: frozenset[int] = frozenset()
+
+    def __post_init__(self) -> None:
+        if len(self.key) != KEY_BYTES:
+            raise ValueError(f"a MAVLink signing key is {KEY_BYTES} bytes, not {len(self.key)}")
+        if not 0 <= self.link_id <= 255:
+            raise ValueError(f"link id {self.link_id} outside [0, 255]")
+
+    def __repr__(self) -> str:  # never print the key
+        return f"Signing(link_id={self.link_id}, allow_unsigned={sorted(self.allow_unsigned)})"
 # The conversion helpers (odometry_to_state, hil_to_actuator, ...) raise MessageError with the
 # reasons of bridge.messages.REJECT_REASONS plus "frame" (unsupported ODOMETRY frame).
 
@@ -97,24 +162,92 @@ def _bad_data_reason(text: str) -> str:
     return "mavlink_bad_frame"
 
 
+class _VerifyingMAVLink(mavlink.MAVLink):  # type: ignore[misc]
+    """pymavlink's parser with the signature checked before the stream's timestamp, and the
+    reason of every refused frame queued (pymavlink reports them all as "Invalid signature")."""
+
+    def __init__(self, component: Component, signing: Signing) -> None:
+        super().__init__(None, component.system_id, component.component_id)
+        self.robust_parsing = True
+        self.reasons: deque[str] = deque()
+        self._bad_signature = False
+        sg = self.signing
+        sg.secret_key = signing.key
+        sg.link_id = signing.link_id
+        sg.sign_outgoing = False
+        sg.timestamp = signing_timestamp()  # streams older than a minute before start-up are replays
+        allowed = signing.allow_unsigned
+
+        def unsigned(_mav: Any, msg_id: int) -> bool:
+            if self._bad_signature:  # called after a failed check too: that frame stays refused
+                self._bad_signature = False
+                return False
+            if msg_id in allowed:
+                return True
+            self.reasons.append("mavlink_unsigned")
+            return False
+
+        sg.allow_unsigned_callback = unsigned
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        sg = self.signing
+        want = hashlib.sha256(sg.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(want, bytes(msgbuf[-6:])):
+            return self._refuse("mavlink_bad_signature")
+        low, high = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+        stamp = low + (high << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = sg.stream_timestamps.get(stream)
+        if (last is not None and stamp <= last) or (last is None and stamp + NEW_STREAM_AGE < sg.timestamp):
+            return self._refuse("mavlink_replay")
+        sg.stream_timestamps[stream] = stamp
+        sg.timestamp = max(sg.timestamp, stamp)
+        return True
+
+    def _refuse(self, reason: str) -> bool:
+        self.reasons.append(reason)
+        self._bad_signature = True
+        return False
+
+
 class MavCodec:
     """Packs outgoing messages (MAVLink 2, with this component's ids and a sequence number)
     and parses incoming datagrams into validated messages. Not thread-safe: use one per thread.
+
+    ``signing``: sign what is packed and accept only correctly signed, fresh frames;
+    ``senders``: the (system id, component id) pairs accepted (None: any);
+    ``refuse_unsigned``: message ids never accepted from a frame whose signature was not
+    checked (the ground-station link without a key: :data:`VEHICLE_MOVING`).
     """
 
-    def __init__(self, component: Component, counter: RejectCounter | None = None) -> None:
+    def __init__(self, component: Component, counter: RejectCounter | None = None, *,
+                 signing: Signing | None = None, senders: Iterable[tuple[int, int]] | None = None,
+                 refuse_unsigned: frozenset[int] = frozenset()) -> None:
         self.component = component
         self.counter = counter if counter is not None else RejectCounter()
+        self.signing = signing
+        self.senders = None if senders is None else frozenset(senders)
+        self.refuse_unsigned = frozenset() if signing is not None else refuse_unsigned
         self._tx = mavlink.MAVLink(None, component.system_id, component.component_id)
-        self._rx = mavlink.MAVLink(None, component.system_id, component.component_id)
-        self._rx.robust_parsing = True
+        if signing is not None:
+            self._tx.signing.secret_key = signing.key
+            self._tx.signing.link_id = signing.link_id
+            self._tx.signing.sign_outgoing = True
+            self._tx.signing.timestamp = signing_timestamp()
+            self._rx: Any = _VerifyingMAVLink(component, signing)
+        else:
+            self._rx = mavlink.MAVLink(None, component.system_id, component.component_id)
+            self._rx.robust_parsing = True
 
     def pack(self, *msgs: MAVLinkMessage) -> bytes:
-        """The wire bytes of ``msgs`` (one frame each, concatenated: one datagram)."""
+        """The wire bytes of ``msgs`` (one frame each, concatenated: one datagram); signed with a key."""
         out = []
+        tx = self._tx
+        if self.signing is not None:  # never behind the wall clock: a restarted sender's stream goes on
+            tx.signing.timestamp = max(tx.signing.timestamp, signing_timestamp())
         for m in msgs:
-            out.append(m.pack(self._tx))
-            self._tx.seq = (self._tx.seq + 1) % 256
+            out.append(m.pack(tx))
+            tx.seq = (tx.seq + 1) % 256
         return b"".join(out)
 
     def _reset_rx(self) -> None:
@@ -130,6 +263,8 @@ class MavCodec:
     def parse(self, data: bytes | bytearray | memoryview) -> list[MAVLinkMessage]:
         """Every valid message in one datagram; everything else is counted, never raised."""
         self._reset_rx()
+        if isinstance(self._rx, _VerifyingMAVLink):
+            self._rx.reasons.clear()
         try:
             raw = self._rx.parse_buffer(bytes(data)) or []
         except Exception as exc:  # pymavlink should not raise in robust mode; be safe anyway
@@ -138,13 +273,25 @@ class MavCodec:
             return []
         leftover = self._rx.buf_len()
         self._reset_rx()
+        reasons: deque[str] = getattr(self._rx, "reasons", deque())
         out: list[MAVLinkMessage] = []
         for m in raw:
             if isinstance(m, mavlink.MAVLink_bad_data):
-                self._reject(_bad_data_reason(str(m.reason)), str(m.reason))
+                text = str(m.reason)
+                if text == "Invalid signature" and reasons:
+                    self._reject(reasons.popleft(), f"frame of {len(m.data)} bytes")
+                else:
+                    self._reject(_bad_data_reason(text), text)
                 continue
             if isinstance(m, mavlink.MAVLink_unknown):
                 self._reject("mavlink_unknown_id", m.get_type())
+                continue
+            sender = (m.get_srcSystem(), m.get_srcComponent())
+            if self.senders is not None and sender not in self.senders:
+                self._reject("mavlink_sender", f"{m.get_type()} from system {sender[0]} component {sender[1]}")
+                continue
+            if m.get_msgId() in self.refuse_unsigned:
+                self._reject("mavlink_unsigned_command", f"{m.get_type()} on an unsigned link")
                 continue
             try:
                 check_mavlink(m)

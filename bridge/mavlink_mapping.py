@@ -13,12 +13,15 @@
   ``MAV_MODE_FLAG_SAFETY_ARMED`` and ``MAV_MODE_FLAG_HIL_ENABLED``; ``flags`` has
   ``HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP`` in lockstep; ``time_usec`` = the answered state's time.
 * **Ground-station telemetry**: ``ATTITUDE_QUATERNION`` (#31), ``LOCAL_POSITION_NED`` (#32).
-* **HEARTBEAT** per component (:data:`PLANT`, :data:`ATTITUDE_CTRL`, :data:`BRIDGE`) and the
-  run status (:data:`RUN_COMPLETE` / :data:`RUN_FAILED`) as STATUSTEXT.
+* **HEARTBEAT** per component (:data:`PLANT`, :data:`ATTITUDE_CTRL`, :data:`BRIDGE`).
+* **Run control** (the end of a run, complete or failed): a :class:`bridge.messages.ControlMsg`
+  in an exact TUNNEL, validated by each receiver against the run it flies
+  (:func:`bridge.messages.control_fits`), not a STATUSTEXT.
 
 The conversions raise :class:`bridge.messages.MessageError` (reasons of
 :data:`bridge.messages.REJECT_REASONS` plus ``"frame"``); the batch readers
-(:func:`states_from_messages`, :func:`actuator_from_messages`) count and skip bad messages.
+(:func:`states_from_messages`, :func:`actuators_from_messages`, :func:`controls_from_messages`)
+count and skip bad messages; which ticks to take is the receiver's acceptance window.
 """
 
 from __future__ import annotations
@@ -36,9 +39,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.messages import (
     QUAT_NORM_TOL,
-    RUN_COMPLETE,
-    RUN_FAILED,
     ActuatorMsg,
+    ControlMsg,
     MessageError,
     RejectCounter,
     StateMsg,
@@ -195,11 +197,11 @@ def odometry_to_state(m: Any, dt_us: int) -> StateMsg:
 # Exact path: the bridge encoding inside TUNNEL
 
 
-def exact_tunnel(msg: StateMsg | ActuatorMsg, target_system: int = 0,
+def exact_tunnel(msg: StateMsg | ActuatorMsg | ControlMsg, target_system: int = 0,
                  target_component: int = 0) -> mavlink.MAVLink_tunnel_message:
-    """TUNNEL carrying the exact float64 encoding of a StateMsg or ActuatorMsg."""
-    if not isinstance(msg, (StateMsg, ActuatorMsg)):
-        raise TypeError(f"only StateMsg and ActuatorMsg fit a TUNNEL, not {type(msg).__name__}")
+    """TUNNEL carrying the exact float64 encoding of a StateMsg, ActuatorMsg or ControlMsg."""
+    if not isinstance(msg, (StateMsg, ActuatorMsg, ControlMsg)):
+        raise TypeError(f"only StateMsg, ActuatorMsg and ControlMsg fit a TUNNEL, not {type(msg).__name__}")
     data = encode(msg)
     payload = list(data) + [0] * (TUNNEL_PAYLOAD_MAX - len(data))
     return mavlink.MAVLink_tunnel_message(target_system, target_component, TUNNEL_PAYLOAD_TYPE,
@@ -219,7 +221,7 @@ def tunnel_bytes(m: Any) -> bytes:
     return bytes(m.payload[:n])
 
 
-def from_tunnel(m: Any) -> StateMsg | ActuatorMsg:
+def from_tunnel(m: Any) -> StateMsg | ActuatorMsg | ControlMsg:
     """The message inside an exact TUNNEL; raise :class:`MessageError` if it is not one.
 
     The result is cached on ``m`` (validation in :meth:`MavCodec.parse` decodes it once).
@@ -230,7 +232,7 @@ def from_tunnel(m: Any) -> StateMsg | ActuatorMsg:
     if not is_exact_tunnel(m):
         raise MessageError("type", f"not a TUNNEL of payload type {TUNNEL_PAYLOAD_TYPE}")
     msg = decode(tunnel_bytes(m))
-    if not isinstance(msg, (StateMsg, ActuatorMsg)):
+    if not isinstance(msg, (StateMsg, ActuatorMsg, ControlMsg)):
         raise MessageError("type", f"a TUNNEL cannot carry a {type(msg).__name__}")
     m._bridge_msg = msg
     return msg
@@ -336,104 +338,88 @@ def actuator_messages(msg: ActuatorMsg, omega_max: float, dt_us: int, *, lockste
     return out
 
 
-def _newest(msgs: Iterable[Any], standard: str, kind: type, convert: Callable[[Any], Any], dt_us: int,
-            counter: RejectCounter | None) -> Any:
-    """The newest ``kind`` message: exact TUNNELs first, ``standard`` ones only if newer."""
-    exact: Any = None
+def _by_tick(msgs: Iterable[Any], standard: str, kind: type, convert: Callable[[Any], Any], dt_us: int,
+             counter: RejectCounter | None) -> list[Any]:
+    """Every ``kind`` message of a batch, oldest first, one per tick (the exact TUNNEL preferred).
+
+    A datagram carries the standard message and the exact TUNNEL of the same content; a
+    ``standard`` message is converted only when no TUNNEL of its tick came along (a
+    third-party peer). Messages that do not convert are skipped and counted with their reason.
+    """
+    exact: dict[int, Any] = {}
     others: list[Any] = []
     for m in msgs:
         try:
             if is_exact_tunnel(m):
                 inner = from_tunnel(m)
-                if isinstance(inner, kind) and (exact is None or inner.tick > exact.tick):
-                    exact = inner
+                if isinstance(inner, kind):
+                    exact[inner.tick] = inner
             elif m.get_type() == standard:
                 others.append(m)
         except MessageError as exc:
             if counter is not None:
                 counter.reject(exc.reason, exc.detail)
-    best = exact
-    for m in others:  # converted only if newer than the best exact message
-        if best is not None and m.time_usec <= sim_time_us(best.tick, dt_us):
+    for m in others:
+        if m.time_usec % dt_us == 0 and m.time_usec // dt_us in exact:
             continue
-        try:
-            cand = convert(m)
-        except MessageError as exc:
-            if counter is not None:
-                counter.reject(exc.reason, exc.detail)
-            continue
-        if best is None or cand.tick > best.tick:
-            best = cand
-    return best
+        cand = _counted(convert, m, counter)
+        if cand is not None:
+            exact.setdefault(cand.tick, cand)
+    return [exact[t] for t in sorted(exact)]
+
+
+def _counted(convert: Callable[[Any], Any], m: Any, counter: RejectCounter | None) -> Any:
+    """``convert(m)``, or None (the rejection counted with its reason) if it raises MessageError."""
+    try:
+        return convert(m)
+    except MessageError as exc:
+        if counter is not None:
+            counter.reject(exc.reason, exc.detail)
+        return None
 
 
 def states_from_messages(msgs: Iterable[Any], dt_us: int,
                          counter: RejectCounter | None = None) -> list[StateMsg]:
-    """Every state of a batch of messages, oldest first, one per tick (exact TUNNEL preferred).
-
-    A datagram carries ODOMETRY and the exact TUNNEL of the same state; an ODOMETRY is
-    converted only when no TUNNEL of its tick came along (a third-party simulator). Messages
-    that do not convert are skipped and counted with their reason.
-    """
-    exact: dict[int, StateMsg] = {}
-    odometry: list[Any] = []
-    for m in msgs:
-        try:
-            if is_exact_tunnel(m):
-                inner = from_tunnel(m)
-                if isinstance(inner, StateMsg):
-                    exact[inner.tick] = inner
-            elif m.get_type() == "ODOMETRY":
-                odometry.append(m)
-        except MessageError as exc:
-            if counter is not None:
-                counter.reject(exc.reason, exc.detail)
-    for m in odometry:
-        if m.time_usec % dt_us == 0 and m.time_usec // dt_us in exact:
-            continue
-        try:
-            st = odometry_to_state(m, dt_us)
-        except MessageError as exc:
-            if counter is not None:
-                counter.reject(exc.reason, exc.detail)
-            continue
-        exact.setdefault(st.tick, st)
-    return [exact[t] for t in sorted(exact)]
+    """Every state of a batch of messages (ODOMETRY, exact TUNNEL), oldest first, one per tick."""
+    return _by_tick(msgs, "ODOMETRY", StateMsg, lambda m: odometry_to_state(m, dt_us), dt_us, counter)
 
 
 def state_from_messages(msgs: Iterable[Any], dt_us: int,
                         counter: RejectCounter | None = None) -> StateMsg | None:
-    """The newest state among ODOMETRY and exact-TUNNEL messages (exact wins at equal tick).
-
-    Messages that do not convert are skipped (and counted with their reason); ``None`` if
-    there is no state at all.
-    """
+    """The newest state of a batch (tests and tools; receivers use :func:`states_from_messages`
+    and their acceptance window), ``None`` if there is none."""
     states = states_from_messages(msgs, dt_us, counter)
     return states[-1] if states else None
 
 
+def actuators_from_messages(msgs: Iterable[Any], omega_max: float, dt_us: int,
+                            counter: RejectCounter | None = None) -> list[ActuatorMsg]:
+    """Every command of a batch (HIL_ACTUATOR_CONTROLS, exact TUNNEL), oldest first, one per tick."""
+    return _by_tick(msgs, "HIL_ACTUATOR_CONTROLS", ActuatorMsg, lambda m: hil_to_actuator(m, omega_max, dt_us),
+                    dt_us, counter)
+
+
 def actuator_from_messages(msgs: Iterable[Any], omega_max: float, dt_us: int,
                            counter: RejectCounter | None = None) -> ActuatorMsg | None:
-    """The newest command among HIL_ACTUATOR_CONTROLS and exact-TUNNEL messages (exact wins)."""
-    return _newest(msgs, "HIL_ACTUATOR_CONTROLS", ActuatorMsg,
-                   lambda m: hil_to_actuator(m, omega_max, dt_us), dt_us, counter)
+    """The newest command of a batch (tests and tools), ``None`` if there is none."""
+    cmds = actuators_from_messages(msgs, omega_max, dt_us, counter)
+    return cmds[-1] if cmds else None
 
 
 # --------------------------------------------------------------------------------------------
-# Run status
+# Run control
 
 
-def statustext(text: str) -> MAVLinkMessage:
-    """A MAVLink STATUSTEXT (how the plant announces the end of a run)."""
-    return mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, text.encode()[:50], 0, 0)
+def control_messages(msg: ControlMsg) -> list[MAVLinkMessage]:
+    """The run-control message as an exact TUNNEL (plant -> attitude stage and bridge)."""
+    return [exact_tunnel(msg)]
 
 
-def status_in(msgs: Iterable[Any]) -> str | None:
-    """The run status (:data:`RUN_COMPLETE` / :data:`RUN_FAILED`) announced in a batch, if any."""
-    for m in msgs:
-        if m.get_type() == "STATUSTEXT":
-            text = m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")
-            text = text.rstrip("\x00")
-            if text in (RUN_COMPLETE, RUN_FAILED):
-                return text
-    return None
+def controls_from_messages(msgs: Iterable[Any], counter: RejectCounter | None = None) -> list[ControlMsg]:
+    """The run-control messages of a batch (malformed ones counted and skipped).
+
+    A receiver then checks each with :func:`bridge.messages.control_fits`; the run's status
+    no longer travels as free-form STATUSTEXT, which any sender could forge.
+    """
+    inner = (_counted(from_tunnel, m, counter) for m in msgs if is_exact_tunnel(m))
+    return [c for c in inner if isinstance(c, ControlMsg)]

@@ -12,12 +12,14 @@ from __future__ import annotations
 import select
 import socket
 import time
+from collections.abc import Iterable
 from typing import Any, NamedTuple
 
-from bridge.mavlink_codec import MavCodec
+from bridge.mavlink_codec import MavCodec, Signing
 from bridge.mavlink_mapping import Component, MAVLinkMessage
 from bridge.messages import RejectCounter
 from foundation.errors import UsageError
+from foundation.window import Impairment
 
 #: defaults of the loopback layout; the launcher picks free ports instead
 DEFAULT_PLANT_LISTEN = "udpin:127.0.0.1:14560"  #: plant <- actuator commands
@@ -192,12 +194,17 @@ class UdpLink:
 
 
 class MavConnection:
-    """A :class:`UdpLink` plus a :class:`MavCodec`: send messages, receive validated messages."""
+    """A :class:`UdpLink` plus a :class:`MavCodec`: send messages, receive validated messages
+    (``signing``, ``senders``, ``refuse_unsigned``: see :class:`MavCodec`)."""
 
     def __init__(self, endpoint: str | Endpoint, component: Component, counter: RejectCounter | None = None,
-                 *, remote: tuple[str, int] | None = None) -> None:
+                 *, remote: tuple[str, int] | None = None, impairment: Impairment[bytes] | None = None,
+                 signing: Signing | None = None, senders: Iterable[tuple[int, int]] | None = None,
+                 refuse_unsigned: frozenset[int] = frozenset()) -> None:
         self.link = UdpLink(endpoint, remote=remote)
-        self.codec = MavCodec(component, counter)
+        self.codec = MavCodec(component, counter, signing=signing, senders=senders, refuse_unsigned=refuse_unsigned)
+        #: the fault harness's loss / delay at this receiver (None or inactive: none)
+        self.impairment = impairment if impairment is not None and impairment.active else None
 
     @property
     def counter(self) -> RejectCounter:
@@ -210,17 +217,44 @@ class MavConnection:
 
     def recv(self, timeout: float | None = 0.0) -> list[MAVLinkMessage]:
         """The valid messages of one datagram (waiting up to ``timeout`` s); [] if none."""
+        if self.impairment is not None:
+            return self.poll(timeout)
         data = self.link.recv(timeout)
         return [] if data is None else self.codec.parse(data)
 
     def poll(self, timeout: float | None = 0.0) -> list[MAVLinkMessage]:
         """Wait up to ``timeout`` s for a datagram, then drain all queued ones; their messages."""
+        if self.impairment is not None:
+            return self._poll_impaired(timeout)
         out: list[MAVLinkMessage] = []
         data = self.link.recv(timeout)
         while data is not None:
             out.extend(self.codec.parse(data))
             data = self.link.recv(0.0)
         return out
+
+    def next_due_in(self) -> float | None:
+        """Seconds until a delayed datagram is due (None without a delay line or if none waits)."""
+        return None if self.impairment is None else self.impairment.next_due_in()
+
+    def _poll_impaired(self, timeout: float | None) -> list[MAVLinkMessage]:
+        imp = self.impairment
+        assert imp is not None
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            due_in = imp.next_due_in()
+            wait = due_in if left is None else (left if due_in is None else min(left, due_in))
+            data = self.link.recv(wait)
+            while data is not None:
+                imp.push(data)
+                data = self.link.recv(0.0)
+            ready = imp.due()
+            if ready or (deadline is not None and time.monotonic() >= deadline):
+                out: list[MAVLinkMessage] = []
+                for d in ready:
+                    out.extend(self.codec.parse(d))
+                return out
 
     def close(self) -> None:
         """Close the socket."""

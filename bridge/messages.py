@@ -21,16 +21,20 @@ exact: ``decode(encode(m))`` is bit-identical to ``m``)::
 
     offset size  field
     0      2     magic  b"QC"
-    2      1     type   1 = StateMsg, 2 = Prediction, 3 = ActuatorMsg
-    3      1     version (2)
+    2      1     type   1 = StateMsg, 2 = Prediction, 3 = ActuatorMsg, 4 = ControlMsg
+    3      1     version (3)
     4      4     n      uint32: N (prediction steps) for a Prediction, 0 otherwise
     8      ...   body: StateMsg     int64 tick, stamp_ns; float64 x (13)
                        ActuatorMsg  int64 tick, stamp_ns, state_stamp_ns; float64 omega (4)
-                       Prediction   int64 tick, stamp_ns; float64 h, solve_ms, x0 (13), X (N+1, 13), U (N, 4)
+                       Prediction   int64 tick, stamp_ns; float64 h, solve_ms; int64 flags;
+                                    float64 x0 (13), X (N+1, 13), U (N, 4)
+                       ControlMsg   int64 tick, kind, planned
 
 Sizes: StateMsg 128 bytes (it fits a MAVLink TUNNEL payload), ActuatorMsg 64 bytes,
-Prediction ``40 + 8 * (26 + 17 N)`` bytes. Version 2 dropped the controller's wrench from
-ActuatorMsg: the plant needs only motor speeds (each stage counts its own statistics).
+Prediction ``48 + 8 * (26 + 17 N)`` bytes, ControlMsg 32 bytes. Version 2 dropped the
+controller's wrench from ActuatorMsg (the plant needs only motor speeds); version 3 added the
+Prediction's ``flags`` (a shifted fallback, unconverged, late) and the run-control message,
+which replaced free-form STATUSTEXT / text events that any sender could forge.
 
 :func:`decode` validates everything and raises :class:`MessageError` (a ``ValueError``) with a
 short machine-readable :attr:`MessageError.reason` (one of :data:`REJECT_REASONS`) and a
@@ -50,21 +54,38 @@ from typing import Any, SupportsIndex, TypeVar, overload
 import numpy as np
 
 from foundation.errors import UsageError
-from foundation.state import NMOTORS, NU, NX, ArrayLike, P, Prediction, Q, V, W, frozen_array, int64
+from foundation.state import (
+    NMOTORS,
+    NU,
+    NX,
+    PREDICTION_FLAGS_ALL,
+    ArrayLike,
+    P,
+    Prediction,
+    Q,
+    V,
+    W,
+    frozen_array,
+    int64,
+)
 
 MAGIC = b"QC"  #: first two bytes of every encoded message
-VERSION = 2  #: wire-format version written by :func:`encode`; :func:`decode` accepts only this
+VERSION = 3  #: wire-format version written by :func:`encode`; :func:`decode` accepts only this
 TYPE_STATE = 1  #: type byte of :class:`StateMsg`
 TYPE_REFERENCE = 2  #: type byte of :class:`foundation.state.Prediction`
 TYPE_ACTUATOR = 3  #: type byte of :class:`ActuatorMsg`
+TYPE_CONTROL = 4  #: type byte of :class:`ControlMsg`
 MAX_HORIZON = 1000  #: largest N accepted in a Prediction (the config allows at most 500)
 QUAT_NORM_TOL = 1e-3  #: a quaternion is rejected when ``abs(norm - 1) > QUAT_NORM_TOL``
 #: the same for the rows of a *prediction* (Prediction.X): RK4 at h_p does not keep |q| = 1, and
 #: with fast rotation (strong disturbances) the prediction drifts by more than 1e-3 over its horizon
 PREDICTION_QUAT_NORM_TOL = 0.05
-#: the run status the plant announces (MAVLink STATUSTEXT) and the bridge repeats (Zenoh events/bridge)
+#: the run status the plant announces (ControlMsg.kind) and the bridge repeats on Zenoh, as text for logs
 RUN_COMPLETE = "quadcascade: run complete"
 RUN_FAILED = "quadcascade: run failed"
+CONTROL_COMPLETE = 1  #: ControlMsg.kind: the plant reached the planned end of the run
+CONTROL_FAILED = 2  #: ControlMsg.kind: the plant stopped early (error, signal)
+CONTROL_KINDS = {CONTROL_COMPLETE: RUN_COMPLETE, CONTROL_FAILED: RUN_FAILED}
 
 #: Every reason :class:`MessageError` (and so :class:`RejectCounter`) can report for a message.
 REJECT_REASONS: tuple[str, ...] = (
@@ -81,13 +102,18 @@ REJECT_REASONS: tuple[str, ...] = (
     "sample_time",  # h <= 0
     "solve_time",  # solve_ms < 0
     "motor_speed",  # a negative motor speed
+    "flags",  # unknown Prediction flag bits
+    "control",  # a ControlMsg of unknown kind, or one that does not fit the run (see ControlMsg)
+    "future",  # a tick beyond the receiver's acceptance window (foundation.window)
+    "stale",  # a tick older than the receiver's acceptance window
     "malformed",  # not bytes at all, or an unforeseen decoding failure (try_decode only)
 )
 
 _PREAMBLE = struct.Struct("<2sBBI")
 _STATE_HEAD = struct.Struct("<qq")  # tick, stamp_ns
-_REF_HEAD = struct.Struct("<qqdd")  # tick, stamp_ns, h, solve_ms
+_REF_HEAD = struct.Struct("<qqddq")  # tick, stamp_ns, h, solve_ms, flags
 _ACT_HEAD = struct.Struct("<qqq")  # tick, stamp_ns, state_stamp_ns
+_CTL_HEAD = struct.Struct("<qqq")  # tick, kind, planned
 _F8 = np.dtype("<f8")
 
 
@@ -164,14 +190,60 @@ class ActuatorMsg(_Msg):
         object.__setattr__(self, "omega", frozen_array("omega", omega, (NMOTORS,)))
 
 
-Message = StateMsg | Prediction | ActuatorMsg  #: any bridge message
-M = TypeVar("M", StateMsg, Prediction, ActuatorMsg)
+@dataclass(frozen=True, eq=False)
+class ControlMsg(_Msg):
+    """Run control (plant -> attitude stage and bridge over MAVLink; bridge -> stages over Zenoh).
 
-_TYPE_OF: dict[type, int] = {StateMsg: TYPE_STATE, Prediction: TYPE_REFERENCE, ActuatorMsg: TYPE_ACTUATOR}
+    ``kind`` is :data:`CONTROL_COMPLETE` or :data:`CONTROL_FAILED`, ``tick`` the plant's tick
+    when it was sent and ``planned`` the run's planned number of ticks. A receiver takes it
+    only if it fits the run as the receiver knows it (:func:`control_fits`): a completion must
+    be at the planned end of the run and near the states the receiver has seen.
+    """
+
+    tick: int
+    kind: int
+    planned: int
+
+    def __init__(self, tick: SupportsIndex, kind: SupportsIndex, planned: SupportsIndex) -> None:
+        object.__setattr__(self, "tick", int64("tick", tick))
+        object.__setattr__(self, "kind", int64("kind", kind))
+        object.__setattr__(self, "planned", int64("planned", planned))
+
+    @property
+    def text(self) -> str:
+        """:data:`RUN_COMPLETE` / :data:`RUN_FAILED`."""
+        return CONTROL_KINDS.get(self.kind, f"unknown control kind {self.kind}")
+
+
+def control_fits(msg: ControlMsg, planned: int, newest_tick: int | None, slack_ticks: int,
+                 horizon: int | None = None) -> str | None:
+    """Why a run-control message does not fit the run the receiver is flying (None if it does).
+
+    ``planned`` is the run's planned number of ticks, ``newest_tick`` the newest input tick the
+    receiver has accepted (None if none yet), ``slack_ticks`` its acceptance window and
+    ``horizon`` the latest tick its clock allows now (default ``newest_tick + slack_ticks``).
+    """
+    if msg.planned != planned:
+        return f"{msg.text}: planned {msg.planned} ticks, this run has {planned}"
+    if msg.kind == CONTROL_COMPLETE and msg.tick != planned:
+        return f"{msg.text} at tick {msg.tick}, but the run ends at tick {planned}"
+    seen = -1 if newest_tick is None else newest_tick
+    hi = seen + slack_ticks if horizon is None else max(horizon, seen + slack_ticks)
+    if not seen - slack_ticks <= msg.tick <= hi:
+        return f"{msg.text} at tick {msg.tick}, but the newest state here is tick {seen}"
+    return None
+
+
+Message = StateMsg | Prediction | ActuatorMsg | ControlMsg  #: any bridge message
+M = TypeVar("M", StateMsg, Prediction, ActuatorMsg, ControlMsg)
+
+_TYPE_OF: dict[type, int] = {StateMsg: TYPE_STATE, Prediction: TYPE_REFERENCE, ActuatorMsg: TYPE_ACTUATOR,
+                             ControlMsg: TYPE_CONTROL}
 _NAME_OF: dict[int, str] = {v: k.__name__ for k, v in _TYPE_OF.items()}
 
 STATE_SIZE = _PREAMBLE.size + _STATE_HEAD.size + 8 * NX  #: encoded StateMsg size, bytes (128)
 ACTUATOR_SIZE = _PREAMBLE.size + _ACT_HEAD.size + 8 * NMOTORS  #: encoded ActuatorMsg size (64)
+CONTROL_SIZE = _PREAMBLE.size + _CTL_HEAD.size  #: encoded ControlMsg size (32)
 
 
 def reference_size(n: int) -> int:
@@ -190,12 +262,14 @@ def encode(msg: Message) -> bytes:
                          _STATE_HEAD.pack(msg.tick, msg.stamp_ns), _f8(msg.x)))
     if isinstance(msg, Prediction):
         return b"".join((_PREAMBLE.pack(MAGIC, TYPE_REFERENCE, VERSION, msg.N),
-                         _REF_HEAD.pack(msg.tick, msg.stamp_ns, msg.h, msg.solve_ms),
+                         _REF_HEAD.pack(msg.tick, msg.stamp_ns, msg.h, msg.solve_ms, msg.flags),
                          _f8(msg.x0), _f8(msg.X), _f8(msg.U)))
     if isinstance(msg, ActuatorMsg):
         return b"".join((_PREAMBLE.pack(MAGIC, TYPE_ACTUATOR, VERSION, 0),
                          _ACT_HEAD.pack(msg.tick, msg.stamp_ns, msg.state_stamp_ns),
                          _f8(msg.omega)))
+    if isinstance(msg, ControlMsg):
+        return _PREAMBLE.pack(MAGIC, TYPE_CONTROL, VERSION, 0) + _CTL_HEAD.pack(msg.tick, msg.kind, msg.planned)
     raise TypeError(f"cannot encode {type(msg).__name__}: not a bridge message")
 
 
@@ -250,6 +324,8 @@ def validate(msg: Message) -> None:
             raise MessageError("sample_time", f"h = {msg.h!r} s must be > 0")
         if msg.solve_ms < 0.0:
             raise MessageError("solve_time", f"solve_ms = {msg.solve_ms!r} must be >= 0")
+        if msg.flags & ~PREDICTION_FLAGS_ALL:
+            raise MessageError("flags", f"unknown Prediction flags {msg.flags:#x}")
         _check_quaternions("x0", msg.x0)
         _check_quaternions("X", msg.X, PREDICTION_QUAT_NORM_TOL)
     elif isinstance(msg, ActuatorMsg):
@@ -257,6 +333,12 @@ def validate(msg: Message) -> None:
         _check_finite("ActuatorMsg", msg.omega)
         if float(msg.omega.min()) < 0.0:
             raise MessageError("motor_speed", f"negative motor speed in omega = {msg.omega.tolist()}")
+    elif isinstance(msg, ControlMsg):
+        _check_time(msg.tick)
+        if msg.kind not in CONTROL_KINDS:
+            raise MessageError("control", f"unknown control kind {msg.kind}")
+        if msg.planned < 0:
+            raise MessageError("control", f"negative planned ticks {msg.planned}")
     else:
         raise TypeError(f"cannot validate {type(msg).__name__}: not a bridge message")
 
@@ -316,21 +398,25 @@ def decode(data: Buffer | Any, expect: type[M] | None = None) -> Message:
         size = reference_size(n)
         if len(buf) != size:
             raise MessageError("size", f"Prediction with N = {n} must be {size} bytes, got {len(buf)}")
-        tick, stamp, h, solve_ms = _REF_HEAD.unpack_from(buf, off)
+        tick, stamp, h, solve_ms, flags = _REF_HEAD.unpack_from(buf, off)
         off += _REF_HEAD.size
         x0 = _floats(buf, off, NX)
         off += 8 * NX
         X = _floats(buf, off, (n + 1) * NX).reshape(n + 1, NX)
         off += 8 * (n + 1) * NX
         U = _floats(buf, off, n * NU).reshape(n, NU)
-        msg = Prediction(tick, stamp, h, x0, X, U, solve_ms)
+        if flags & ~PREDICTION_FLAGS_ALL:
+            raise MessageError("flags", f"unknown Prediction flags {flags:#x}")
+        msg = Prediction(tick, stamp, h, x0, X, U, solve_ms, flags)
     else:
         if n != 0:
             raise MessageError("header", f"{_NAME_OF[typ]} must have n = 0 in its preamble, got {n}")
-        size = STATE_SIZE if typ == TYPE_STATE else ACTUATOR_SIZE
+        size = {TYPE_STATE: STATE_SIZE, TYPE_ACTUATOR: ACTUATOR_SIZE, TYPE_CONTROL: CONTROL_SIZE}[typ]
         if len(buf) != size:
             raise MessageError("size", f"{_NAME_OF[typ]} must be {size} bytes, got {len(buf)}")
-        if typ == TYPE_STATE:
+        if typ == TYPE_CONTROL:
+            msg = ControlMsg(*_CTL_HEAD.unpack_from(buf, off))
+        elif typ == TYPE_STATE:
             tick, stamp = _STATE_HEAD.unpack_from(buf, off)
             msg = StateMsg(tick, stamp, _floats(buf, off + _STATE_HEAD.size, NX))
         else:

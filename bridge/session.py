@@ -27,16 +27,26 @@ Choices:
 * Opening a router, or a peer whose connect endpoints are not reachable yet, waits
   ``scouting/delay`` (500 ms by default) before returning; pass ``scouting_delay_ms`` to
   :func:`build_config` to shorten that (tests use 0).
+
+Security (docs/security.md): the bridge's router requires user/password authentication
+(``transport/auth/usrpwd`` with a ``dictionary_file``) and enforces an ACL
+(``access_control``, :func:`access_control`: each service puts only its own keys, everything
+else denied); every client carries its own user and password. The files come from
+``quadcascade secrets init`` (:mod:`quadcascade.secrets`) and are given with
+``--zenoh-config`` (env ``QC_ZENOH_CONFIG``). :func:`check_security` refuses a configuration
+without them unless ``--insecure``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -45,6 +55,7 @@ from bridge.keys import DEFAULT_VEHICLE, KeyExprError, Keys, keys, validate_vehi
 from foundation.errors import PeerError, UsageError
 
 DEFAULT_ZENOH = "tcp/127.0.0.1:7447"  #: the bridge's Zenoh router on the loopback layout
+ZENOH_CONFIG_ENV = "QC_ZENOH_CONFIG"  #: env default of --zenoh-config
 
 MODES: tuple[str, ...] = ("peer", "client", "router")  #: accepted Zenoh modes
 #: Zenoh link protocols accepted in endpoints (what the eclipse-zenoh wheel can be built with).
@@ -175,21 +186,17 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                         "comma-separated; default: Zenoh's, router tcp/[::]:7447, peer tcp/[::]:0)")
     g.add_argument("--vehicle", default=DEFAULT_VEHICLE, type=_vehicle_arg, metavar="ID",
                    help=f"vehicle id used in the key expressions (default {DEFAULT_VEHICLE})")
-    g.add_argument("--zenoh-config", default=None, metavar="FILE",
-                   help="Zenoh JSON5 config file; --mode/--connect/--listen override it")
+    g.add_argument("--zenoh-config", default=os.environ.get(ZENOH_CONFIG_ENV) or None, metavar="FILE",
+                   help="Zenoh JSON5 config file, e.g. the service's credentials from `quadcascade secrets init` "
+                        f"(env {ZENOH_CONFIG_ENV}); --mode/--connect/--listen override it")
     g.add_argument("--multicast-scouting", action="store_true", default=None,
                    help="enable Zenoh multicast scouting (off by default; Docker has no multicast)")
 
 
 def config_from_args(ns: argparse.Namespace) -> zenoh.Config:
     """The ``zenoh.Config`` described by the flags of :func:`add_zenoh_args`."""
-    base: zenoh.Config | None = None
     path = getattr(ns, "zenoh_config", None)
-    if path:
-        try:
-            base = zenoh.Config.from_file(path)
-        except (zenoh.ZError, OSError) as exc:
-            raise SessionConfigError(f"cannot load Zenoh config file {path!r}: {_zerr(exc)}") from None
+    base = load_config(path) if path else None
     mode = getattr(ns, "mode", None)
     multicast = getattr(ns, "multicast_scouting", None)
     if base is None:
@@ -197,6 +204,108 @@ def config_from_args(ns: argparse.Namespace) -> zenoh.Config:
         multicast = bool(multicast)
     return build_config(mode, getattr(ns, "connect", None) or (), getattr(ns, "listen", None),
                         multicast_scouting=multicast, base=base)
+
+
+def load_config(path: str | Path) -> zenoh.Config:
+    """A Zenoh config file; a relative ``transport/auth/usrpwd/dictionary_file`` is taken relative
+    to the file's folder (so a secrets folder can be mounted anywhere)."""
+    try:
+        conf = zenoh.Config.from_file(str(path))
+    except (zenoh.ZError, OSError) as exc:
+        raise SessionConfigError(f"cannot load Zenoh config file {str(path)!r}: {_zerr(exc)}") from None
+    key = "transport/auth/usrpwd/dictionary_file"
+    dictionary = _get(conf, key)
+    if isinstance(dictionary, str) and dictionary and not Path(dictionary).is_absolute():
+        _insert(conf, key, str(Path(path).resolve().parent / dictionary))
+    return conf
+
+
+def _get(conf: zenoh.Config, key: str) -> Any:
+    try:
+        return json.loads(conf.get_json(key))
+    except (zenoh.ZError, ValueError):
+        return None
+
+
+def check_security(conf: zenoh.Config, insecure: bool = False) -> str:
+    """One start-up line saying how this session is secured; a one-line :class:`SessionConfigError`
+    if it is not (a router without required authentication and an ACL that denies by default, a
+    client without credentials) and ``insecure`` is not set."""
+    mode = _get(conf, "mode") or "peer"
+    user = _get(conf, "transport/auth/usrpwd/user")
+    password = _get(conf, "transport/auth/usrpwd/password")
+    dictionary = _get(conf, "transport/auth/usrpwd/dictionary_file")
+    acl = _get(conf, "access_control") or {}
+    hint = (f"give --zenoh-config FILE (or {ZENOH_CONFIG_ENV}) from `quadcascade secrets init DIR` "
+            "(`quadcascade run` makes its own), or --insecure (debugging only)")
+    if mode == "router":
+        secured = bool(dictionary) and acl.get("enabled") is True and acl.get("default_permission") == "deny"
+        if secured:
+            try:
+                users = sum(1 for ln in Path(dictionary).read_text().splitlines() if ":" in ln)
+            except OSError as exc:
+                raise SessionConfigError(f"Zenoh credentials file {dictionary!r}: {exc}") from None
+            return (f"Zenoh authentication required (user/password, {users} users), access control on "
+                    f"({len(acl.get('rules', []))} rules, everything else denied)")
+        what = ("authentication (transport/auth/usrpwd/dictionary_file)" if not dictionary
+                else "an access_control that denies by default")
+    else:
+        if user and password:
+            return f"Zenoh authenticated as {user!r} (user/password)"
+        what = "credentials (transport/auth/usrpwd user and password)"
+    if insecure:
+        return "Zenoh UNAUTHENTICATED, no access control (--insecure: debugging only)"
+    raise SessionConfigError(f"the Zenoh {mode} configuration has no {what}: {hint}")
+
+
+#: the services that hold Zenoh identities (the bridge is the router itself) and the fault
+#: harness's read-only observer
+ZENOH_USERS: tuple[str, ...] = ("position", "attitude", "observer")
+
+
+def rights(k: Keys, insider: bool = False) -> dict[str, dict[str, list[str]]]:
+    """Per Zenoh user: the keys it may ``put`` and those it may ``subscribe`` to.
+
+    ``insider`` adds the fault harness's identity that may put anything a service may (it plays
+    a compromised service, to test the acceptance windows behind the ACL; only ever in runs with
+    such forgeries)."""
+    r = {
+        "position": {"put": [k.reference, k.event("position"), k.metric("position")],
+                     "subscribe": [k.state, k.control]},
+        "attitude": {"put": [k.event("attitude"), k.metric("attitude")], "subscribe": [k.reference]},
+        "observer": {"put": [], "subscribe": [k.all]},
+    }
+    if insider:
+        r["insider"] = {"put": [k.state, k.reference, k.control], "subscribe": []}
+    return r
+
+
+def access_control(k: Keys, insider: bool = False) -> dict[str, Any]:
+    """The router's ``access_control`` section: default deny; each user puts only its keys
+    (ingress), subscribes only to its keys, and receives only those (egress)."""
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for user, r in rights(k, insider).items():
+        ids = []
+        if r["put"]:
+            rules.append({"id": f"{user}-put", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+                          "key_exprs": r["put"]})
+            # a publisher sends only when it hears of a subscriber: it may learn of this vehicle's subscribers
+            # (the bridge's are wildcards, e.g. metrics/**, which a rule on metrics/attitude would not cover)
+            rules.append({"id": f"{user}-matching", "permission": "allow", "flows": ["egress"],
+                          "messages": ["declare_subscriber"], "key_exprs": [k.all]})
+            ids += [f"{user}-put", f"{user}-matching"]
+        if r["subscribe"]:
+            rules.append({"id": f"{user}-subscribe", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["declare_subscriber"], "key_exprs": r["subscribe"]})
+            rules.append({"id": f"{user}-receive", "permission": "allow", "flows": ["egress"], "messages": ["put"],
+                          "key_exprs": r["subscribe"]})
+            ids += [f"{user}-subscribe", f"{user}-receive"]
+        subjects.append({"id": user, "usernames": [user]})
+        policies.append({"id": user, "rules": ids, "subjects": [user]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
 
 
 def keys_from_args(ns: argparse.Namespace) -> Keys:
@@ -256,6 +365,8 @@ def open_retrying(ns: argparse.Namespace, timeout: float) -> zenoh.Session:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
             if time.monotonic() > deadline:
+                user = _get(conf, "transport/auth/usrpwd/user")
+                auth = f", and does it accept the credentials of {user!r}" if user else ""
                 raise PeerError(f"cannot reach Zenoh ({describe(conf)}) within {timeout:g} s: is the bridge "
-                                f"(the router) running? ({_zerr(exc).splitlines()[0][:120]})") from None
+                                f"(the router) running{auth}? ({_zerr(exc).splitlines()[0][:120]})") from None
             time.sleep(0.2)

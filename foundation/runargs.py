@@ -14,11 +14,12 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, cast, get_args
+from typing import Any, Literal, cast, get_args
 
 from foundation import config as config_mod
 from foundation.errors import UsageError
 from foundation.scenarios import SCENARIOS
+from foundation.window import Impairment
 
 RunMode = Literal["lockstep", "realtime"]
 Controller = Literal["cascade", "monolithic"]
@@ -87,6 +88,8 @@ class RunSpec:
     out: Path | None = None
     peer_timeout: float = 10.0  #: s
     linger: float = 0.0  #: s
+    loss: float = 0.0  #: fault harness: probability that a receiver drops an input (seeded by ``seed``)
+    delay_ms: float = 0.0  #: fault harness: every receiver delays every input this long, ms
 
     @property
     def run_duration(self) -> float:
@@ -110,7 +113,15 @@ class RunSpec:
             f += ["--linger", repr(self.linger)]
         if plant:
             f += ["--plant", self.plant]
+        if self.loss:
+            f += ["--inject-loss", repr(self.loss)]
+        if self.delay_ms:
+            f += ["--inject-delay", repr(self.delay_ms)]
         return f
+
+    def impairment(self, receiver: str) -> Impairment[Any]:
+        """The ``loss`` / ``delay_ms`` of this run at one receiver (seeded by the run's seed and its name)."""
+        return Impairment(self.loss, self.delay_ms / 1e3, self.seed, receiver)
 
 
 def add_run_args(p: argparse.ArgumentParser, *, service: bool = False, controller: bool = True,
@@ -146,6 +157,13 @@ def add_run_args(p: argparse.ArgumentParser, *, service: bool = False, controlle
         g.add_argument("--linger", type=nonneg_float, default=_env_number("LINGER", float, env) or 0.0,
                        metavar="S", help="after the run, stay up S seconds (or until SIGINT/SIGTERM) before "
                        "exiting: for docker compose, where the first service to exit stops the others (env LINGER)")
+        f = p.add_argument_group("fault injection (quadcascade run --inject loss:P / delay:MS sets these)")
+        f.add_argument("--inject-loss", dest="inject_loss", type=probability, metavar="P",
+                       default=_env_number("INJECT_LOSS", float, env) or 0.0,
+                       help="drop each received datagram / sample with probability P, seeded (env INJECT_LOSS)")
+        f.add_argument("--inject-delay", dest="inject_delay", type=nonneg_float, metavar="MS",
+                       default=_env_number("INJECT_DELAY_MS", float, env) or 0.0,
+                       help="delay each received datagram / sample by MS ms (env INJECT_DELAY_MS)")
 
 
 def run_spec(ns: argparse.Namespace, *, mode: str | None = None) -> RunSpec:
@@ -170,4 +188,5 @@ def run_spec(ns: argparse.Namespace, *, mode: str | None = None) -> RunSpec:
     return RunSpec(scenario=ns.scenario, controller=cast(Controller, controller), mode=cast(RunMode, mode),
                    duration=ns.duration, sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview,
                    config_file=ns.config, config=cfg, plant=getattr(ns, "plant", "builtin"), out=ns.out,
-                   peer_timeout=getattr(ns, "peer_timeout", 10.0), linger=getattr(ns, "linger", 0.0))
+                   peer_timeout=getattr(ns, "peer_timeout", 10.0), linger=getattr(ns, "linger", 0.0),
+                   loss=getattr(ns, "inject_loss", 0.0), delay_ms=getattr(ns, "inject_delay", 0.0))

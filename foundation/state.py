@@ -73,6 +73,15 @@ def frozen_array(name: str, value: ArrayLike, shape: tuple[int, ...]) -> np.ndar
     return a
 
 
+#: Prediction.flags: the previous solution shifted by whole samples, because this solve failed
+PREDICTION_SHIFTED = 1
+#: Prediction.flags: the solver did not converge (an iterate, sent only when there is nothing to shift)
+PREDICTION_UNCONVERGED = 2
+#: Prediction.flags: the solve took longer than h_p (realtime)
+PREDICTION_LATE = 4
+PREDICTION_FLAGS_ALL = PREDICTION_SHIFTED | PREDICTION_UNCONVERGED | PREDICTION_LATE
+
+
 @dataclass(frozen=True, eq=False)
 class Prediction:
     """A position-stage solution: the predicted trajectory the attitude stage tracks.
@@ -90,9 +99,10 @@ class Prediction:
     X: np.ndarray  # (N+1, 13) predicted states at t = tick*dt + k*h, k = 0..N
     U: np.ndarray  # (N, 4) predicted controls (F N >= 0 along body -z, tau N m body FRD)
     solve_ms: float  # wall-clock solver time for this solution, ms, >= 0
+    flags: int  # PREDICTION_* bits: how the stage came by it (0: a converged solve, in time)
 
     def __init__(self, tick: SupportsIndex, stamp_ns: SupportsIndex, h: float, x0: ArrayLike, X: ArrayLike,
-                 U: ArrayLike, solve_ms: float) -> None:
+                 U: ArrayLike, solve_ms: float, flags: SupportsIndex = 0) -> None:
         object.__setattr__(self, "tick", int64("tick", tick))
         object.__setattr__(self, "stamp_ns", int64("stamp_ns", stamp_ns))
         object.__setattr__(self, "h", float(h))
@@ -104,6 +114,10 @@ class Prediction:
         object.__setattr__(self, "X", frozen_array("X", X, (n + 1, NX)))
         object.__setattr__(self, "U", frozen_array("U", Ua, (n, NU)))
         object.__setattr__(self, "solve_ms", float(solve_ms))
+        fl = int64("flags", flags)
+        if fl & ~PREDICTION_FLAGS_ALL or fl < 0:
+            raise ValueError(f"flags = {fl:#x} has bits outside {PREDICTION_FLAGS_ALL:#x}")
+        object.__setattr__(self, "flags", fl)
 
     @property
     def N(self) -> int:
@@ -112,11 +126,19 @@ class Prediction:
 
     def restamped(self, stamp_ns: int) -> Prediction:
         """The same prediction with a new send time (stamped just before sending)."""
-        return Prediction(self.tick, stamp_ns, self.h, self.x0, self.X, self.U, self.solve_ms)
+        return Prediction(self.tick, stamp_ns, self.h, self.x0, self.X, self.U, self.solve_ms, self.flags)
+
+    def shifted(self, tick: int, x0: ArrayLike, samples: int, solve_ms: float, flags: int) -> Prediction:
+        """This prediction moved ``samples`` samples on, to ``tick`` (the last sample repeated at the
+        end): what a stage flies when a new solve failed. ``x0`` is the state of ``tick``."""
+        k = min(max(int(samples), 0), self.N)
+        X = np.vstack([self.X[k:], np.repeat(self.X[-1:], k, axis=0)])
+        U = np.vstack([self.U[k:], np.repeat(self.U[-1:], k, axis=0)])
+        return Prediction(tick, 0, self.h, x0, X, U, solve_ms, flags | PREDICTION_SHIFTED)
 
     def _key(self) -> tuple[Any, ...]:
         return (self.tick, self.stamp_ns, np.float64(self.h).tobytes(), np.float64(self.solve_ms).tobytes(),
-                self.x0.tobytes(), self.X.shape, self.X.tobytes(), self.U.tobytes())
+                self.x0.tobytes(), self.X.shape, self.X.tobytes(), self.U.tobytes(), self.flags)
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):

@@ -8,11 +8,12 @@ It returns a :class:`Verdict`: ``ok`` and the :class:`Reason` s it is not, most 
 Every reason kind has an exit code (:data:`EXIT_CODES`, in ``foundation.errors``); a verdict's
 exit code is that of its most severe reason, 0 when it is ok. Severity, most severe first::
 
-    diverged > failsafe > stage_lost > incomplete > solver_failures > overruns > rejected_input
+    failsafe > diverged > stage_lost > incomplete > solver_failures > overruns > rejected_input
 
-(the vehicle is lost > the plant had to intervene > a part of the system is missing > the
-record is partial > the controllers did not do their job as specified > the inputs were
-dirty). The codes rise in the same order, 10 to 16.
+(the plant had to cut the motors -- the vehicle is lost, and the cut says why > the vehicle
+is lost > a part of the system is missing > the record is partial > the controllers did not
+do their job as specified > the inputs were dirty). Every kind keeps its own code (10 to 16,
+:data:`EXIT_CODES`): a run whose motors were cut exits 11 even though it also diverged.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ REJECTED_INPUT = "rejected_input"  #: more inputs refused than tolerated
 
 #: every reason kind with its exit code, most severe first
 EXIT_CODES: dict[str, int] = {
-    DIVERGED: errors.EXIT_DIVERGED,
     FAILSAFE: errors.EXIT_FAILSAFE,
+    DIVERGED: errors.EXIT_DIVERGED,
     STAGE_LOST: errors.EXIT_STAGE_LOST,
     INCOMPLETE: errors.EXIT_INCOMPLETE,
     SOLVER_FAILURES: errors.EXIT_SOLVER_FAILURES,

@@ -11,51 +11,76 @@ sensor output.
   only when the actuator command stamped k arrives: :meth:`on_actuator` then holds it for
   ``ticks_a`` plant steps and returns the state of tick k + ticks_a. Commands for other
   ticks are duplicates or strays and are ignored.
-* **realtime**: :meth:`on_actuator` only stores the newest command; the service calls
-  :meth:`advance` every ``dt`` of wall-clock time, which steps with the command it holds.
-  A command that arrives after the plant has passed ``tick + ticks_a`` is a deadline miss.
+* **realtime**: :meth:`on_actuator` stores a command; the service calls :meth:`advance`
+  every ``dt`` of wall-clock time, which steps with the command it holds. A command that
+  arrives after the plant has passed ``tick + ticks_a`` is a deadline miss. **Failsafe**: the
+  plant holds the last command at most ``[sim] command_timeout``; then it cuts the motors
+  (zero speed, as PX4's simulators do when the flight controller goes silent), logs the
+  event with its tick, and keeps integrating and recording until the end of the run; the
+  cut is latched (a flight controller that comes back does not restart the motors).
+
+**Acceptance** (docs/conventions.md): the plant is the clock, so a command is acceptable only
+if it answers a state it has published: lockstep exactly the tick it waits for (older ticks
+are retransmissions, ignored), realtime a tick no later than its own and no older than
+``[sim] accept_window``. Commands from the future and stale commands are rejected and
+counted by reason (``future``, ``stale``).
 """
 
 from __future__ import annotations
 
+import array
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from bridge.messages import ActuatorMsg, StateMsg
+from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
 from foundation.config import Config
+from foundation.record import TrajectoryLog
 from foundation.runargs import RunMode
-from foundation.state import hover_state
+from foundation.state import NMOTORS, NX, hover_state
 from plant import model
 from plant.simulator import Plant
 
 
 @dataclass
 class PlantRecord:
-    """What the plant saw during a run, one row per tick."""
+    """What the plant saw during a run (counters, and the latencies as a compact array)."""
 
-    X: list[np.ndarray] = field(default_factory=list)  #: state at ticks 0..n
-    omega: list[np.ndarray] = field(default_factory=list)  #: motor speeds applied over ticks 0..n-1
-    control_latency_ms: list[float] = field(default_factory=list)  #: state sent -> command received
+    control_latency_ms: array.array[float] = field(default_factory=lambda: array.array("f"))  #: state -> command
     deadline_misses: int = 0
-    stale_commands: int = 0  #: commands for a tick the plant is not waiting for (lockstep)
+    stale_commands: int = 0  #: duplicates / retransmissions of commands already taken
     commands: int = 0
     held_ticks: int = 0  #: realtime ticks stepped with no command newer than the previous tick's
+    max_command_gap_ms: float = 0.0  #: realtime: the longest the plant went without a new command
+    failsafe_tick: int | None = None  #: realtime: the tick the motors were cut at
+    failsafe_reason: str = ""
+    events: list[str] = field(default_factory=list)
 
 
 class PlantHandler:
-    """Steps a plant on actuator messages; keeps the record the metrics are computed from."""
+    """Steps a plant on actuator messages; keeps the record the metrics are computed from.
 
-    def __init__(self, cfg: Config, plant: Plant, mode: RunMode, n_ticks: int, seed: int) -> None:
+    ``record_dir``: spill the trajectory to raw files there (services; bounded memory);
+    ``counter``: where rejected commands are counted (the service's link counter).
+    """
+
+    def __init__(self, cfg: Config, plant: Plant, mode: RunMode, n_ticks: int, seed: int, *,
+                 record_dir: Path | None = None, counter: RejectCounter | None = None) -> None:
         self.cfg = cfg
         self.plant = plant
         self.mode = mode
         self.n_ticks = n_ticks
         self.rec = PlantRecord()
+        self.log = TrajectoryLog(NX, NMOTORS, record_dir)
+        self.counter = counter if counter is not None else RejectCounter()
         x0 = plant.reset(hover_state(), seed)
-        self.rec.X.append(x0)
+        self.log.append_state(x0)
         self._omega = model.hover_speeds(cfg.airframe)
         self._cmd_tick = -1
+        self._cmd_at = 0  #: realtime: the plant tick when the newest command was taken
+        self._timeout_ticks = max(1, round(cfg.sim.command_timeout / cfg.sim.dt))
+        self._window_ticks = max(cfg.ticks_a, round(cfg.sim.accept_window / cfg.sim.dt))
         self.clock_start: float | None = None  #: perf_counter() when the run's clock started (services)
 
     @property
@@ -66,45 +91,82 @@ class PlantHandler:
     def done(self) -> bool:
         return self.plant.tick >= self.n_ticks
 
+    @property
+    def failsafe(self) -> bool:
+        return self.rec.failsafe_tick is not None
+
     def state_msg(self, stamp_ns: int = 0) -> StateMsg:
         """The current state as a message (``stamp_ns``: wall-clock send time, 0 in lockstep)."""
         return StateMsg(self.plant.tick, stamp_ns, self.plant.state)
 
     def _step(self, omega: np.ndarray) -> None:
-        self.rec.omega.append(np.array(omega, dtype=float))
-        self.rec.X.append(self.plant.step(omega))
+        x = self.plant.step(omega)
+        self.log.append_step(omega, x)
+
+    def _reject(self, msg: ActuatorMsg, reason: str, detail: str) -> None:
+        self.counter.reject(reason, f"command for tick {msg.tick} {detail} (plant at tick {self.plant.tick})")
 
     def on_actuator(self, msg: ActuatorMsg, now_ns: int = 0) -> StateMsg | None:
         """Take a command. Lockstep: if it is the one awaited, step and return the next state."""
-        if msg.state_stamp_ns and now_ns and msg.tick > 0:  # tick 0 waits for both stages' cold start
-            self.rec.control_latency_ms.append((now_ns - msg.state_stamp_ns) / 1e6)
+        tick = self.plant.tick
+        if msg.tick > tick:
+            self._reject(msg, "future", "answers a state not yet published")
+            return None
         if self.mode == "lockstep":
-            if msg.tick != self.plant.tick or self.done:
+            if msg.tick < tick - self._window_ticks:
+                self._reject(msg, "stale", "is older than any retransmission")
+                return None
+            if msg.tick != tick or self.done:
                 self.rec.stale_commands += 1
                 return None
+            self._latency(msg, now_ns)
             self.rec.commands += 1
             self._omega = msg.omega
-            for _ in range(min(self.cfg.ticks_a, self.n_ticks - self.plant.tick)):
+            for _ in range(min(self.cfg.ticks_a, self.n_ticks - tick)):
                 self._step(msg.omega)
             return None if self.done else self.state_msg()
-        # realtime: hold the newest command; late if the plant is already past its validity
+        # realtime: take it unless it is older than the window or a duplicate
+        if msg.tick < tick - self._window_ticks:
+            self._reject(msg, "stale", f"is older than [sim] accept_window = {self.cfg.sim.accept_window:g} s")
+            return None
         if msg.tick <= self._cmd_tick:
             self.rec.stale_commands += 1
             return None
+        self._latency(msg, now_ns)
         self.rec.commands += 1
-        if self.plant.tick > msg.tick + self.cfg.ticks_a:
+        if tick > msg.tick + self.cfg.ticks_a:
             self.rec.deadline_misses += 1
         self._cmd_tick = msg.tick
-        self._omega = msg.omega
+        if self._cmd_tick >= 0 and self.rec.commands > 1:
+            gap = (tick - self._cmd_at) * self.cfg.sim.dt * 1e3
+            self.rec.max_command_gap_ms = max(self.rec.max_command_gap_ms, gap)
+        self._cmd_at = tick
+        if not self.failsafe:
+            self._omega = msg.omega
         return None
+
+    def _latency(self, msg: ActuatorMsg, now_ns: int) -> None:
+        if msg.state_stamp_ns and now_ns and msg.tick > 0:  # tick 0 waits for both stages' cold start
+            self.rec.control_latency_ms.append((now_ns - msg.state_stamp_ns) / 1e6)
 
     def advance(self, stamp_ns: int) -> StateMsg | None:
         """Realtime: one plant step with the command held now; the new state when it is published."""
-        if self._cmd_tick < self.plant.tick - self.cfg.ticks_a:
+        tick = self.plant.tick
+        if self._cmd_tick < tick - self.cfg.ticks_a:
             self.rec.held_ticks += 1
+        if not self.failsafe and tick - self._cmd_at > self._timeout_ticks:
+            self._cut(tick, f"no valid motor command for {(tick - self._cmd_at) * self.cfg.sim.dt * 1e3:.0f} ms "
+                            f"(the newest answers tick {self._cmd_tick}), above [sim] command_timeout = "
+                            f"{self.cfg.sim.command_timeout:g} s")
         self._step(self._omega)
         return self.state_msg(stamp_ns) if self.plant.tick % self.cfg.ticks_a == 0 else None
 
+    def _cut(self, tick: int, reason: str) -> None:
+        self.rec.failsafe_tick = tick
+        self.rec.failsafe_reason = reason
+        self._omega = np.zeros(NMOTORS)
+        self.rec.events.append(f"tick {tick} (t = {tick * self.cfg.sim.dt:.3f} s): failsafe, motors off: {reason}")
+
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """``(X (n+1, 13), omega (n, 4))`` so far."""
-        return np.array(self.rec.X), np.array(self.rec.omega).reshape(-1, 4)
+        return self.log.arrays()

@@ -6,10 +6,14 @@
 
 It integrates on ``dt`` and publishes its state every ``h_a``. In lockstep runs the plant is
 the clock master (as PX4 SITL's simulator): it sends the state of tick k and steps only when
-the command stamped k arrives, re-sending the state while it waits. In realtime runs it
-steps every ``dt`` of wall-clock time with the newest command.
-At the end it writes ``plant.npz`` (trajectory) and ``plant.json`` (latency, deadline
-misses, rejected datagrams) into ``--out`` and tells its peers with a STATUSTEXT.
+the command stamped k arrives, re-sending the state while it waits (:class:`Retransmit`: a
+timeout that adapts to the measured round trip and backs off). In realtime runs it re-sends
+the initial state until the first command answers it, then steps every ``dt`` of wall-clock
+time with the command it holds, and cuts the motors when the attitude stage stays silent
+longer than ``[sim] command_timeout`` (:class:`plant.handler.PlantHandler`).
+It streams its trajectory to the results folder while it flies; at the end it writes
+``plant.npz`` and ``plant.json`` (latency, deadline misses, failsafe, rejected datagrams) into
+``--out`` and tells its peers with a run-control message (:class:`bridge.messages.ControlMsg`).
 """
 
 from __future__ import annotations
@@ -19,9 +23,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from bridge import mavlink_mapping as mav
+from bridge import security
 from bridge.mavlink_udp import (
     DEFAULT_ATTITUDE_LISTEN,
     DEFAULT_BRIDGE_LISTEN,
@@ -29,7 +32,7 @@ from bridge.mavlink_udp import (
     MavConnection,
     udpout,
 )
-from bridge.messages import RUN_COMPLETE, RUN_FAILED, RejectCounter, StateMsg
+from bridge.messages import CONTROL_COMPLETE, CONTROL_FAILED, ControlMsg, RejectCounter, StateMsg
 from foundation import runargs, service
 from foundation.errors import PeerError, QuadcascadeError
 from foundation.runargs import RunSpec
@@ -38,7 +41,44 @@ from foundation.ticks import ticks_for
 from plant.factory import make_plant
 from plant.handler import PlantHandler
 
-RESEND_S = 0.2  #: lockstep: re-send the state after this long without an answer
+
+class Retransmit:
+    """Lockstep's re-send timeout: RFC 6298's estimator of the round trip, doubled per re-send.
+
+    ``timeout`` is ``srtt + 4 rttvar``, kept within [:data:`RTO_MIN`, :data:`RTO_MAX`]; each
+    re-send of the same state doubles it (back-off) until an answer arrives.
+    """
+
+    RTO_MIN = 0.002  #: s
+    RTO_MAX = 0.2  #: s
+    RTO_START = 0.05  #: s, before the first measurement (the stages' cold start is longer)
+
+    def __init__(self) -> None:
+        self.srtt: float | None = None
+        self.rttvar = 0.0
+        self.backoff = 1
+        self.resends = 0
+
+    @property
+    def timeout(self) -> float:
+        base = self.RTO_START if self.srtt is None else self.srtt + 2 * self.rttvar
+        return min(self.RTO_MAX, max(self.RTO_MIN, base) * self.backoff)
+
+    def answered(self, rtt: float, first_try: bool) -> None:
+        """An answer came ``rtt`` s after the state was (last) sent; Karn's rule: only first tries
+        measure the round trip."""
+        self.backoff = 1
+        if not first_try:
+            return
+        if self.srtt is None:
+            self.srtt, self.rttvar = rtt, rtt / 2
+        else:
+            self.rttvar = 0.75 * self.rttvar + 0.25 * abs(self.srtt - rtt)
+            self.srtt = 0.875 * self.srtt + 0.125 * rtt
+
+    def resent(self) -> None:
+        self.resends += 1
+        self.backoff = min(self.backoff * 2, 1024)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,28 +90,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mavlink-telemetry", dest="telemetry", default=udpout(DEFAULT_BRIDGE_LISTEN),
                    help="MAVLink endpoint of the bridge ('none' to send no telemetry)")
     runargs.add_run_args(p, service=True)
+    security.add_security_args(p)
     return p
 
 
 class _Links:
     """The plant's three MAVLink sockets."""
 
-    def __init__(self, ns: argparse.Namespace, counter: RejectCounter) -> None:
-        self.rx = MavConnection(ns.mav_listen, mav.PLANT, counter)
-        self.out = [MavConnection(ns.attitude, mav.PLANT)]
+    def __init__(self, ns: argparse.Namespace, spec: RunSpec, counter: RejectCounter) -> None:
+        sg = security.signing(ns, mav.PLANT)  # a missing key fails here, before any socket
+        self.security = security.describe(sg, (mav.ATTITUDE_CTRL,))
+        self.rx = MavConnection(ns.mav_listen, mav.PLANT, counter, impairment=spec.impairment("plant"), signing=sg,
+                                senders=security.ids(mav.ATTITUDE_CTRL))
+        self.out = [MavConnection(ns.attitude, mav.PLANT, signing=sg)]
         if ns.telemetry not in ("", "none"):
             self.out.append(MavConnection(ns.telemetry, mav.PLANT))
-        self.dt_us = 0
+        self.dt_us = spec.config.sim.dt_us
+        self.omega_max = spec.config.airframe.omega_max
 
     def send_state(self, state: StateMsg) -> None:
-        data = self.out[0].codec.pack(*mav.state_messages(state, self.dt_us))
-        for link in self.out:
-            link.link.send(data)
+        self.send(*mav.state_messages(state, self.dt_us))
 
     def send(self, *msgs: Any) -> None:
         data = self.out[0].codec.pack(*msgs)
         for link in self.out:
             link.link.send(data)
+
+    def commands(self, timeout: float) -> list[Any]:
+        """The commands that arrived within ``timeout`` s (oldest first)."""
+        return mav.actuators_from_messages(self.rx.poll(timeout), self.omega_max, self.dt_us, self.rx.counter)
 
     def close(self) -> None:
         self.rx.close()
@@ -87,128 +134,135 @@ def main(argv: list[str] | None = None) -> int:
     stop = service.StopFlag().install()
     n = ticks_for(cfg, spec.run_duration)
     plant, plant_name = make_plant(spec.plant, cfg, spec.sigma)
-    handler = PlantHandler(cfg, plant, spec.mode, n, spec.seed)
     counter = RejectCounter()
-    links = _Links(ns, counter)
-    links.dt_us = cfg.sim.dt_us
+    handler = PlantHandler(cfg, plant, spec.mode, n, spec.seed, record_dir=spec.out, counter=counter)
+    links = _Links(ns, spec, counter)
     log(f"{plant_name} plant, {spec.mode}, {n} ticks of {cfg.sim.dt * 1e3:g} ms; actuator commands on "
-        f"{ns.mav_listen}; state to {ns.attitude}; telemetry to {ns.telemetry}")
+        f"{ns.mav_listen}; state to {ns.attitude}; telemetry to {ns.telemetry}"
+        + (f"; failsafe after {cfg.sim.command_timeout * 1e3:g} ms without a command" if spec.mode == "realtime"
+           else "")
+        + (f"; fault injection: loss {spec.loss:g}, delay {spec.delay_ms:g} ms" if spec.loss or spec.delay_ms
+           else ""))
+    log(links.security)
     failure: str | None = None
     wall0 = time.perf_counter()
+    resend = {"sample": Retransmit(), "solve": Retransmit()}  # position-sample ticks wait for a solve too
     try:
         if spec.mode == "lockstep":
-            _lockstep(handler, links, spec, stop, log)
+            _lockstep(handler, links, spec, stop, resend)
         else:
             _realtime(handler, links, spec, stop, log)
     except QuadcascadeError as exc:
         failure = str(exc)
         raise
+    except BaseException as exc:
+        failure = f"unexpected {type(exc).__name__}: {exc}"
+        raise
     finally:
         wall = time.perf_counter() - (handler.clock_start or wall0)
         if spec.out is not None:
-            _write(spec.out, handler, counter, plant_name, wall, failure, bool(stop))
-        status = RUN_COMPLETE if handler.done else RUN_FAILED
+            _write(spec.out, handler, counter, plant_name, wall, failure, bool(stop), resend)
+        handler.log.close()
+        control = ControlMsg(handler.tick, CONTROL_COMPLETE if handler.done else CONTROL_FAILED, n)
         for _ in range(3):
-            links.send(mav.heartbeat(mav.PLANT), mav.statustext(status))
+            links.send(mav.heartbeat(mav.PLANT), *mav.control_messages(control))
             time.sleep(0.05)
         links.close()
         log(f"{'done' if handler.done else 'stopped'} at tick {handler.tick}/{n} after {wall:.2f} s on the clock "
             f"(real-time factor {handler.tick * cfg.sim.dt / max(wall, 1e-9):.2f}); rejected messages: "
-            f"{counter.total} {counter.counts() or ''}")
+            f"{counter.total} {counter.counts() or ''}"
+            + (f"; {sum(r.resends for r in resend.values())} re-sends" if spec.mode == "lockstep" else ""))
     service.linger(spec, stop, log)
     return 0
 
 
 def _lockstep(h: PlantHandler, links: _Links, spec: RunSpec, stop: service.StopFlag,
-              log: service.Logger) -> None:
-    omega_max, dt_us = spec.config.airframe.omega_max, spec.config.sim.dt_us
+              resends: dict[str, Retransmit]) -> None:
+    ticks_p = spec.config.ticks_p
     state = h.state_msg(service.now_ns())  # stamps only measure latency; they never enter a computation
     links.send_state(state)
     h.clock_start = time.perf_counter()
     last_send = last_progress = time.monotonic()
+    first_try = True
     next_beat = last_send + 1.0
     while not h.done and not stop:
-        msgs = links.rx.poll(0.05)
+        resend = resends["solve" if state.tick % ticks_p == 0 else "sample"]
+        wait = max(0.0, min(0.05, last_send + resend.timeout - time.monotonic()))
+        cmds = links.commands(wait)
         now = time.monotonic()
-        cmd = mav.actuator_from_messages(msgs, omega_max, dt_us)
-        if cmd is not None:
-            if h.on_actuator(cmd, service.now_ns()) is not None:
-                state = h.state_msg(service.now_ns())
-                links.send_state(state)
-                last_send = last_progress = now
-            elif h.done:
+        for cmd in cmds:
+            nxt = h.on_actuator(cmd, service.now_ns())
+            if nxt is not None or h.done:
+                resend.answered(now - last_send, first_try)
+                first_try = True
                 last_progress = now
+                if nxt is not None:
+                    state = h.state_msg(service.now_ns())
+                    links.send_state(state)
+                    last_send = now
         if h.done:
             break
-        if now - last_send > RESEND_S:
+        if now - last_send >= resend.timeout:
             links.send_state(state)
             last_send = now
+            first_try = False
+            resend.resent()
         if now >= next_beat:
             links.send(mav.heartbeat(mav.PLANT))
             next_beat = now + 1.0
         if now - last_progress > spec.peer_timeout:
             raise PeerError(f"no actuator command for tick {h.tick} from the attitude stage within "
-                                    f"{spec.peer_timeout:g} s (is it running and sending to this plant?)")
+                            f"{spec.peer_timeout:g} s (is it running and sending to this plant?)")
 
 
 def _realtime(h: PlantHandler, links: _Links, spec: RunSpec, stop: service.StopFlag,
               log: service.Logger) -> None:
-    cfg = spec.config
-    omega_max, dt_us, dt = cfg.airframe.omega_max, cfg.sim.dt_us, cfg.sim.dt
-    # wait until the attitude stage answers the initial state, then start the clock
-    state: StateMsg | None  # the initial state; later the one advance() publishes, if any
+    dt = spec.config.sim.dt
+    # re-send the initial state until the attitude stage answers it, then start the clock
     state = h.state_msg(service.now_ns())
     waited = time.monotonic()
-    while not stop:
+    started = False
+    while not stop and not started:
         links.send_state(state)
-        first = mav.actuator_from_messages(links.rx.poll(0.1), omega_max, dt_us)
-        if first is not None:
-            h.on_actuator(first, service.now_ns())
-            break
-        if time.monotonic() - waited > spec.peer_timeout:
+        deadline = time.monotonic() + 0.05
+        while not started and time.monotonic() < deadline:
+            for cmd in links.commands(max(0.0, deadline - time.monotonic())):
+                h.on_actuator(cmd, service.now_ns())
+                started = started or h.rec.commands > 0
+        if not started and time.monotonic() - waited > spec.peer_timeout:
             raise PeerError(f"no actuator command from the attitude stage within {spec.peer_timeout:g} s "
-                                    "of start-up (is it running and sending to this plant?)")
+                            "of start-up (is it running and sending to this plant?)")
     if stop:
         return
     log("first command received: clock started")
     t0 = time.perf_counter()
     h.clock_start = t0
-    last_cmd = time.monotonic()
-    silent = False
     next_beat = time.monotonic() + 1.0
+    reported = len(h.rec.events)
     while not h.done and not stop:
         target = t0 + (h.tick + 1) * dt
         while True:
             remaining = target - time.perf_counter()
-            cmd = mav.actuator_from_messages(links.rx.poll(max(0.0, remaining)), omega_max, dt_us)
-            if cmd is not None:
+            for cmd in links.commands(max(0.0, remaining)):
                 h.on_actuator(cmd, service.now_ns())
-                last_cmd = time.monotonic()
             if remaining <= 0:
                 break
-        state = h.advance(service.now_ns())
-        if state is not None:
-            links.send_state(state)
+        state_out = h.advance(service.now_ns())
+        if state_out is not None:
+            links.send_state(state_out)
+        while reported < len(h.rec.events):
+            log(h.rec.events[reported])
+            reported += 1
         now = time.monotonic()
-        if now - last_cmd > 10 * cfg.attitude.h and not silent:
-            silent = True
-            log(f"tick {h.tick}: no command from the attitude stage for {now - last_cmd:.2f} s: holding the last one")
-        elif silent and now - last_cmd <= 10 * cfg.attitude.h:
-            silent = False
-            log(f"tick {h.tick}: commands from the attitude stage again")
         if now >= next_beat:
             links.send(mav.heartbeat(mav.PLANT))
             next_beat = now + 1.0
 
 
 def _write(out: Path, h: PlantHandler, counter: RejectCounter, plant_name: str, wall: float,
-           failure: str | None, interrupted: bool) -> None:
+           failure: str | None, interrupted: bool, resend: dict[str, Retransmit]) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    X, omega = h.trajectory()
-    ticks = np.arange(len(X))
-    tmp = out / "plant.tmp.npz"
-    np.savez_compressed(tmp, ticks=ticks, t=ticks * h.cfg.sim.dt, X=X, omega=omega)
-    tmp.replace(out / "plant.npz")
+    h.log.write_npz(out / "plant.npz", h.cfg.sim.dt)
     rec = h.rec
     service.write_json(out / "plant.json", {
         "plant": plant_name, "mode": h.mode, "ticks": h.tick, "ticks_planned": h.n_ticks, "complete": h.done,
@@ -216,7 +270,10 @@ def _write(out: Path, h: PlantHandler, counter: RejectCounter, plant_name: str, 
         "realtime_factor": h.tick * h.cfg.sim.dt / max(wall, 1e-9),
         "latency_ms": {"control": summary(rec.control_latency_ms)},
         "deadline_misses": rec.deadline_misses, "stale_commands": rec.stale_commands,
-        "held_ticks": rec.held_ticks, "commands": rec.commands,
+        "held_ticks": rec.held_ticks, "commands": rec.commands, "max_command_gap_ms": rec.max_command_gap_ms,
+        "failsafe": None if rec.failsafe_tick is None else {
+            "tick": rec.failsafe_tick, "t": rec.failsafe_tick * h.cfg.sim.dt, "reason": rec.failsafe_reason},
+        "events": rec.events, "resends": {k: r.resends for k, r in resend.items()},
         "saturated_commands": h.plant.stats.saturated_commands,
         "rejected": counter.counts(),
     })

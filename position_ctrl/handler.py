@@ -4,42 +4,122 @@
   state (a retransmission) gets the cached answer, so the warm start is never disturbed.
 * **realtime**: solves from the first state on the h_a grid at or after each position
   sample time; states that arrive while it is due but off the grid are skipped.
+
+**When a solve fails** (the solver reports no convergence) the stage publishes its previous
+solution shifted on by whole samples, flagged :data:`~foundation.state.PREDICTION_SHIFTED`,
+not the unconverged iterate (only the very first solve, with nothing to shift, sends its
+iterate, flagged :data:`~foundation.state.PREDICTION_UNCONVERGED`). Failures and, in
+realtime, solves slower than ``h_p`` (overruns, flagged
+:data:`~foundation.state.PREDICTION_LATE`) are counted and reported as events.
+
+**Acceptance** (docs/conventions.md): lockstep takes states up to the next tick it must solve
+for (the plant cannot pass it without this stage's answer); realtime takes states within
+the window of :class:`foundation.window.TickWindow`. Others are rejected and counted by
+reason (``future``, ``stale``) in :attr:`PositionHandler.counter`.
 """
 
 from __future__ import annotations
 
-from bridge.messages import StateMsg
+import time
+from collections.abc import Callable
+
+from bridge.messages import RejectCounter, StateMsg
 from foundation.config import Config
 from foundation.runargs import RunMode
 from foundation.scenarios import Setpoint
-from foundation.state import Prediction
+from foundation.state import PREDICTION_LATE, PREDICTION_UNCONVERGED, Prediction
+from foundation.window import TickWindow
 from position_ctrl.controller import PositionController
+
+#: events reported one by one; beyond this, one in :data:`EVENT_EVERY`
+EVENTS_IN_FULL = 10
+EVENT_EVERY = 100
 
 
 class PositionHandler:
-    def __init__(self, cfg: Config, setpoint: Setpoint, mode: RunMode, preview: bool = True) -> None:
+    def __init__(self, cfg: Config, setpoint: Setpoint, mode: RunMode, preview: bool = True, *,
+                 counter: RejectCounter | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
         self.controller = PositionController(cfg, setpoint, preview)
         self.mode = mode
+        self.counter = counter if counter is not None else RejectCounter()
+        #: realtime acceptance of states (a restarted stage joins the running flight through it)
+        self.window = TickWindow(cfg.sim.dt, cfg.sim.accept_window, clock=clock)
         self._next_due = 0
         self._last: Prediction | None = None
+        self._newest = -1
         self.solve_ms: list[float] = []
-        self.solver_failures = 0  #: solves whose solver did not report convergence (flown anyway, for now)
+        self.solver_failures = 0  #: solves whose solver did not report convergence (a shifted fallback sent)
+        self.overruns = 0  #: realtime solves slower than h_p
+        self.events: list[str] = []
 
-    def on_state(self, msg: StateMsg) -> Prediction | None:
+    @property
+    def newest_state_tick(self) -> int | None:
+        return None if self._newest < 0 else self._newest
+
+    def on_state(self, msg: StateMsg, now: float | None = None) -> Prediction | None:
         """A reference when this state is one the stage solves for (or re-asks for), else None."""
-        if self._last is not None and msg.tick == self._last.tick:
-            return self._last  # retransmitted state: same answer
+        last = self._last
+        if last is not None and msg.tick == last.tick:
+            return last  # retransmitted state: same answer
+        tp = self.cfg.ticks_p
         if self.mode == "lockstep":
-            if msg.tick % self.cfg.ticks_p:
+            next_solve = 0 if last is None else (last.tick // tp + 1) * tp
+            if msg.tick > next_solve:
+                self.counter.reject("future", f"state for tick {msg.tick}, but the plant cannot pass tick "
+                                              f"{next_solve} before this stage answers it")
                 return None
-        elif msg.tick < self._next_due or msg.tick % self.cfg.ticks_a:
-            return None
+            if msg.tick < self._newest - self.window.slack_ticks:
+                self.counter.reject("stale", f"state for tick {msg.tick}, the newest is tick {self._newest}")
+                return None
+            self._newest = max(self._newest, msg.tick)
+            if msg.tick % tp or msg.tick < next_solve:
+                return None
+        else:
+            decision = self.window.decide(msg.tick, now)
+            if decision in ("future", "stale"):
+                self.counter.reject(decision, f"state for tick {msg.tick}, outside [sim] accept_window = "
+                                              f"{self.cfg.sim.accept_window:g} s of tick {self.window.newest}")
+                return None
+            if decision == "duplicate":
+                return None
+            self.window.accept(msg.tick, now)
+            self._newest = msg.tick
+            if msg.tick < self._next_due or msg.tick % self.cfg.ticks_a:
+                return None
+        return self._solve(msg)
+
+    def _solve(self, msg: StateMsg) -> Prediction:
         pred = self.controller.step(msg.tick, msg.x)
         self.solve_ms.append(pred.solve_ms)
         info = self.controller.ocp.info
+        last = self._last
+        t = msg.tick * self.cfg.sim.dt
+        flags = 0
+        if self.mode == "realtime" and pred.solve_ms > self.cfg.position.h * 1e3:
+            self.overruns += 1
+            flags |= PREDICTION_LATE
+            self._event(self.overruns, f"t = {t:.3f} s: position solve took {pred.solve_ms:.1f} ms, longer than "
+                                       f"h_p = {self.cfg.position.h * 1e3:g} ms (overrun {self.overruns})")
         if info is not None and not info.success:
             self.solver_failures += 1
+            if last is not None:
+                samples = (msg.tick - last.tick) // self.cfg.ticks_p
+                pred = last.shifted(last.tick + samples * self.cfg.ticks_p, msg.x, samples, pred.solve_ms, flags)
+                what = f"flying the previous solution shifted by {samples} sample(s)"
+            else:
+                pred = Prediction(pred.tick, 0, pred.h, pred.x0, pred.X, pred.U, pred.solve_ms,
+                                  flags | PREDICTION_UNCONVERGED)
+                what = "no previous solution to shift: sending the iterate, flagged unconverged"
+            self._event(self.solver_failures, f"t = {t:.3f} s: position solve did not converge ({info.status}, "
+                                              f"{info.iterations} iterations): {what} "
+                                              f"(failure {self.solver_failures})")
+        elif flags:
+            pred = Prediction(pred.tick, 0, pred.h, pred.x0, pred.X, pred.U, pred.solve_ms, flags)
         self._next_due = (msg.tick // self.cfg.ticks_p + 1) * self.cfg.ticks_p
         self._last = pred
         return pred
+
+    def _event(self, count: int, text: str) -> None:
+        if count <= EVENTS_IN_FULL or count % EVENT_EVERY == 0:
+            self.events.append(text)

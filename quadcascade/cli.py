@@ -21,6 +21,9 @@ from foundation import config as config_mod
 from foundation import runargs
 from foundation.errors import EXIT_INTERRUPTED, EXIT_USAGE, QuadcascadeError, UsageError
 from foundation.verdict import Verdict, combine
+from quadcascade import bench_memory
+from quadcascade import secrets as secrets_mod
+from quadcascade.paper import command as paper_command
 
 
 class CliError(UsageError):
@@ -74,6 +77,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: the plant is the clock master (deterministic); realtime: wall-clock paced")
     p.add_argument("--gcs", nargs="?", const="udpout:127.0.0.1:14550", default=None, metavar="ENDPOINT",
                    help="forward telemetry to a ground station (default udpout:127.0.0.1:14550)")
+    p.add_argument("--inject", action="append", default=[], metavar="FAULT[@T]",
+                   help="inject a fault at simulation time T s (repeatable): kill:STAGE@T, stop:STAGE:SECONDS@T, "
+                   "restart:STAGE@T, loss:P, delay:MS, forge:actuator-future@T, forge:state-future@T, "
+                   "forge:reference-future@T, forge:control-complete@T, forge:actuator@T, forge:actuator-badkey@T, "
+                   "forge:actuator-replay@T, forge:actuator-sysid@T, forge:reference@T, forge:state@T, "
+                   "forge:metrics@T (docs/verdicts.md, docs/security.md)")
+    p.add_argument("--insecure", action="store_true",
+                   help="no MAVLink signing, no Zenoh authentication or access control: for debugging only "
+                        "(by default every run makes a fresh secrets set in <out>/secrets)")
 
     for name, what in (("plant", "the simulated quadrotor (MAVLink)"),
                        ("attitude", "the attitude stage (MAVLink + Zenoh)"),
@@ -85,27 +97,47 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="run cascade and monolithic on the same scenario")
     _add_run_args(p, controller=False)
 
-    p = sub.add_parser("bench", help="Table 2: compute time per iteration over repeated step runs")
-    p.add_argument("--runs", type=int, default=5, help="step simulations per controller (paper: 200)")
+    p = sub.add_parser("bench", help="Table 2: compute time per iteration over repeated step runs, every solver "
+                       "alternated (--scaling: time per solve against the horizon)")
+    p.add_argument("--runs", type=int, default=5, help="step simulations per case (paper: 200)")
     p.add_argument("--config", type=Path)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    p.add_argument("--solvers", nargs="+", choices=bench_solvers(), default=list(bench_solvers()),
+                   help="position-stage solvers to measure (IPOPT is the reference of the ratios)")
+    p.add_argument("--warmup", type=int, default=1, metavar="N",
+                   help="position solves discarded at the start of every run (default 1: the cold start)")
+    p.add_argument("--scaling", action="store_true",
+                   help="time per solve for N_p = 10, 20, 30, 60, 120 and N_a = 5, 10, 20, 40, with log-log slopes")
+    p.add_argument("--samples", type=int, default=20, help="--scaling: solves timed per solver and N")
+    p.add_argument("--accuracy", action="store_true",
+                   help="tracking MSE of every solver against IPOPT's: step, rectangle, sigma 20 over --seeds seeds")
+    p.add_argument("--seeds", type=int, default=10, help="--accuracy: seeds of the disturbed step")
 
     p = sub.add_parser("bench-wire", help="latency of the distributed run (services as processes)")
     p.add_argument("--duration", type=runargs.pos_float, default=20.0)
     p.add_argument("--out", type=Path, default=Path("results") / "bench-wire")
     p.add_argument("--json", action="store_true")
 
-    p = sub.add_parser("study", help="Monte-Carlo disturbance study (paper Fig. 5/7)")
-    p.add_argument("--sigmas", type=runargs.nonneg_float, nargs="+", default=[0.0, 2.0, 5.0])
-    p.add_argument("--seeds", type=int, default=5)
-    p.add_argument("--config", type=Path)
-    p.add_argument("--json", action="store_true")
+    bench_memory.add_parser(sub)
+    secrets_mod.add_parser(sub)
+
+    p = sub.add_parser("paper", help="the paper's figures and tables on Dask, resumable, with a report "
+                       "(docs/paper.md)")
+    paper_command.add_args(p)
+    p = sub.add_parser("study", help="Monte-Carlo disturbance study (Fig. 7): paper --only fig7")
+    paper_command.add_args(p, study=True)
 
     sub.add_parser("params", help="list every parameter with its default, unit and range")
 
     p = sub.add_parser("fmu", help="build or check a plant FMU", add_help=False)
     p.add_argument("fmu_args", nargs=argparse.REMAINDER)
     return parser
+
+
+def bench_solvers() -> tuple[str, ...]:
+    """The position-stage solvers ``bench --solvers`` takes (those of ``[position] solver``), IPOPT first."""
+    choices = dict(config_mod.PositionStage.__dataclass_fields__["solver"].metadata)["choices"]
+    return tuple(sorted(choices, key=lambda c: c != "ipopt"))
 
 
 def _load_config(path: Path | None) -> config_mod.Config:
@@ -153,17 +185,25 @@ def cmd_sim(ns: argparse.Namespace, out: TextIO) -> int:
 
 
 def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
+    import dataclasses
+
+    from quadcascade import faults as faults_mod
     from quadcascade import launch, report
 
     folder = ns.out or Path("results") / f"run-{ns.scenario}-{ns.controller}-{ns.mode}"
     spec = runargs.run_spec(ns, mode=ns.mode)  # a bad config fails here, before any process starts
+    injected = tuple(faults_mod.parse(f) for f in ns.inject)  # and a bad fault
+    loss, delay = faults_mod.wire_settings(injected)
+    spec = dataclasses.replace(spec, loss=loss, delay_ms=delay)
     if not ns.quiet:
-        print(f"run: starting bridge, position, attitude and plant ({ns.mode}); logs in {folder}",
+        print(f"run: starting bridge, position, attitude and plant ({ns.mode}); logs in {folder}"
+              + (f"; injecting {', '.join(str(f) for f in injected)}" if injected else ""),
               file=sys.stderr, flush=True)
     try:
-        m = launch.run(spec, folder, extra={"bridge": ["--gcs", ns.gcs]} if ns.gcs else {})
+        m = launch.run(spec, folder, extra={"bridge": ["--gcs", ns.gcs]} if ns.gcs else {}, faults=injected,
+                       insecure=ns.insecure)
     except launch.LaunchError as exc:
-        raise CliError(f"{exc} (logs in {folder})") from None
+        raise launch.LaunchError(f"{exc} (logs in {folder})") from None
     if ns.json:
         out.write(json.dumps(m) + "\n")
     else:
@@ -204,10 +244,24 @@ def cmd_compare(ns: argparse.Namespace, out: TextIO) -> int:
 def cmd_bench(ns: argparse.Namespace, out: TextIO) -> int:
     from quadcascade import bench
 
-    if ns.runs < 1:
-        raise CliError(f"--runs {ns.runs} must be >= 1")
-    result = bench.table2(_load_config(ns.config), ns.runs, progress=True)
-    out.write((json.dumps(result) if ns.json else bench.format_table2(result)) + "\n")
+    for flag, value, low in (("--runs", ns.runs, 1), ("--warmup", ns.warmup, 0), ("--samples", ns.samples, 1),
+                             ("--seeds", ns.seeds, 1)):
+        if value < low:
+            raise CliError(f"{flag} {value} must be >= {low}")
+    if ns.scaling and ns.accuracy:
+        raise CliError("--scaling and --accuracy are separate benchmarks: give one")
+    cfg = _load_config(ns.config)
+    solvers = tuple(dict.fromkeys(ns.solvers))
+    if ns.accuracy:
+        result = bench.accuracy(cfg, solvers=solvers, seeds=ns.seeds, progress=True)
+        text = bench.format_accuracy(result)
+    elif ns.scaling:
+        result = bench.scaling(cfg, solvers=solvers, samples=ns.samples, warmup=max(ns.warmup, 1), progress=True)
+        text = bench.format_scaling(result)
+    else:
+        result = bench.table2(cfg, ns.runs, progress=True, solvers=solvers, warmup=ns.warmup)
+        text = bench.format_table2(result)
+    out.write((json.dumps(result) if ns.json else text) + "\n")
     return 0
 
 
@@ -222,14 +276,12 @@ def cmd_bench_wire(ns: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
-def cmd_study(ns: argparse.Namespace, out: TextIO) -> int:
-    from quadcascade import bench
+def cmd_paper(ns: argparse.Namespace, out: TextIO) -> int:
+    return paper_command.main(ns, out)
 
-    if ns.seeds < 1:
-        raise CliError(f"--seeds {ns.seeds} must be >= 1")
-    result = bench.disturbance_study(_load_config(ns.config), ns.sigmas, ns.seeds, progress=True)
-    out.write((json.dumps(result) if ns.json else bench.format_study(result)) + "\n")
-    return 0
+
+def cmd_study(ns: argparse.Namespace, out: TextIO) -> int:
+    return paper_command.main(ns, out, study=True)
 
 
 def cmd_params(ns: argparse.Namespace, out: TextIO) -> int:
@@ -245,8 +297,10 @@ def cmd_fmu(ns: argparse.Namespace, out: TextIO) -> int:
     return int(fmu_main(list(ns.fmu_args)))
 
 
-COMMANDS = {"sim": cmd_sim, "run": cmd_run, "compare": cmd_compare, "bench": cmd_bench, "study": cmd_study,
-            "bench-wire": cmd_bench_wire, "params": cmd_params, "fmu": cmd_fmu}
+COMMANDS = {"sim": cmd_sim, "run": cmd_run, "compare": cmd_compare, "bench": cmd_bench, "paper": cmd_paper,
+            "study": cmd_study, "bench-wire": cmd_bench_wire, "bench-memory": bench_memory.main,
+            "secrets": secrets_mod.main,
+            "params": cmd_params, "fmu": cmd_fmu}
 
 
 SERVICES = ("plant", "attitude", "position", "bridge")

@@ -87,7 +87,8 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     plant = BuiltinPlant(cfg.airframe, cfg.sim, sigma) if plant is None else plant
     plant_h = PlantHandler(cfg, plant, "lockstep", n, seed)
     pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview)
-    att_h = AttitudeHandler(cfg, controller, "realtime" if impaired else "lockstep")
+    att_h = AttitudeHandler(cfg, controller, "realtime" if impaired else "lockstep",
+                            clock=lambda: plant_h.tick * cfg.sim.dt)  # the runner's own clock: sim time
     wire = MemoryWire()
     wall0 = time.perf_counter()
     next_report = wall0 + 1.0
@@ -200,7 +201,7 @@ def assemble(cfg: Config, scenario: Scenario, controller: Controller, seed: int,
     rec = att_h.rec
     if controller == "cascade":
         solve["attitude"] = list(rec.solve_ms)
-    U = controls_per_tick(cfg, len(omega), np.asarray(rec.command_ticks), np.asarray(rec.U).reshape(-1, 4))
+    U = controls_per_tick(cfg, len(omega), rec.command_ticks, rec.U)
     return RunResult(scenario=scenario.name, controller=controller, config=cfg, seed=seed, sigma=sigma,
                      preview=preview, ticks=ticks, t=t, X=X, P_ref=p_ref, U=U, omega=omega, solve_ms=solve,
                      qp_failures=rec.qp_failures if controller == "cascade" else 0,

@@ -4,6 +4,15 @@
 group (so a stop reaches its children too), its own log file in the results folder, and free
 ports chosen here (several runs can share a machine). The bridge is the Zenoh router
 (embedded; no external router) and the recorder: the run is over when it exits.
+
+When a service fails, the launcher stops the others the normal way (so each writes what it
+has), records the partial run (``metrics.json`` with ``complete: false`` and its verdict) and
+raises a :class:`LaunchError` naming the service that failed first, quoting its own error.
+``--inject`` faults (:mod:`quadcascade.faults`) are carried out by an injector thread.
+
+Secure by default (docs/security.md): the launcher makes a fresh secrets set in
+``<out>/secrets`` (:mod:`quadcascade.secrets`) and gives every service its key and Zenoh
+credentials; ``insecure`` runs without (``--insecure``, debugging only).
 """
 
 from __future__ import annotations
@@ -14,12 +23,16 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 from foundation.errors import RunError
 from foundation.runargs import RunSpec
+from foundation.ticks import ticks_for
+from quadcascade import secrets
+from quadcascade.faults import INSIDER_FORGERIES, Fault, Injector, Tap
 
 SERVICES = ("bridge", "position", "attitude", "plant")  #: start order
 #: each service's module (its ``main``); ``python -m <package>`` runs the same
@@ -46,14 +59,19 @@ def free_ports(kind: int, n: int) -> list[int]:
 class Launcher:
     """Start the four services; wait for the run; stop everything, whatever happened."""
 
-    def __init__(self, spec: RunSpec, out: Path, extra: dict[str, list[str]] | None = None) -> None:
+    def __init__(self, spec: RunSpec, out: Path, extra: dict[str, list[str]] | None = None, *,
+                 insecure: bool = False, insider: bool = False, tap: bool = False) -> None:
         self.spec = spec
         self.extra = extra or {}  #: more flags per service
         self.out = out
+        #: this run's credentials (None: ``insecure``); ``insider``: with the fault harness's insider identity
+        self.secrets = None if insecure else secrets.init(out / "secrets", force=True, insider=insider)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.killed: set[str] = set()  #: services stopped on purpose (their exit is no failure)
+        self.exits: dict[str, tuple[float, int]] = {}  #: service -> (when its exit was seen, exit code)
         self._logs: dict[str, Any] = {}
-        udp = dict(zip(("plant", "attitude", "bridge"), free_ports(socket.SOCK_DGRAM, 3), strict=True))
+        names = ("plant", "attitude", "bridge", *(("tap",) if tap else ()))
+        udp = dict(zip(names, free_ports(socket.SOCK_DGRAM, len(names)), strict=True))
         zenoh_port = free_ports(socket.SOCK_STREAM, 1)[0]
         self.zenoh = f"tcp/127.0.0.1:{zenoh_port}"
         self.ports = udp
@@ -65,76 +83,142 @@ class Launcher:
         def py(s: str) -> list[str]:
             return [sys.executable, "-m", MODULES[s].split(".")[0]]
 
+        def sec(s: str) -> list[str]:
+            if self.secrets is None:
+                return ["--insecure"]
+            key = [] if s == "position" else ["--mavlink-key", str(self.secrets.mavlink_key)]
+            return key + ([] if s == "plant" else ["--zenoh-config", str(self.secrets.zenoh(s))])
+
+        # with a tap (forge:actuator-replay), the commands pass through the harness on their way to the plant
+        to_plant = udp.get("tap", udp["plant"])
         cmds = {
             "bridge": [*py("bridge"), "--mavlink-listen", f"udpin:127.0.0.1:{udp['bridge']}", "--mode", "router",
                        "--listen", z],
             "position": [*py("position"), "--mode", "client", "--connect", z],
             "attitude": [*py("attitude"), "--mavlink-listen", f"udpin:127.0.0.1:{udp['attitude']}",
-                         "--mavlink-plant", f"udpout:127.0.0.1:{udp['plant']}", "--mode", "client", "--connect", z],
+                         "--mavlink-plant", f"udpout:127.0.0.1:{to_plant}", "--mode", "client", "--connect", z],
             "plant": [*py("plant"), "--mavlink-listen", f"udpin:127.0.0.1:{udp['plant']}",
                       "--mavlink-attitude", f"udpout:127.0.0.1:{udp['attitude']}",
                       "--mavlink-telemetry", f"udpout:127.0.0.1:{udp['bridge']}", "--plant", self.spec.plant],
         }
-        return {s: c + common + self.extra.get(s, []) for s, c in cmds.items()}
+        return {s: c + common + sec(s) + self.extra.get(s, []) for s, c in cmds.items()}
 
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         for f in ("metrics.json", "plant.npz", "plant.json", "attitude.json", "attitude.npz", "position.json",
-                  "bridge.json"):
+                  "bridge.json", "faults.json"):
             (self.out / f).unlink(missing_ok=True)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         for s in SERVICES:
-            log = open(self.out / f"{s}.log", "wb")
-            self._logs[s] = log
-            self.procs[s] = subprocess.Popen(self.commands[s], stdout=log, stderr=subprocess.STDOUT, env=env,
-                                             start_new_session=True)
+            self._spawn(s, "wb")
+
+    def _spawn(self, s: str, mode: str) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        log = open(self.out / f"{s}.log", mode)  # closed in stop()
+        old = self._logs.get(s)
+        if old is not None:
+            old.close()
+        self._logs[s] = log
+        self.procs[s] = subprocess.Popen(self.commands[s], stdout=log, stderr=subprocess.STDOUT, env=env,
+                                         start_new_session=True)
+        self.exits.pop(s, None)
 
     def last_line(self, s: str) -> str:
+        """The service's own last error line (``[s] error: ...``), else its last line."""
         try:
             lines = (self.out / f"{s}.log").read_text(errors="replace").strip().splitlines()
         except OSError:
             return ""
-        errors = [ln for ln in lines if "error" in ln]
+        own = [ln for ln in lines if ln.startswith(f"[{s}] error:")]
+        errors = own or [ln for ln in lines if "error" in ln.lower() and ln.startswith(f"[{s}]")]
         return (errors or lines or [""])[-1]
 
+    def _poll(self) -> None:
+        now = time.monotonic()
+        for s, p in self.procs.items():
+            rc = p.poll()
+            if rc is not None and s not in self.exits:
+                self.exits[s] = (now, rc)
+
+    def first_failure(self) -> str | None:
+        """The service that failed first (a non-zero exit, not stopped on purpose); the bridge last,
+        since it exits because of the others."""
+        failed = [(s == "bridge", t, s) for s, (t, rc) in self.exits.items() if rc != 0 and s not in self.killed]
+        return min(failed)[2] if failed else None
+
     def wait(self, timeout: float) -> int:
-        """Wait for the bridge to finish the run, then record it (:meth:`record`); raise
-        :class:`LaunchError` if a service fails first."""
+        """Wait for the bridge to finish the run, then record it (:meth:`record`). If a service
+        fails first, stop the others (each writes what it has), record the partial run and raise
+        :class:`LaunchError` naming that service."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            for s, p in self.procs.items():
-                rc = p.poll()
-                if rc is None:
-                    continue
-                if s == "bridge":
-                    self.record()
-                    if rc != 0:
-                        raise LaunchError(f"bridge exited with code {rc}: {self._culprit()}")
-                    return rc
-                if rc != 0 and s not in self.killed:
-                    raise LaunchError(f"{s} service exited with code {rc}: {self.last_line(s)}")
+            self._poll()
+            failed = self.first_failure()
+            if "bridge" in self.exits or failed is not None:
+                if failed == "bridge":  # it ends because of the others: give them time to say why
+                    settle = time.monotonic() + 3.0
+                    while time.monotonic() < settle and any(p.poll() is None for p in self.procs.values()):
+                        time.sleep(0.05)
+                    self._poll()
+                    failed = self.first_failure()
+                if failed is not None and failed != "bridge":
+                    self.stop(grace=15.0)
+                    self._poll()
+                self.record()
+                failed = self.first_failure()
+                if failed is not None:
+                    rc = self.exits[failed][1]
+                    raise LaunchError(f"{failed} service exited with code {rc}: {self.last_line(failed)} "
+                                      f"(partial record in {self.out / 'metrics.json'})")
+                return self.exits["bridge"][1]
             time.sleep(0.05)
-        raise LaunchError(f"the run did not finish within {timeout:g} s ({self._culprit()})")
+        self.stop(grace=15.0)
+        self.record()
+        raise LaunchError(f"the run did not finish within {timeout:g} s ({self._culprit()}; partial record in "
+                          f"{self.out / 'metrics.json'})")
 
-    def record(self) -> dict[str, Any] | None:
-        """Merge the services' records into ``metrics.json`` (None if the plant left no record)."""
+    def record(self) -> dict[str, Any]:
+        """Merge the services' records into ``metrics.json`` (a partial one if the plant left none)."""
         from quadcascade import recorder
 
-        if not (self.out / "plant.npz").exists():
-            return None
         return recorder.finalize(self.spec, self.out)
 
     def _culprit(self) -> str:
-        for s in ("plant", "attitude", "position", "bridge"):
-            rc = self.procs[s].poll() if s in self.procs else None
-            if rc not in (None, 0) and s not in self.killed:
-                return f"{s}: {self.last_line(s)}"
+        failed = self.first_failure()
+        if failed is not None:
+            return f"{failed}: {self.last_line(failed)}"
         return f"bridge: {self.last_line('bridge')}"
 
     def kill(self, s: str, sig: int = signal.SIGKILL) -> None:
         """Kill one service on purpose (fault tests); its exit then does not fail the run."""
         self.killed.add(s)
-        os.killpg(self.procs[s].pid, sig)
+        try:
+            os.killpg(self.procs[s].pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop_for(self, s: str, seconds: float) -> None:
+        """SIGSTOP one service, SIGCONT it ``seconds`` later (a frozen process, e.g. a stalled computer)."""
+        pid = self.procs[s].pid
+        os.killpg(pid, signal.SIGSTOP)
+
+        def resume() -> None:
+            try:
+                os.killpg(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+
+        timer = threading.Timer(seconds, resume)
+        timer.daemon = True
+        timer.start()
+
+    def restart(self, s: str, _: float = 0.0) -> None:
+        """Start a service again (killing it first if it still runs); its exit counts again."""
+        p = self.procs[s]
+        if p.poll() is None:
+            self.kill(s)
+            p.wait()
+        self.killed.discard(s)
+        self._spawn(s, "ab")
 
     def stop(self, grace: float = 5.0) -> dict[str, int | None]:
         """SIGINT every service still running, SIGKILL after ``grace`` s; return the exit codes."""
@@ -166,16 +250,36 @@ class Launcher:
         self.stop()
 
 
-def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str, list[str]] | None = None
-        ) -> dict[str, Any]:
-    """Fly one run with the services as processes; record it (``metrics.json``) and return its metrics."""
+def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str, list[str]] | None = None,
+        faults: tuple[Fault, ...] = (), insecure: bool = False) -> dict[str, Any]:
+    """Fly one run with the services as processes; record it (``metrics.json``) and return its metrics.
+
+    ``faults``: the timed faults of ``--inject`` (the wire faults are already in ``spec``).
+    ``insecure``: no signing, no Zenoh authentication (else a fresh secrets set in ``out/secrets``).
+    """
     timeout = timeout if timeout is not None else 60.0 + 10.0 * spec.run_duration + 3 * spec.peer_timeout
-    with Launcher(spec, out, extra) as launcher:
-        launcher.wait(timeout)
+    forged = {f.target for f in faults if f.kind == "forge"}
+    launcher = Launcher(spec, out, extra, insecure=insecure, insider=bool(forged & set(INSIDER_FORGERIES)),
+                        tap="actuator-replay" in forged)
+    tap = Tap(launcher.ports["tap"], launcher.ports["plant"]) if "tap" in launcher.ports else None
+    try:
+        with launcher:
+            cfg = spec.config
+            injector = Injector(faults, zenoh=launcher.zenoh, ports=launcher.ports, dt=cfg.sim.dt,
+                                dt_us=cfg.sim.dt_us, omega_max=cfg.airframe.omega_max,
+                                planned=ticks_for(cfg, spec.run_duration), out=out,
+                                actions={"kill": lambda s, _: launcher.kill(s), "stop": launcher.stop_for,
+                                         "restart": launcher.restart},
+                                secrets=launcher.secrets, tap=tap)
+            injector.start()
+            try:
+                launcher.wait(timeout)
+            finally:
+                injector.stop()
+    finally:
+        if tap is not None:
+            tap.close()
     path = out / "metrics.json"
-    if not path.exists():
-        raise LaunchError(f"the run ended without a plant record ({out / 'plant.npz'} is missing); "
-                          f"see the logs in {out}")
     m: dict[str, Any] = json.loads(path.read_text())
     return m
 

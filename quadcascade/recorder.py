@@ -25,6 +25,7 @@ from foundation.stats import summary
 from plant import model
 from quadcascade import metrics, report
 from quadcascade.cosim import RunResult, controls_per_tick
+from quadcascade.faults import load_record as load_faults
 
 STAGES = ("attitude", "position")
 
@@ -64,8 +65,33 @@ def load_run(spec: RunSpec, out: Path, plant_name: str = "builtin") -> RunResult
                      solve_ms={}, plant_name=plant_name)
 
 
+def _reasons(plant: dict[str, Any], att: dict[str, Any], services: dict[str, dict[str, Any]]
+             ) -> tuple[str | None, tuple[str, ...], tuple[str, ...]]:
+    """(incomplete, failsafe, stages lost) as the services reported them."""
+    incomplete = None if plant.get("complete") else (
+        f"the plant stopped at tick {plant.get('ticks', 0)} of {plant.get('ticks_planned', '?')}"
+        + (f": {plant['failure']}" if plant.get("failure") else "") if plant else
+        "the plant left no record (plant.json): it did not start, or was killed")
+    fs = plant.get("failsafe")
+    failsafe = (f"the plant cut the motors at t = {fs.get('t', 0):.3f} s: {fs.get('reason', '')}",) \
+        if isinstance(fs, dict) else ()
+    lost = [f"{s} stage never reported" for s in STAGES if s not in services and s != "position"]
+    ref_lost = att.get("reference_lost")
+    held = (f"no reference after t = {ref_lost.get('t', 0):.3f} s: the attitude stage flew its last prediction "
+            f"to the end ({att.get('hold_s', 0):.2f} s held)") if isinstance(ref_lost, dict) else ""
+    if "position" not in services:
+        lost.append("position stage never reported" + (f"; {held}" if held else ""))
+    elif held:
+        lost.append(f"the position stage fell silent: {held}")
+    return incomplete, failsafe, tuple(lost)
+
+
 def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
-    """Merge the services' records in ``out`` (default ``spec.out``) into ``metrics.json``; return it."""
+    """Merge the services' records in ``out`` (default ``spec.out``) into ``metrics.json``; return it.
+
+    Whatever happened, it writes a ``metrics.json`` with a verdict: without a plant record it is
+    a partial one (``complete: false``, no MSE, verdict ``incomplete``).
+    """
     folder = Path(out if out is not None else spec.out or ".")
     plant = _read_json(folder / "plant.json")
     bridge = _read_json(folder / "bridge.json")
@@ -75,23 +101,33 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
         data = _read_json(folder / f"{s}.json") or heard.get(s) or {}
         if data:
             services[s] = data
-    r = load_run(spec, folder, plant.get("plant", "builtin"))
     att, pos = services.get("attitude", {}), services.get("position", {})
-    r.qp_failures = int(att.get("qp_failures", 0))
-    r.motor_limit_violations = int(att.get("motor_limit_violations", 0))
-    r.position_solver_failures = int(pos.get("solver_failures", 0))
     rejected = sum(_rejections(d) for d in (*services.values(), plant, bridge))
+    incomplete, failsafe, lost = _reasons(plant, att, services)
     run_counts = verdict.Counts(position_solves=int(pos.get("solves", 0)),
-                                solver_failures=r.position_solver_failures,
+                                solver_failures=int(pos.get("solver_failures", 0)),
                                 attitude_steps=int(att.get("solve_ms", {}).get("n", 0) or 0),
-                                qp_failures=r.qp_failures, rejected_inputs=rejected)
-    incomplete = None if plant.get("complete") else (
-        f"the plant stopped at tick {plant.get('ticks', 0)} of {plant.get('ticks_planned', '?')}"
-        + (f": {plant['failure']}" if plant.get("failure") else ""))
-    lost = tuple(f"{s} stage never reported" for s in STAGES if s not in services)
+                                qp_failures=int(att.get("qp_failures", 0)), overruns=int(pos.get("overruns", 0)),
+                                rejected_inputs=rejected)
+    faults = load_faults(folder)
+    if not (folder / "plant.npz").exists():
+        v = verdict.judge(spec.config.verdict, counts=run_counts, incomplete=incomplete or "no plant record",
+                          failsafe=failsafe, stages_lost=lost)
+        m: dict[str, Any] = {"scenario": spec.scenario, "controller": spec.controller, "mode": spec.mode,
+                             "complete": False, "mse_cm2": None, "samples": 0, "verdict": v.to_dict(),
+                             "rejected_inputs": rejected, "faults": faults, "plant_stats": plant,
+                             "services": services, "missing_services": sorted(set(STAGES) - set(services)),
+                             "files": []}
+        write_json(folder / "metrics.json", m)
+        return m
+    r = load_run(spec, folder, plant.get("plant", "builtin"))
+    r.qp_failures = run_counts.qp_failures
+    r.motor_limit_violations = int(att.get("motor_limit_violations", 0))
+    r.position_solver_failures = run_counts.solver_failures
     m = metrics.summarize(r, judged=metrics.judge(r, run_counts=run_counts, incomplete=incomplete,
-                                                 stages_lost=lost))
+                                                 failsafe=failsafe, stages_lost=lost))
     m["rejected_inputs"] = rejected
+    m["position_overruns"] = run_counts.overruns
     none = summary([])
     m["mode"] = spec.mode
     m["solve_ms"] = {"position": pos.get("solve_ms", att.get("position_solve_ms", none))}
@@ -103,7 +139,10 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     m["complete"] = plant.get("complete", False)
     m["realtime_factor"] = plant.get("realtime_factor")
     m["wall_s"] = plant.get("wall_s", m["wall_s"])
-    m["events"] = att.get("events", [])
+    m["failsafe"] = plant.get("failsafe")
+    m["attitude_hold_s"] = att.get("hold_s", 0.0)
+    m["events"] = [*plant.get("events", []), *att.get("events", []), *pos.get("events", [])]
+    m["faults"] = faults
     m["services"] = {**services, **({"bridge": {k: v for k, v in bridge.items() if k != "stages"}} if bridge else {})}
     m["plant_stats"] = plant
     m["missing_services"] = sorted(set(STAGES) - set(services))

@@ -14,7 +14,19 @@ from bridge import mavlink_codec as mc
 from bridge import mavlink_mapping as mm
 from bridge import mavlink_udp as mu
 from bridge.mavlink_mapping import mavlink
-from bridge.messages import RUN_COMPLETE, RUN_FAILED, ActuatorMsg, MessageError, RejectCounter, StateMsg, encode
+from bridge.messages import (
+    CONTROL_COMPLETE,
+    CONTROL_FAILED,
+    RUN_COMPLETE,
+    RUN_FAILED,
+    ActuatorMsg,
+    ControlMsg,
+    MessageError,
+    RejectCounter,
+    StateMsg,
+    control_fits,
+    encode,
+)
 from foundation.config import Airframe
 
 OMEGA_MAX = Airframe().omega_max
@@ -207,11 +219,22 @@ def test_heartbeats() -> None:
     assert mm.heartbeat(mm.ATTITUDE_CTRL).system_status == mavlink.MAV_STATE_STANDBY
 
 
-def test_run_status_statustext() -> None:
-    for text in (RUN_COMPLETE, RUN_FAILED):
-        assert mm.status_in(wire([mm.heartbeat(mm.PLANT), mm.statustext(text)])) == text
-    assert mm.status_in(wire([mm.statustext("quadcascade: something else")])) is None
-    assert mm.status_in([]) is None
+def test_run_control_travels_as_a_validated_message_not_statustext() -> None:
+    planned = 5000
+    sent = [ControlMsg(planned, CONTROL_COMPLETE, planned), ControlMsg(1234, CONTROL_FAILED, planned)]
+    got = mm.controls_from_messages(wire([mm.heartbeat(mm.PLANT), *mm.control_messages(sent[0]),
+                                          *mm.control_messages(sent[1])]))
+    assert got == sent and [c.text for c in got] == [RUN_COMPLETE, RUN_FAILED]
+    # a STATUSTEXT saying the same is no run control any more
+    text = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, RUN_COMPLETE.encode(), 0, 0)
+    assert mm.controls_from_messages(wire([text])) == []
+    # the receiver checks it against the run it flies
+    assert control_fits(sent[0], planned, planned - 2, 100) is None
+    assert "ends at tick" in str(control_fits(ControlMsg(1000, CONTROL_COMPLETE, planned), planned, 1000, 100))
+    assert "newest state" in str(control_fits(sent[0], planned, 1000, 100))  # forged early completion
+    assert "planned" in str(control_fits(ControlMsg(planned, CONTROL_COMPLETE, 7), planned, planned, 100))
+    assert control_fits(sent[1], planned, 1230, 100) is None
+    assert "newest state" in str(control_fits(sent[1], planned, None, 100))
 
 
 def test_sequence_numbers_increase() -> None:

@@ -12,11 +12,14 @@ import pytest
 from bridge.keys import KeyExprError, keys
 from bridge.messages import (
     ACTUATOR_SIZE,
+    CONTROL_COMPLETE,
+    CONTROL_SIZE,
     MAX_HORIZON,
     REJECT_REASONS,
     STATE_SIZE,
     VERSION,
     ActuatorMsg,
+    ControlMsg,
     MessageError,
     RejectCounter,
     StateMsg,
@@ -98,9 +101,10 @@ def test_awkward_floats_survive_exactly() -> None:
 def test_sizes_and_layout() -> None:
     assert len(encode(state_msg())) == STATE_SIZE == 128
     assert len(encode(actuator_msg())) == ACTUATOR_SIZE == 64 == 8 + 3 * 8 + 4 * 8
-    assert len(encode(reference_msg(30))) == reference_size(30) == 40 + 8 * (26 + 17 * 30)
+    assert len(encode(reference_msg(30))) == reference_size(30) == 48 + 8 * (26 + 17 * 30)
+    assert len(encode(ControlMsg(5000, CONTROL_COMPLETE, 5000))) == CONTROL_SIZE == 32
     data = encode(state_msg())
-    assert data[:2] == b"QC" and data[2] == 1 and data[3] == VERSION == 2
+    assert data[:2] == b"QC" and data[2] == 1 and data[3] == VERSION == 3
 
 
 def test_decoded_arrays_are_read_only_and_messages_frozen() -> None:
@@ -181,8 +185,9 @@ def _patch(data: bytes, offset: int, fmt: str, value: object) -> bytes:
 
 def bad_inputs() -> list[tuple[str, bytes]]:
     s, r, a = encode(state_msg()), encode(reference_msg(5)), encode(actuator_msg())
+    c = encode(ControlMsg(5000, CONTROL_COMPLETE, 5000))
     n5 = 5
-    x_row = 40 + 8 * 13  # first row of X in a Prediction
+    x_row = 48 + 8 * 13  # first row of X in a Prediction
     cases: list[tuple[str, bytes]] = [
         ("size", b""),
         ("size", s[:7]),
@@ -193,7 +198,13 @@ def bad_inputs() -> list[tuple[str, bytes]]:
         ("magic", b"XX" + s[2:]),
         ("type", s[:2] + bytes([9]) + s[3:]),
         ("version", s[:3] + bytes([1]) + s[4:]),  # the wire format before ActuatorMsg lost u
-        ("version", a[:3] + bytes([3]) + a[4:]),
+        ("version", a[:3] + bytes([2]) + a[4:]),  # before Prediction.flags and ControlMsg
+        ("size", c + b"\0"),
+        ("header", _patch(c, 4, "<I", 1)),
+        ("tick", _patch(c, 8, "<q", -1)),
+        ("control", _patch(c, 16, "<q", 7)),  # unknown kind
+        ("control", _patch(c, 24, "<q", -1)),  # negative planned ticks
+        ("flags", _patch(r, 40, "<q", 8)),  # an unknown Prediction flag
         ("version", r[:3] + bytes([0]) + r[4:]),
         ("header", _patch(s, 4, "<I", 3)),
         ("horizon", _patch(r, 4, "<I", 0)),
@@ -213,7 +224,7 @@ def bad_inputs() -> list[tuple[str, bytes]]:
         ("nonfinite", _patch(a, 32, "<d", float("nan"))),  # omega
         ("nonfinite", _patch(a, len(a) - 8, "<d", float("inf"))),  # last omega entry
         ("quaternion", _patch(s, 24 + 8 * 6, "<d", 1.5)),  # q_w of x
-        ("quaternion", _patch(r, 40 + 8 * 6, "<d", 2.0)),  # q_w of x0
+        ("quaternion", _patch(r, 48 + 8 * 6, "<d", 2.0)),  # q_w of x0
         ("quaternion", _patch(r, x_row + 8 * (13 * 3 + 7), "<d", 1.5)),  # a q_x in row 3 of X
         ("sample_time", _patch(r, 24, "<d", 0.0)),
         ("sample_time", _patch(r, 24, "<d", -0.3)),
@@ -235,7 +246,8 @@ def test_every_rejection_reason(reason: str, data: bytes) -> None:
 
 
 def test_all_reasons_are_exercised() -> None:
-    exercised = {r for r, _ in bad_inputs()} | {"type", "malformed"}
+    # "future" and "stale" are the receivers' acceptance windows (tests/test_acceptance.py)
+    exercised = {r for r, _ in bad_inputs()} | {"type", "malformed", "future", "stale"}
     assert exercised == set(REJECT_REASONS)
 
 

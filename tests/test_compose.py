@@ -15,6 +15,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import wait_for_line
 
@@ -83,6 +84,19 @@ def project(tmp_path: Path, image: str) -> Iterator[list[Project]]:
         assert p.leftovers() == [], f"compose down left {p.leftovers()}"
 
 
+def fly_detached(p: Project, seconds: float) -> None:
+    """``up -d``, then wait until the plant's clock has run ``seconds`` (about)."""
+    p.run("up", "-d", timeout=300)
+    wait_for_line(p.results / "logs" / "plant.log", "clock started", timeout=120)
+    time.sleep(seconds)
+
+
+def bridge_exit(p: Project) -> str:
+    """``docker wait`` on the bridge container: its exit code, the run's verdict."""
+    bridge = p.run("ps", "-q", "bridge").stdout.strip()
+    return subprocess.run(["docker", "wait", bridge], capture_output=True, text=True, timeout=300).stdout.strip()
+
+
 def in_process_mse(duration: float) -> float:
     r = cosim.run(Config(), get("step"), "cascade", duration=duration)
     return metrics.mse_cm2(r.X[:, 0:3], r.P_ref)
@@ -109,15 +123,12 @@ def test_stopping_the_position_container_holds_and_restarting_resumes(
         tmp_path: Path, project: list[Project]) -> None:
     p = Project(tmp_path, SCENARIO="step", DURATION="14", RUN_MODE="realtime")
     project.append(p)
-    p.run("up", "-d", timeout=300)
-    wait_for_line(p.results / "logs" / "plant.log", "clock started", timeout=120)
-    time.sleep(3.0)
+    fly_detached(p, 3.0)
     p.run("stop", "-t", "5", "position")
     wait_for_line(p.results / "events.log", "no reference for", timeout=30)
     time.sleep(2.0)
     p.run("start", "position")
-    bridge = p.run("ps", "-q", "bridge").stdout.strip()
-    rc = subprocess.run(["docker", "wait", bridge], capture_output=True, text=True, timeout=300).stdout.strip()
+    rc = bridge_exit(p)
     assert rc == "0", (p.results / "logs" / "bridge.log").read_text()[-2000:]
     m = json.loads((p.results / "metrics.json").read_text())
     assert m["complete"]
@@ -138,3 +149,21 @@ def test_the_fmu_is_swapped_through_compose(tmp_path: Path, project: list[Projec
     p.run("up", "--exit-code-from", "bridge", timeout=600)
     m = json.loads((p.results / "metrics.json").read_text())
     assert m["plant"] == "variant.fmu" and m["complete"]
+
+
+def test_killing_the_attitude_container_fails_safe_and_the_bridge_says_so(
+        tmp_path: Path, project: list[Project]) -> None:
+    """The fault table's kill:attitude row, by hand as docker-compose.yml documents it."""
+    p = Project(tmp_path, SCENARIO="step", DURATION="6", RUN_MODE="realtime")
+    project.append(p)
+    fly_detached(p, 2.0)
+    p.run("kill", "attitude")
+    rc = bridge_exit(p)
+    m = json.loads((p.results / "metrics.json").read_text())
+    kinds = [r["kind"] for r in m["verdict"]["reasons"]]
+    assert rc == "11" and kinds[0] == "failsafe", (rc, m["verdict"])
+    assert m["complete"] and m["failsafe"]["t"] > 1.5
+    with np.load(p.results / "plant.npz") as d:
+        omega = d["omega"]
+    assert np.all(omega[m["failsafe"]["tick"]:] == 0)
+    assert "failsafe, motors off" in (p.results / "logs" / "plant.log").read_text()

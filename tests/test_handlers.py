@@ -20,6 +20,20 @@ def hover_state_msg(tick: int) -> StateMsg:
     return StateMsg(tick, 0, hover_state())
 
 
+class SimClock:
+    """A realtime receiver's clock, moved by the test: ``at(tick)`` sets it to that tick's time."""
+
+    def __init__(self, dt: float) -> None:
+        self.dt, self.t = dt, 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def at(self, tick: int) -> int:
+        self.t = tick * self.dt
+        return tick
+
+
 @pytest.fixture(scope="module")
 def ref0(cfg: Config) -> Prediction:
     pos = PositionHandler(cfg, get("step").setpoint, "lockstep")
@@ -39,11 +53,12 @@ def test_position_solves_only_on_its_grid_and_repeats_itself(cfg: Config) -> Non
 
 
 def test_position_realtime_solves_once_per_sample_on_the_attitude_grid(cfg: Config) -> None:
-    pos = PositionHandler(cfg, get("hover").setpoint, "realtime")
+    clock = SimClock(cfg.sim.dt)
+    pos = PositionHandler(cfg, get("hover").setpoint, "realtime", clock=clock)
     assert pos.on_state(hover_state_msg(0)) is not None
-    assert pos.on_state(hover_state_msg(cfg.ticks_p - 2)) is None  # not due yet
-    assert pos.on_state(hover_state_msg(cfg.ticks_p + 1)) is None  # due, but off the h_a grid
-    late = pos.on_state(hover_state_msg(cfg.ticks_p + 4))  # the first one on the grid after the due time
+    assert pos.on_state(hover_state_msg(clock.at(cfg.ticks_p - 2))) is None  # not due yet
+    assert pos.on_state(hover_state_msg(clock.at(cfg.ticks_p + 1))) is None  # due, but off the h_a grid
+    late = pos.on_state(hover_state_msg(clock.at(cfg.ticks_p + 4)))  # the first one on the grid after the due time
     assert late is not None and late.tick == cfg.ticks_p + 4
 
 
@@ -56,6 +71,8 @@ def test_attitude_lockstep_waits_for_the_reference_of_the_same_tick(cfg: Config,
     assert att.on_state(hover_state_msg(0)) is cmd  # retransmission: the cached command
     nxt = att.on_state(hover_state_msg(cfg.ticks_a))
     assert nxt is not None and nxt.tick == cfg.ticks_a  # between position samples no reference is needed
+    for tick in range(2 * cfg.ticks_a, cfg.ticks_p, cfg.ticks_a):
+        assert att.on_state(hover_state_msg(tick)) is not None
     assert att.on_state(hover_state_msg(cfg.ticks_p)) is None  # the next sample waits again
 
 
@@ -73,34 +90,44 @@ def test_monolithic_passes_the_first_control_through_and_holds_it(cfg: Config, r
     assert cmd is not None
     np.testing.assert_array_equal(att.rec.U[-1], ref0.U[0])
     np.testing.assert_array_equal(cmd.omega, model.motor_speeds(cfg.airframe, ref0.U[0]))
+    for tick in range(cfg.ticks_a, cfg.ticks_a * 10, cfg.ticks_a):
+        assert att.on_state(hover_state_msg(tick)) is not None
     later = att.on_state(hover_state_msg(cfg.ticks_a * 10))
     assert later is not None
     np.testing.assert_array_equal(att.rec.U[-1], ref0.U[0])
     np.testing.assert_array_equal(later.omega, cmd.omega)
-    assert att.rec.solve_ms == []
-    assert att.rec.command_ticks == [0, cfg.ticks_a * 10]
+    assert len(att.rec.solve_ms) == 0
+    assert att.rec.command_ticks.tolist() == list(range(0, cfg.ticks_a * 11, cfg.ticks_a))
 
 
 def test_attitude_realtime_starts_with_a_reference_and_reports_its_loss(cfg: Config, ref0: Prediction) -> None:
-    att = AttitudeHandler(cfg, "cascade", "realtime")
+    clock = SimClock(cfg.sim.dt)
+    att = AttitudeHandler(cfg, "cascade", "realtime", clock=clock)
     assert att.on_state(hover_state_msg(0)) is None  # no reference yet: no command (the plant waits)
-    assert att.on_reference(ref0) is not None
-    assert att.on_state(hover_state_msg(1)) is None  # off the h_a grid
+    first = att.on_reference(ref0)
+    assert first is not None
+    assert att.on_state(hover_state_msg(0)) is first  # the plant re-sends state 0 if the answer was lost
+    assert att.on_state(hover_state_msg(clock.at(1))) is None  # off the h_a grid
     for tick in range(2, 3 * cfg.ticks_p, cfg.ticks_a):  # references stopped coming
-        cmd = att.on_state(hover_state_msg(tick))
+        cmd = att.on_state(hover_state_msg(clock.at(tick)))
         assert cmd is not None and np.all(np.isfinite(cmd.omega))
     assert any("no reference for" in e for e in att.rec.events)
-    beyond = att.on_state(hover_state_msg(cfg.ticks_p * (cfg.position.N + 3)))  # past the whole prediction
+    assert att.rec.lost_since_tick == 2 * cfg.ticks_p and att.rec.max_reference_age_s > 2 * cfg.position.h
+    beyond = att.on_state(hover_state_msg(clock.at(cfg.ticks_p * (cfg.position.N + 3))))  # past the prediction
     assert beyond is not None and np.all(np.isfinite(beyond.omega))
+    att.finish(cfg.ticks_p * (cfg.position.N + 3))
+    assert att.rec.hold_s == pytest.approx((cfg.ticks_p * (cfg.position.N + 1)) * cfg.sim.dt)
+    assert att.rec.silent_since_tick == 0  # no reference since the first: the position stage is lost
 
 
 def test_plant_lockstep_steps_only_on_the_awaited_command(cfg: Config) -> None:
     plant = BuiltinPlant(cfg.airframe, cfg.sim)
     h = PlantHandler(cfg, plant, "lockstep", n_ticks=5, seed=0)
     omega = model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
-    assert h.on_actuator(ActuatorMsg(3, 0, 0, omega)) is None and h.rec.stale_commands == 1
+    assert h.on_actuator(ActuatorMsg(3, 0, 0, omega)) is None and h.counter["future"] == 1  # not published yet
     s = h.on_actuator(ActuatorMsg(0, 0, 0, omega))
     assert s is not None and s.tick == cfg.ticks_a  # the command is held for h_a
+    assert h.on_actuator(ActuatorMsg(0, 0, 0, omega)) is None and h.rec.stale_commands == 1  # a duplicate
     h.on_actuator(ActuatorMsg(2, 0, 0, omega))
     last = h.on_actuator(ActuatorMsg(4, 0, 0, omega))
     assert last is None and h.done and h.tick == 5  # the last period is cut at the end of the run

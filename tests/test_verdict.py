@@ -122,10 +122,10 @@ def test_counts_within_their_tolerance_are_ok(cfg: Config) -> None:
 
 
 def test_exit_codes_are_distinct_documented_and_ordered_by_severity() -> None:
-    assert vd.KINDS == ("diverged", "failsafe", "stage_lost", "incomplete", "solver_failures", "overruns",
+    assert vd.KINDS == ("failsafe", "diverged", "stage_lost", "incomplete", "solver_failures", "overruns",
                         "rejected_input")
     codes = [vd.EXIT_CODES[k] for k in vd.KINDS]
-    assert codes == sorted(codes) == list(range(10, 17))
+    assert sorted(codes) == list(range(10, 17))  # each kind its own code; a failsafe run also diverges
     assert not set(codes) & {errors.EXIT_OK, errors.EXIT_USAGE, errors.EXIT_PEER, errors.EXIT_RUNTIME,
                              errors.EXIT_INTERRUPTED}
     assert (errors.EXIT_OK, errors.EXIT_USAGE, errors.EXIT_PEER, errors.EXIT_RUNTIME) == (0, 2, 3, 4)
@@ -135,7 +135,7 @@ def test_exit_codes_are_distinct_documented_and_ordered_by_severity() -> None:
     for r in range(1, len(vd.KINDS) + 1):  # any mix: the most severe reason's code, reasons sorted
         for subset in itertools.combinations(reversed(vd.KINDS), r):
             v = Verdict.of(Reason(k, "x") for k in subset)
-            assert v.exit_code == min(vd.EXIT_CODES[k] for k in subset)
+            assert v.exit_code == vd.EXIT_CODES[min(subset, key=vd.KINDS.index)]
             assert [x.kind for x in v.reasons] == sorted(subset, key=vd.KINDS.index)
 
 
