@@ -131,6 +131,7 @@ class Impairment(Generic[T]):
         self._rng = np.random.default_rng([seed, *name.encode()]) if loss > 0 else None
         self._clock = clock
         self._line: list[tuple[float, int, T]] = []
+        self._ready: list[T] = []  #: admitted inputs with no delay to wait
         self._n = 0
         self.dropped = 0
 
@@ -149,15 +150,19 @@ class Impairment(Generic[T]):
         """Delay ``item`` (dropped here already if the loss says so)."""
         if not self.admit():
             return
+        if not self.delay:  # no delay line: due at once, in order
+            self._ready.append(item)
+            return
         heapq.heappush(self._line, (self._clock() + self.delay, self._n, item))
         self._n += 1
 
     def due(self) -> list[T]:
         """The delayed inputs whose time has come, oldest first."""
-        now = self._clock()
-        out: list[T] = []
-        while self._line and self._line[0][0] <= now:
-            out.append(heapq.heappop(self._line)[2])
+        out, self._ready = self._ready, []
+        if self._line:
+            now = self._clock()
+            while self._line and self._line[0][0] <= now:
+                out.append(heapq.heappop(self._line)[2])
         return out
 
     def next_due_in(self) -> float | None:

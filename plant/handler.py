@@ -136,11 +136,10 @@ class PlantHandler:
         self.rec.commands += 1
         if tick > msg.tick + self.cfg.ticks_a:
             self.rec.deadline_misses += 1
-        self._cmd_tick = msg.tick
-        if self._cmd_tick >= 0 and self.rec.commands > 1:
+        if self.rec.commands > 1:  # the first one starts the clock
             gap = (tick - self._cmd_at) * self.cfg.sim.dt * 1e3
             self.rec.max_command_gap_ms = max(self.rec.max_command_gap_ms, gap)
-        self._cmd_at = tick
+        self._cmd_tick, self._cmd_at = msg.tick, tick
         if not self.failsafe:
             self._omega = msg.omega
         return None
