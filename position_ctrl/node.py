@@ -76,13 +76,13 @@ def main(argv: list[str] | None = None) -> int:
     reported = 0
     try:
         while not stop and not ended:
+            ended += _run_control(sub_ctl, handler, planned, counter)
             sample = sub.try_recv()
             while sample is not None:
                 line.push(sample.payload.to_bytes())
                 sample = sub.try_recv()
             batch = line.due()
             if not batch:
-                ended += _run_control(sub_ctl, handler, planned, counter)
                 bridge.check()
                 time.sleep(POLL_S)
                 continue
@@ -97,7 +97,6 @@ def main(argv: list[str] | None = None) -> int:
                 while reported < len(handler.events):
                     log(handler.events[reported])
                     reported += 1
-            ended += _run_control(sub_ctl, handler, planned, counter)
     finally:
         stats = {"service": "position", "mode": spec.mode, "solve_ms": summary(handler.solve_ms),
                  "solves": len(handler.solve_ms), "solver_failures": handler.solver_failures,

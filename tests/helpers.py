@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -16,3 +17,18 @@ def wait_for_line(path: Path, text: str, timeout: float = 30.0, poll: float = 0.
             return
         time.sleep(poll)
     pytest.fail(f"{path} never said {text!r}")
+
+
+def rejected_by(m: dict[str, Any], service: str) -> dict[str, int]:
+    """One service's refused inputs in a run's metrics, by reason (its nested ``rejected`` counts summed)."""
+    stats = m["plant_stats"] if service == "plant" else m["services"][service]
+    out: dict[str, int] = {}
+
+    def add(v: Any) -> None:
+        for k, n in v.items():
+            if isinstance(n, dict):
+                add(n)
+            else:
+                out[k] = out.get(k, 0) + n
+    add(stats["rejected"])
+    return out

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import rejected_by
 
 from foundation import errors
 from foundation.config import Config
@@ -141,20 +142,6 @@ FORGED = {
     "reference-future": {"attitude": {"future"}},
     "control-complete": {"attitude": {"control"}, "position": {"control"}, "bridge": {"control"}},
 }
-
-
-def rejected_by(m: dict[str, Any], service: str) -> dict[str, int]:
-    stats = m["plant_stats"] if service == "plant" else m["services"][service]
-    out: dict[str, int] = {}
-
-    def add(v: Any) -> None:
-        for k, n in v.items():
-            if isinstance(n, dict):
-                add(n)
-            else:
-                out[k] = out.get(k, 0) + n
-    add(stats["rejected"])
-    return out
 
 
 @pytest.mark.parametrize("forgery", list(FORGED))

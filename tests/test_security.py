@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from helpers import rejected_by
 
 from bridge import mavlink_mapping as mav
 from bridge.keys import keys
@@ -223,20 +224,6 @@ def kinds(m: dict[str, Any]) -> list[str]:
     return list(dict.fromkeys(r["kind"] for r in m["verdict"]["reasons"]))
 
 
-def rejected(m: dict[str, Any], service: str) -> dict[str, int]:
-    stats = m["plant_stats"] if service == "plant" else m["services"][service]
-    out: dict[str, int] = {}
-
-    def add(v: Any) -> None:
-        for key, n in v.items():
-            if isinstance(n, dict):
-                add(n)
-            else:
-                out[key] = out.get(key, 0) + n
-    add(stats["rejected"])
-    return out
-
-
 @pytest.fixture(scope="module")
 def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, dict[str, Any]]]:
     runs = {}
@@ -298,7 +285,7 @@ def test_in_window_mavlink_forgeries_are_rejected_by_reason_and_change_nothing(
     injected = m["faults"]["injected"][0]
     assert injected["t"] >= 1.0 and injected["sent"] > 0, m["faults"]
     assert rc == errors.EXIT_REJECTED_INPUT and kinds(m) == ["rejected_input"], m["verdict"]
-    reasons = rejected(m, "plant")
+    reasons = rejected_by(m, "plant")
     assert reasons.get(MAVLINK_FORGED[forgery], 0) > 0, reasons
     same_flight(tmp_path, m, mode, clean)
 
