@@ -3,76 +3,83 @@
 # Plain Dockerfile syntax only (no RUN --mount, no heredocs): it builds with the legacy builder
 # (docker-compose 1.29, engines without buildx) as well as with BuildKit.
 #
-#   With a registry:   docker build -t quadcascade:latest .
-#   Registry-free:     docker/build.sh   (local debootstrap base image + local wheelhouse)
+#   docker/build.sh                        registry-free: base image, wheelhouse, deps image, this
+#   docker-compose build                   this file alone, once docker/build.sh has made the deps image
+#   BASE_IMAGE=python:3.11-slim-bookworm docker/build.sh      the same on a registry base image
+#
+# It starts FROM the deps image (docker/deps.Dockerfile: the base image + gcc + /opt/venv with the
+# pinned dependencies), so the build context is the source tree only (the wheelhouse is in
+# .dockerignore). A source change re-runs a few COPY steps in an empty ("scratch") stage and one COPY
+# into the final image: on storage drivers without a native diff (here fuse-overlayfs) every step on
+# top of an image walks all of its files, so no build step of the project runs on the 1 GB deps image.
+# The project's modules are not byte-compiled in the image (Python compiles the ~80 modules in about
+# 0.3 s when a service starts); its metadata and console script come from a stage that depends on
+# pyproject.toml alone.
 #
 # Build arguments:
-#   BASE_IMAGE  Debian bookworm image with python3 (>= 3.11, venv module). Default: python:3.11-slim-bookworm;
-#               docker/build-base-image.sh makes quadcascade-base:bookworm without a registry.
-#   WHEELHOUSE  directory in the build context with wheels for docker/requirements.lock (default:
-#               wheelhouse, made by docker/make-wheelhouse.sh). If it has wheels, the dependencies are
-#               installed offline (pip --no-index); if it is absent or empty, from PyPI.
-#   UID         uid of the non-root user "quad" (default 1000), e.g. to write to bind mounts.
-#   PIP_INDEX_URL / PIP_EXTRA_INDEX_URL  optional, for a PyPI mirror.
-ARG BASE_IMAGE=python:3.11-slim-bookworm
+#   DEPS_IMAGE  the deps image (default quadcascade-deps:latest, which docker/build.sh tags). The
+#               build fails with one line if it was made from another requirements.lock.
+#   BASE_IMAGE  the image the deps image was built on (default quadcascade-base:bookworm); the build
+#               fails with one line if its python3 is not the deps image's.
+#   UID         uid of the image's non-root user "quad" (default 1000; compose runs every service
+#               as QC_UID:QC_GID instead).
+ARG DEPS_IMAGE=quadcascade-deps:latest
+ARG BASE_IMAGE=quadcascade-base:bookworm
+FROM ${DEPS_IMAGE} AS deps
 
 # ---------------------------------------------------------------------------------------------
-# deps: a venv with the pinned dependencies. Only the lock (and the wheels) are copied, so a
-# change to the project's source does not re-run this stage; the wheels stay out of the final image.
-FROM ${BASE_IMAGE} AS deps
-ARG WHEELHOUSE=wheelhouse
-ARG PIP_INDEX_URL
-ARG PIP_EXTRA_INDEX_URL
+# meta: the project's dist-info and console script, made by pip with the deps' pinned setuptools from
+# pyproject.toml and an empty skeleton of its packages (dropped again). Re-run only when
+# pyproject.toml, README.md or the deps image change.
+FROM ${BASE_IMAGE} AS meta
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 PIP_ROOT_USER_ACTION=ignore
-RUN python3 -m venv /opt/venv
-# The glob makes the wheel directory optional (no match is not an error when the lock matches).
-COPY docker/requirements.lock ${WHEELHOUSE}* /tmp/deps/
+COPY --from=deps /opt/venv/pyvenv.cfg /opt/venv/share/quadcascade/ /tmp/deps/
+COPY docker/requirements.lock docker/not-installed.txt /tmp/lock/
 RUN set -eu; \
-    if ls /tmp/deps/*.whl >/dev/null 2>&1; then \
-        echo "installing from the wheelhouse (offline)"; \
-        /opt/venv/bin/pip install --no-index --find-links /tmp/deps -r /tmp/deps/requirements.lock; \
-    else \
-        echo "no wheelhouse: installing from the package index"; \
-        /opt/venv/bin/pip install --only-binary=:all: -r /tmp/deps/requirements.lock; \
+    for f in requirements.lock not-installed.txt; do \
+        cmp -s "/tmp/lock/$f" "/tmp/deps/$f" || { \
+            echo "error: the deps image was made from another docker/$f: run docker/build.sh" >&2; exit 1; }; \
+    done; \
+    python3 -m venv --without-pip /opt/venv; \
+    if [ "$(grep -E '^(home|version) ' /opt/venv/pyvenv.cfg)" != "$(grep -E '^(home|version) ' /tmp/deps/pyvenv.cfg)" ]; then \
+        echo "error: BASE_IMAGE is not the image the deps image was built on (another python3): pass the same BASE_IMAGE" >&2; \
+        exit 1; \
     fi; \
-    /opt/venv/bin/pip check; \
-    rm -rf /tmp/deps
-
-# ---------------------------------------------------------------------------------------------
-# project: the project itself, installed with the pinned setuptools into a separate prefix that is
-# merged into the venv below. The context holds the wheelhouse too; this stage keeps it (and the
-# source tree) out of the final image.
-FROM deps AS project
-COPY . /tmp/src
+    site="$(/opt/venv/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')"; \
+    [ "$site" = /opt/venv/lib/python3.11/site-packages ] || { echo "error: the venv's site-packages is $site, not python3.11's" >&2; exit 1; }; \
+    tar -xzf /tmp/deps/buildtools.tar.gz -C "$site"
+COPY pyproject.toml README.md /tmp/src/
 RUN set -eu; \
-    /opt/venv/bin/pip install --no-index --no-deps --no-build-isolation --no-warn-script-location \
-        --prefix /tmp/prefix /tmp/src; \
-    site="$(/opt/venv/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib", vars={"base": "/tmp/prefix"}))')"; \
-    PYTHONPATH="$site" /opt/venv/bin/python -c "import quadcascade"
+    cd /tmp/src; \
+    /opt/venv/bin/python -c 'import tomllib; print("\n".join(p.rstrip("*") for p in tomllib.load(open("pyproject.toml", "rb"))["tool"]["setuptools"]["packages"]["find"]["include"]))' > packages.txt; \
+    while read -r pkg; do mkdir -p "$pkg"; : > "$pkg/__init__.py"; done < packages.txt; \
+    /opt/venv/bin/python -m pip install -q --no-index --no-deps --no-build-isolation --no-compile \
+        --no-warn-script-location --prefix /tmp/prefix /tmp/src; \
+    while read -r pkg; do rm -r "/tmp/prefix/lib/python3.11/site-packages/$pkg"; done < packages.txt; \
+    test -x /tmp/prefix/bin/quadcascade; \
+    ls -d /tmp/prefix/lib/python3.11/site-packages/quadcascade-*.dist-info
 
 # ---------------------------------------------------------------------------------------------
-FROM ${BASE_IMAGE}
+# src: the installed layout of the project in an empty stage (a COPY here costs well under a second).
+# One line per package of pyproject.toml's [tool.setuptools.packages.find] include (a test checks).
+FROM scratch AS src
+COPY --from=meta /tmp/prefix/ /prefix/
+COPY foundation /prefix/lib/python3.11/site-packages/foundation
+COPY plant /prefix/lib/python3.11/site-packages/plant
+COPY position_ctrl /prefix/lib/python3.11/site-packages/position_ctrl
+COPY attitude_ctrl /prefix/lib/python3.11/site-packages/attitude_ctrl
+COPY bridge /prefix/lib/python3.11/site-packages/bridge
+COPY quadcascade /prefix/lib/python3.11/site-packages/quadcascade
+
+# ---------------------------------------------------------------------------------------------
+FROM ${DEPS_IMAGE}
 ARG UID=1000
-ENV VIRTUAL_ENV=/opt/venv \
-    PATH=/opt/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin \
-    LANG=C.UTF-8 \
-    MPLBACKEND=Agg \
-    PYTHONUNBUFFERED=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    PIP_NO_CACHE_DIR=1
-# gcc + libc headers: the plant FMU (and CasADi generated code) is compiled at run time.
-# The debootstrap base has them already; python:slim gets them from Debian's mirror.
-RUN set -eu; \
-    if ! command -v gcc >/dev/null 2>&1 || [ ! -e /usr/include/stdio.h ]; then \
-        apt-get update; \
-        DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends gcc libc6-dev; \
-        rm -rf /var/lib/apt/lists/*; \
-    fi; \
-    useradd --create-home --uid "${UID}" --user-group --shell /bin/bash quad
-COPY --from=deps /opt/venv /opt/venv
+RUN useradd --create-home --uid "${UID}" --user-group --shell /bin/bash quad
+# the compose file's one-shot "init" (ownership of the mounts) and "check" (the FMU) services
+COPY docker/compose-init.sh /usr/local/bin/qc-compose-init
 USER quad
 WORKDIR /home/quad
 CMD ["quadcascade", "--help"]
-# Last, so that a source change only redoes the "project" stage and this one small layer
+# Last, so that a source change only redoes the "src" stage and this one layer
 # (files are owned by root; the venv is read-only for "quad").
-COPY --from=project /tmp/prefix/ /opt/venv/
+COPY --from=src /prefix/ /opt/venv/

@@ -4,6 +4,10 @@
     attitude --HIL_ACTUATOR_CONTROLS + exact TUNNEL--> plant (--plant)
     position stage --Zenoh <prefix>/<vehicle>/reference--> attitude
 
+With ``--wire standard`` (docs/wire.md) it reads ODOMETRY alone (TUNNEL copies refused and
+counted), sends HIL_ACTUATOR_CONTROLS alone, and reads the end of the run from the state of
+the last tick or the plant's POWEROFF heartbeat (:class:`bridge.mavlink_mapping.RunControl`).
+
 All decisions are :class:`attitude_ctrl.handler.AttitudeHandler`'s; this module only moves
 bytes, watches its peers and reports. At the end (the plant's run-control message, checked
 against the run it flies, or SIGINT/SIGTERM) it publishes its statistics on
@@ -26,6 +30,7 @@ from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.keys import Keys
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_PLANT_LISTEN, MavConnection, udpout
+from bridge.mavlink_vehicle import Vehicle
 from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, RejectCounter, control_fits, try_decode
 from bridge.session import (
     add_zenoh_args,
@@ -35,8 +40,9 @@ from bridge.session import (
     open_retrying,
     zenoh_default,
 )
-from foundation import runargs, service
+from foundation import hops, realtime, runargs, service
 from foundation.errors import PeerError
+from foundation.hops import HopLog
 from foundation.stats import summary
 from foundation.ticks import ticks_for
 
@@ -52,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     runargs.add_run_args(p, service=True, plant=False)
     security.add_security_args(p)
     p.set_defaults(mode="client")
+    realtime.add_args(p)
     return p
 
 
@@ -111,14 +118,34 @@ def main(argv: list[str] | None = None) -> int:
     metrics = session.declare_publisher(keys.metric("attitude"))
     log.sink = lambda text: events.put(text.encode())
     lockstep = spec.mode == "lockstep"
+    exact = spec.wire == "exact"
+    run_control = mav.RunControl(exact, planned)
     dt_us, omega_max = cfg.sim.dt_us, cfg.airframe.omega_max
-    log(f"{spec.controller} attitude stage, {spec.mode}; state on {ns.mav_listen}; commands to {ns.plant}; "
-        f"references from Zenoh {keys.reference}")
+    log(f"{spec.controller} attitude stage, {spec.mode}, {spec.wire} wire; state on {ns.mav_listen}; commands to "
+        f"{ns.plant}; references from Zenoh {keys.reference}")
     log(f"{security.describe(sg, (mav.PLANT,))}; {zenoh_security}")
+    log(realtime.tune(ns, not lockstep))
+    service.ready()  # sockets and session open: the container's healthcheck passes
+    vehicle = Vehicle(cfg, log=log)  # the MAVLink vehicle the ground station sees (docs/gcs.md); starts armed
+    gcs_in: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+
+    def on_gcs(sample: Any) -> None:
+        gcs_in.put(sample.payload.to_bytes())
+        waker.wake()
+
+    sub_gcs = session.declare_subscriber(keys.gcs_up, on_gcs)
+    gcs_out = session.declare_publisher(keys.gcs_down)
+
+    def encode(cmd: ActuatorMsg) -> bytes:
+        return tx.codec.pack(*mav.actuator_messages(vehicle.output(cmd), omega_max, dt_us, lockstep=lockstep,
+                                                    exact=exact, armed=vehicle.armed))
 
     def send(cmd: ActuatorMsg | None) -> None:
         if cmd is not None:
-            tx.send(*mav.actuator_messages(cmd, omega_max, dt_us, lockstep=lockstep))
+            tx.link.send(encode(cmd))
+
+    hop_log = HopLog(hops.ATTITUDE, None if spec.out is None else spec.out / ".attitude.hops.f64")
+    perf_ns, wall_ns = time.perf_counter_ns, time.time_ns
 
     status: str | None = None
     started = last_state = time.monotonic()
@@ -143,15 +170,21 @@ def main(argv: list[str] | None = None) -> int:
                 msg = try_decode(data, ref_counter, Prediction)
                 if msg is not None:
                     send(handler.on_reference(msg, now_ns))
+            while not gcs_in.empty():  # the ground station's messages, relayed by the bridge
+                for reply in vehicle.receive(gcs_in.get_nowait(), handler.newest_state_tick):
+                    gcs_out.put(reply)
+            poll_ns, p_poll = wall_ns(), perf_ns()  # foundation.hops: the datagram is read from here on
             msgs = rx.poll(0.0)
-            for control in mav.controls_from_messages(msgs, counter):
+            states = mav.states_from_messages(msgs, dt_us, counter, exact=exact)
+            for control in run_control.controls(msgs, states, counter, newest=handler.newest_state_tick):
                 why = control_fits(control, planned, handler.newest_state_tick, handler.states.slack_ticks,
                                    handler.states.horizon() if not lockstep else None)
                 if why is None:
                     status = control.text
                 else:
                     counter.reject("control", why)
-            states = mav.states_from_messages(msgs, dt_us, counter)
+            if not exact:  # the state of the last tick ends the run (run_control): the plant takes no answer
+                states = [st for st in states if st.tick != planned]
             if not lockstep:  # only the newest acceptable state on this stage's grid matters
                 hi = handler.states.horizon()
                 on_grid = [st for st in states if st.tick % cfg.ticks_a == 0]
@@ -160,13 +193,26 @@ def main(argv: list[str] | None = None) -> int:
             for st in states:
                 seen_state = True
                 last_state = time.monotonic()
-                send(handler.on_state(st, now_ns))
+                p_c = perf_ns()
+                cmd = handler.on_state(st, now_ns)
+                if cmd is not None:
+                    p_e = perf_ns()
+                    data = encode(cmd)
+                    p_s = perf_ns()
+                    tx.link.send(data)
+                    if st.stamp_ns:
+                        hop_log.add(st.tick, (poll_ns - st.stamp_ns) / 1e3, (p_c - p_poll) / 1e3, (p_e - p_c) / 1e3,
+                                    (p_s - p_e) / 1e3, (perf_ns() - p_s) / 1e3)
             while reported < len(handler.rec.events):
                 log(handler.rec.events[reported])
                 reported += 1
             now = time.monotonic()
             if now >= next_beat:
-                tx.send(mav.heartbeat(mav.ATTITUDE_CTRL, armed=True))
+                beat, status_msgs = vehicle.beat(now, solve_ms=handler.rec.solve_ms, errors=counter.total,
+                                                 reference_lost=handler.rec.lost_since_tick is not None,
+                                                 stale=seen_state and now - last_state > cfg.sim.command_timeout)
+                tx.send(beat)
+                gcs_out.put(status_msgs)
                 next_beat = now + 1.0
             waiting = handler.waiting_tick
             if waiting != last_waiting:
@@ -182,13 +228,19 @@ def main(argv: list[str] | None = None) -> int:
         handler.finish(handler.newest_state_tick or 0)
         if spec.out is not None:  # before the summary: the recorder reads it once the summary is out
             save_controls(spec.out / "attitude.npz", handler)
+            if hop_log.rows:
+                hop_log.save(spec.out / "attitude.hops.npz")
+        hop_log.close()
         handler.rec.controls.close()
-        service.publish_summary(metrics.put, spec, "attitude", stats(handler, counter, ref_counter))
+        record = {**stats(handler, counter, ref_counter), "vehicle": vehicle.record()}
+        record["rejected"]["gcs"] = vehicle.counter.counts()
+        service.publish_summary(metrics.put, spec, "attitude", record)
         reason = status or ("signal" if stop else "error")
         log(f"stopping ({reason}); {len(handler.rec.solve_ms)} RTI "
             f"steps, {handler.rec.references} references, rejected "
             f"{counter.total + ref_counter.total + handler.counter.total}")
         sub.undeclare()
+        sub_gcs.undeclare()
         session.close()
         rx.close()
         tx.close()

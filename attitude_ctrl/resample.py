@@ -75,11 +75,10 @@ class Resampler:
         """
         if j0 < 0:
             raise ValueError(f"resample window starts before the trajectory (j0 = {j0})")
-        xs = np.empty((count, model.NX))
-        us = np.empty((count, model.NU))
+        k0, k1 = j0 // self.ratio, (j0 + count - 1) // self.ratio
         n_nodes = self._U.shape[0]
-        for i in range(count):
-            k, off = divmod(j0 + i, self.ratio)
-            xs[i] = self._node(k)[off]
-            us[i] = self._U[min(k, n_nodes - 1)]
-        return xs, us
+        # the nodes the window spans, stacked once: row r is sample k0 * ratio + r
+        xs = np.concatenate([self._node(k) for k in range(k0, k1 + 1)]) if k1 > k0 else self._node(k0)
+        ks = np.minimum(np.arange(j0, j0 + count) // self.ratio, n_nodes - 1)
+        off = j0 - k0 * self.ratio
+        return xs[off:off + count].copy(), self._U[ks]

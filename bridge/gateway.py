@@ -1,7 +1,16 @@
 """The bridge service: the Zenoh router and the MAVLink -> Zenoh telemetry relay.
 
     plant --MAVLink telemetry (--mavlink-listen)--> bridge --Zenoh <prefix>/<vehicle>/state--> position stage
-    bridge --HEARTBEAT, ATTITUDE_QUATERNION, LOCAL_POSITION_NED--> ground station (--gcs, off by default)
+    bridge --the vehicle's telemetry, as system 1 component 1--> ground station (--gcs, off by default)
+    ground station <--UDP--> bridge <--Zenoh .../gcs/up, .../gcs/down--> attitude stage (the vehicle)
+
+With ``--gcs`` it is the vehicle's MAVLink router towards the ground station (docs/gcs.md):
+it sends ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and POSITION_TARGET_LOCAL_NED (the
+scenario's set point) of the newest state at :data:`bridge.mavlink_vehicle.TELEMETRY_HZ` as
+component 1, its own HEARTBEAT (component 191, MAV_AUTOPILOT_INVALID) once a second, and
+relays the attitude stage's HEARTBEAT, SYS_STATUS and replies (``gcs/down``) as component 1;
+the ground station's accepted messages go to the attitude stage on ``gcs/up`` with their
+signed flag. The plant's heartbeat is not forwarded (the simulator is no part of the vehicle).
 
 It opens the Zenoh session in router mode (there is no separate ``zenohd``), so the other
 services connect to it. It logs every service's events (``.../events/*``) to stderr and
@@ -22,14 +31,16 @@ import argparse
 import dataclasses
 import json
 import os
+import queue
 import sys
 import threading
 import time
 from typing import Any
 
 from bridge import mavlink_mapping as mav
+from bridge import mavlink_vehicle as vehicle
 from bridge import security
-from bridge.mavlink_codec import VEHICLE_MOVING
+from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
 from bridge.messages import RUN_FAILED, RejectCounter, control_fits, encode
 from bridge.session import (
@@ -40,14 +51,20 @@ from bridge.session import (
     open_retrying,
     zenoh_default,
 )
-from foundation import runargs, service
+from foundation import runargs, scenarios, service
 from foundation.errors import EXIT_OK, EXIT_RUNTIME, PeerError
 from foundation.ticks import ticks_for
 from foundation.window import TickWindow
 
-GCS_PERIOD_S = 0.05  #: ground-station telemetry rate (20 Hz)
+GCS_PERIOD_S = 1.0 / vehicle.TELEMETRY_HZ  #: ground-station telemetry period (20 Hz, wall clock)
+GCS_BEAT_S = 1.0 / vehicle.STATUS_HZ  #: the bridge's own heartbeat to the ground station (1 Hz)
 COLLECT_S = 5.0  #: how long to wait for the stages' statistics after the end of the run
 STAGES = ("attitude", "position")
+
+
+def _next(due: float, now: float, period: float) -> float:
+    """The next time a periodic message is due: on its grid (no drift), unless it fell a period behind."""
+    return due + period if now - due < period else now + period
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     window = TickWindow(cfg.sim.dt, cfg.sim.accept_window,
                         max_step=cfg.ticks_p if spec.mode == "lockstep" else None)
     planned = ticks_for(cfg, spec.run_duration)
+    exact = spec.wire == "exact"  # standard: ODOMETRY only, the end of the run read from it (docs/wire.md)
+    run_control = mav.RunControl(exact, planned)
     gcs_counter = RejectCounter()
     # the ground station: signed with its own key if given; never a vehicle-moving command unsigned
     gcs = MavConnection(ns.gcs, mav.BRIDGE, gcs_counter, refuse_unsigned=VEHICLE_MOVING,
@@ -89,6 +108,14 @@ def main(argv: list[str] | None = None) -> int:
                             gcs_sg, allow_unsigned=frozenset({mav.mavlink.MAVLINK_MSG_ID_HEARTBEAT}))) \
         if ns.gcs else None
     gcs_heard: dict[str, int] = {}
+    # the vehicle's messages towards the ground station: component 1, signed like the bridge's own
+    as_vehicle = MavCodec(mav.ATTITUDE_CTRL, signing=gcs.codec.signing) \
+        if gcs is not None else None
+    down_counter = RejectCounter()  # the attitude stage's gcs/down frames that do not parse
+    down_rx = MavCodec(mav.BRIDGE, down_counter, senders=security.ids(mav.ATTITUDE_CTRL))
+    downs: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+    gcs_relayed = {"up": 0, "down": 0}
+    setpoint = scenarios.get(spec.scenario).setpoint
     session = open_retrying(ns, spec.peer_timeout)
     pub_state = session.declare_publisher(keys.state)
     pub_events = session.declare_publisher(keys.event("bridge"))
@@ -125,15 +152,19 @@ def main(argv: list[str] | None = None) -> int:
 
     sub_events = session.declare_subscriber(keys.events_all, on_event)
     sub_metrics = session.declare_subscriber(keys.metrics_all, on_metrics)
+    pub_gcs_up = session.declare_publisher(keys.gcs_up) if gcs is not None else None
+    sub_gcs_down = session.declare_subscriber(keys.gcs_down, lambda s: downs.put(s.payload.to_bytes())) \
+        if gcs is not None else None
     log.sink = lambda text: record_event("bridge", text)
     log(f"Zenoh {ns.mode} on {', '.join(ns.listen or ['default'])}; telemetry on {ns.mavlink} -> {keys.state}"
         + (f"; ground station {ns.gcs}" if ns.gcs else ""))
     log(f"{security.describe(sg, (mav.PLANT,))}; {zenoh_security}"
         + ("" if gcs is None else "; ground station " + ("signed" if gcs_sg is not None else
                                                           "UNSIGNED: commands that move the vehicle refused")))
+    service.ready()  # router and sockets open: the container's healthcheck passes
     status: str | None = None
     dt_us = spec.config.sim.dt_us
-    next_gcs = 0.0
+    next_gcs = next_gcs_beat = 0.0
     relayed = 0
     plant = service.PeerWatch(spec.peer_timeout + 5.0, "the plant never sent telemetry",
                               "no telemetry from the plant")
@@ -141,7 +172,10 @@ def main(argv: list[str] | None = None) -> int:
         while not stop and status is None:
             msgs = rx.poll(0.05)
             states = []
-            for st in mav.states_from_messages(msgs, dt_us, counter):
+            decoded = mav.states_from_messages(msgs, dt_us, counter, exact=exact)
+            for st in decoded:
+                if not exact and st.tick == planned and spec.mode == "lockstep":
+                    continue  # the end of the run (run_control), not a state the position stage flies from
                 decision = window.decide(st.tick)
                 if decision in ("future", "stale"):
                     counter.reject(decision, f"state for tick {st.tick}, outside [sim] accept_window of tick "
@@ -151,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
                 states.append(st)
                 pub_state.put(encode(st))
                 relayed += 1
-            for control in mav.controls_from_messages(msgs, counter):
+            for control in run_control.controls(msgs, decoded, counter, newest=window.newest):
                 why = control_fits(control, planned, window.newest, window.slack_ticks, window.horizon())
                 if why is not None:
                     counter.reject("control", why)
@@ -163,13 +197,26 @@ def main(argv: list[str] | None = None) -> int:
                 if not plant.heard:
                     log(f"telemetry from the plant: relaying to {keys.state}")
                 plant.seen()
-            if gcs is not None and states and time.monotonic() >= next_gcs:
-                beats = [m for m in msgs if m.get_type() == "HEARTBEAT"]
-                gcs.send(*(beats[-1:] or [mav.heartbeat(mav.PLANT)]), *mav.telemetry(states[-1], dt_us))
-                next_gcs = time.monotonic() + GCS_PERIOD_S
-            if gcs is not None:  # the bridge acts on no ground-station message: count them, refuse commands
+            if gcs is not None and as_vehicle is not None and pub_gcs_up is not None:
+                now = time.monotonic()
+                if states and now >= next_gcs:
+                    gcs.link.send(as_vehicle.pack(*vehicle.gcs_telemetry(states[-1], dt_us, setpoint)))
+                    next_gcs = _next(next_gcs, now, GCS_PERIOD_S)
+                if now >= next_gcs_beat:
+                    gcs.send(mav.heartbeat(mav.BRIDGE))
+                    next_gcs_beat = _next(next_gcs_beat, now, GCS_BEAT_S)
+                while not downs.empty():  # the vehicle's heartbeat, status and replies, as component 1
+                    down = down_rx.parse(downs.get_nowait())
+                    if down:
+                        gcs.link.send(as_vehicle.pack(*down))
+                        gcs_relayed["down"] += len(down)
+                # the bridge acts on no ground-station message: it relays the accepted ones to the vehicle
+                # (unsigned vehicle-moving commands are refused and counted by the link)
                 for m in gcs.poll(0.0):
                     gcs_heard[m.get_type()] = gcs_heard.get(m.get_type(), 0) + 1
+                    if m.get_type() != "HEARTBEAT":
+                        pub_gcs_up.put(vehicle.up_payload(m, gcs_sg is not None and m.get_signed()))
+                        gcs_relayed["up"] += 1
             if status is None and plant.heard:
                 plant.check()
         if status is not None:
@@ -192,11 +239,14 @@ def main(argv: list[str] | None = None) -> int:
         if spec.out is not None:
             service.write_json(spec.out / "bridge.json", {
                 "service": "bridge", "relayed": relayed, "status": status,
-                "rejected": {"mavlink": counter.counts(), **({"gcs": gcs_counter.counts()} if gcs else {})},
-                "gcs_heard": gcs_heard,
+                "rejected": {"mavlink": counter.counts(), **({"gcs": gcs_counter.counts(),
+                                                               "gcs_down": down_counter.counts()} if gcs else {})},
+                "gcs_heard": gcs_heard, "gcs_relayed": gcs_relayed,
                 "stages_heard": sorted(stages), "stages": stages})
         sub_events.undeclare()
         sub_metrics.undeclare()
+        if sub_gcs_down is not None:
+            sub_gcs_down.undeclare()
         session.close()
         rx.close()
         if gcs is not None:

@@ -8,6 +8,8 @@ key                                   payload
 ``<prefix>/<vehicle>/control``        :class:`bridge.messages.ControlMsg` (bridge -> stages: run over)
 ``<prefix>/<vehicle>/events/<svc>``   service status / log events of service ``<svc>``
 ``<prefix>/<vehicle>/metrics/<svc>``  metrics of service ``<svc>``
+``<prefix>/<vehicle>/gcs/up``         a ground-station frame the bridge accepted (bridge -> attitude stage)
+``<prefix>/<vehicle>/gcs/down``       the vehicle's MAVLink frames for the ground station (attitude -> bridge)
 ====================================  =======================================================
 
 :func:`keys` validates the vehicle id (a single non-empty key chunk without ``/ * $ # ?``)
@@ -99,6 +101,16 @@ class Keys:
     def metrics(self) -> str:
         """Parent key of service metrics; subscribe to ``metrics_all``."""
         return f"{self.root}/metrics"
+
+    @property
+    def gcs_up(self) -> str:
+        """Key of the ground station's accepted frames for the vehicle (bridge.mavlink_vehicle.up_payload)."""
+        return f"{self.root}/gcs/up"
+
+    @property
+    def gcs_down(self) -> str:
+        """Key of the vehicle's MAVLink frames (heartbeat, status, replies) for the ground station."""
+        return f"{self.root}/gcs/down"
 
     @property
     def events_all(self) -> str:

@@ -14,6 +14,15 @@ component) with timestamps that only go forward: unsigned frames are ``mavlink_u
 wrongly signed ones ``mavlink_bad_signature``, re-sent (or too old) ones ``mavlink_replay``.
 The signature is checked before the timestamp, so a frame with a wrong signature cannot move
 a stream's timestamp (pymavlink's own check records the timestamp first; we override it).
+
+The 500 Hz hot path: a datagram made only of well-formed MAVLink 2 frames of the few messages
+the loop exchanges (:data:`FAST_IDS`: HEARTBEAT, HIL_ACTUATOR_CONTROLS, ODOMETRY, TUNNEL),
+each with a valid checksum and (on a signed link) a valid, fresh signature, is split and
+decoded in one pass (:class:`_FastFrames`) instead of pymavlink's byte-at-a-time parser; it
+yields the same message objects. Anything else -- a frame of another id, MAVLink 1, a bad
+checksum or signature, an unsigned frame on a signed link, garbage -- falls back to the full
+parser for the whole datagram, which counts every reason; the fast path changes no state
+until the whole datagram has passed, so the fallback sees what it would have seen.
 ``senders`` is an allowlist of (system id, component id): frames from anyone else, signed or
 not, are ``mavlink_sender``. Without a key, ``refuse_unsigned`` names message ids that are
 never accepted (the ground-station link: commands that move the vehicle,
@@ -25,10 +34,11 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
+import operator
 import struct
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -114,28 +124,44 @@ QUATERNION_FIELDS: dict[str, tuple[str, ...]] = {
 
 
 _FLOAT_TYPES = ("float", "double")
-_float_fields_cache: dict[type, tuple[str, ...]] = {}
+#: per message class: a getter of its scalar float fields, and of its float array fields (names too)
+_float_fields_cache: dict[type, tuple[Callable[[Any], tuple[Any, ...]], tuple[str, ...],
+                                      Callable[[Any], tuple[Any, ...]], tuple[str, ...]]] = {}
 
 
-def _float_fields(m: Any) -> tuple[str, ...]:
+def _getter(names: tuple[str, ...]) -> Callable[[Any], tuple[Any, ...]]:
+    if not names:
+        return lambda _m: ()
+    get = operator.attrgetter(*names)
+    return (lambda m: (get(m),)) if len(names) == 1 else get
+
+
+def _float_fields(m: Any) -> tuple[Callable[[Any], tuple[Any, ...]], tuple[str, ...],
+                                   Callable[[Any], tuple[Any, ...]], tuple[str, ...]]:
     cls = type(m)
-    names = _float_fields_cache.get(cls)
-    if names is None:
+    plan = _float_fields_cache.get(cls)
+    if plan is None:
         allowed = NAN_ALLOWED.get(m.get_type(), frozenset())
-        names = tuple(n for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)
-                      if t in _FLOAT_TYPES and n not in allowed)
-        _float_fields_cache[cls] = names
-    return names
+        floats = [n for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)
+                  if t in _FLOAT_TYPES and n not in allowed]
+        scalars = tuple(n for n in floats if not isinstance(getattr(m, n), (list, tuple)))
+        arrays = tuple(n for n in floats if isinstance(getattr(m, n), (list, tuple)))
+        plan = (_getter(scalars), scalars, _getter(arrays), arrays)
+        _float_fields_cache[cls] = plan
+    return plan
 
 
 def check_mavlink(m: Any) -> None:
     """Raise :class:`MessageError` if a decoded MAVLink message carries NaN/Inf (outside
     :data:`NAN_ALLOWED`), a non-unit quaternion, or (exact TUNNEL) an invalid payload."""
     typ = m.get_type()
-    for name in _float_fields(m):
-        v = getattr(m, name)
-        vals = v if isinstance(v, (list, tuple)) else (v,)
-        if not all(math.isfinite(c) for c in vals):
+    get_scalars, scalars, get_arrays, arrays = _float_fields(m)
+    values = get_scalars(m)
+    if not all(map(math.isfinite, values)):
+        name = next(n for n, v in zip(scalars, values, strict=True) if not math.isfinite(v))
+        raise MessageError("mavlink_nonfinite", f"{typ}.{name} = {getattr(m, name)!r} is not finite")
+    for name, v in zip(arrays, get_arrays(m), strict=True):
+        if not all(map(math.isfinite, v)):
             raise MessageError("mavlink_nonfinite", f"{typ}.{name} = {v!r} is not finite")
     fields = QUATERNION_FIELDS.get(typ)
     if fields:
@@ -160,6 +186,119 @@ def _bad_data_reason(text: str) -> str:
     if "length" in t:
         return "mavlink_length"
     return "mavlink_bad_frame"
+
+
+#: message ids the fast path decodes (the 500 Hz loop's messages and the heartbeat)
+FAST_IDS: frozenset[int] = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
+                                      mavlink.MAVLINK_MSG_ID_ODOMETRY, mavlink.MAVLINK_MSG_ID_TUNNEL})
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id low 16, id high 8
+_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_SIG_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+
+
+class _Plan:
+    """How one message type's payload unpacks into its constructor's arguments (as pymavlink does)."""
+
+    def __init__(self, cls: Any) -> None:
+        self.cls = cls
+        self.unpacker: struct.Struct = cls.unpacker
+        self.size = cls.unpacker.size
+        self.crc_extra = bytes([cls.crc_extra])
+        # (start, length) in the unpacked tuple for each constructor argument; length 0: a scalar
+        self.fields: list[tuple[int, int]] = []
+        for order in cls.orders:
+            length = cls.lengths[order]
+            start = sum(cls.lengths[:order])
+            self.fields.append((start, 0 if length == 1 else length))
+
+        self._kinds: list[tuple[int, int]] | None = None  # fields, with -1 for strings (see make)
+        self.ordered = operator.attrgetter(*cls.ordered_fieldnames)
+        self.arrays = any(n > 1 for n in cls.lengths)
+
+    def payload(self, m: Any) -> bytes:
+        """The untruncated payload of message ``m`` (the fields in wire order)."""
+        if not self.arrays:
+            return self.unpacker.pack(*self.ordered(m))
+        flat: list[Any] = []
+        for v in self.ordered(m):
+            if isinstance(v, list | tuple):
+                flat.extend(v)
+            else:
+                flat.append(v)
+        return self.unpacker.pack(*flat)
+
+    def make(self, payload: bytes) -> Any:
+        if len(payload) < self.size:  # MAVLink 2 drops trailing zero bytes
+            payload = payload + bytes(self.size - len(payload))
+        t = self.unpacker.unpack(payload)
+        kinds = self._kinds
+        if kinds is None:  # first message: which arguments are strings (char arrays unpack as bytes)
+            kinds = self._kinds = [(a, -1 if isinstance(t[a], bytes) else n) for a, n in self.fields]
+        return self.cls(*[t[a] if n == 0 else t[a].rstrip(b"\x00") if n < 0 else list(t[a:a + n])
+                          for a, n in kinds])
+
+
+_PLANS: dict[int, _Plan] = {i: _Plan(mavlink.mavlink_map[i]) for i in FAST_IDS}
+
+
+class _FastFrames:
+    """The hot path of :meth:`MavCodec.parse`: every frame of a datagram of :data:`FAST_IDS`
+    messages, checked (length, checksum, signature, replay) and decoded, or ``None`` (the full
+    parser then takes the datagram). Stream timestamps are committed only on success."""
+
+    def __init__(self, signing: Signing | None, rx: Any) -> None:
+        self.key = signing.key if signing is not None else None
+        self.sg = rx.signing  # the full parser's signing state: one set of stream timestamps
+
+    def parse(self, data: bytes) -> list[Any] | None:
+        n = len(data)
+        pos = 0
+        out: list[Any] = []
+        stamps: dict[tuple[int, int, int], int] = {}
+        key = self.key
+        known = self.sg.stream_timestamps
+        while pos < n:
+            if n - pos < 12 or data[pos] != mavlink.PROTOCOL_MARKER_V2:
+                return None
+            _, mlen, incompat, compat, seq, sysid, compid, low, high = _V2_HEADER.unpack_from(data, pos)
+            signed = incompat & _SIGNED
+            if incompat & ~_SIGNED or bool(signed) != (key is not None):
+                return None
+            plan = _PLANS.get(low | (high << 16))
+            body_end = pos + 10 + mlen
+            end = body_end + 2 + (_SIG_LEN if signed else 0)
+            if plan is None or end > n or mlen > plan.size:
+                return None
+            crc = data[body_end] | (data[body_end + 1] << 8)
+            check = mavlink.x25crc(data[pos + 1:body_end])
+            check.accumulate(plan.crc_extra)
+            if check.crc != crc:
+                return None
+            if key is not None:
+                if not hmac.compare_digest(hashlib.sha256(key + data[pos:end - 6]).digest()[:6], data[end - 6:end]):
+                    return None
+                low32, high16 = struct.unpack_from("<IH", data, end - 12)
+                stamp = low32 + (high16 << 32)
+                stream = (data[end - 13], sysid, compid)
+                last = stamps.get(stream, known.get(stream))
+                if (last is not None and stamp <= last) or (
+                        last is None and stamp + NEW_STREAM_AGE < self.sg.timestamp):
+                    return None
+                stamps[stream] = stamp
+            m = plan.make(data[pos + 10:body_end])
+            m._signed = bool(signed)
+            if signed:
+                m._link_id = data[end - 13]
+            m._msgbuf = bytearray(data[pos:end])
+            m._payload = m._msgbuf[6:-(2 + (_SIG_LEN if signed else 0))]
+            m._crc = crc
+            m._header = mavlink.MAVLink_header(plan.cls.id, incompat, compat, mlen, seq, sysid, compid)
+            out.append(m)
+            pos = end
+        for stream, stamp in stamps.items():
+            known[stream] = stamp
+            self.sg.timestamp = max(self.sg.timestamp, stamp)
+        return out
 
 
 class _VerifyingMAVLink(mavlink.MAVLink):  # type: ignore[misc]
@@ -238,15 +377,39 @@ class MavCodec:
         else:
             self._rx = mavlink.MAVLink(None, component.system_id, component.component_id)
             self._rx.robust_parsing = True
+        self._fast = _FastFrames(signing, self._rx)
 
     def pack(self, *msgs: MAVLinkMessage) -> bytes:
-        """The wire bytes of ``msgs`` (one frame each, concatenated: one datagram); signed with a key."""
+        """The wire bytes of ``msgs`` (one frame each, concatenated: one datagram); signed with a key.
+
+        Messages of :data:`FAST_IDS` are framed here (the same bytes pymavlink's ``pack`` makes:
+        MAVLink 2, trailing zeros of the payload dropped, CRC with the message's extra byte,
+        then link id, 48-bit timestamp and the SHA-256 signature); others by pymavlink."""
         out = []
         tx = self._tx
-        if self.signing is not None:  # never behind the wall clock: a restarted sender's stream goes on
-            tx.signing.timestamp = max(tx.signing.timestamp, signing_timestamp())
+        sg = tx.signing
+        key = self.signing.key if self.signing is not None else None
+        if key is not None:  # never behind the wall clock: a restarted sender's stream goes on
+            sg.timestamp = max(sg.timestamp, signing_timestamp())
         for m in msgs:
-            out.append(m.pack(tx))
+            msg_id = type(m).id  # not m.id: an instance field `id` (STATUSTEXT.id) shadows the message id
+            plan = _PLANS.get(msg_id)
+            if plan is None:
+                out.append(m.pack(tx))
+            else:
+                payload = plan.payload(m).rstrip(b"\x00") or b"\x00"
+                frame = bytearray(_V2_HEADER.pack(mavlink.PROTOCOL_MARKER_V2, len(payload),
+                                                  _SIGNED if key is not None else 0, 0, tx.seq, tx.srcSystem,
+                                                  tx.srcComponent, msg_id & 0xFFFF, msg_id >> 16))
+                frame += payload
+                crc = mavlink.x25crc(frame[1:])
+                crc.accumulate(plan.crc_extra)
+                frame += struct.pack("<H", crc.crc)
+                if key is not None:
+                    frame += struct.pack("<BQ", sg.link_id, sg.timestamp)[:7]
+                    frame += hashlib.sha256(key + frame).digest()[:6]
+                    sg.timestamp += 1
+                out.append(bytes(frame))
             tx.seq = (tx.seq + 1) % 256
         return b"".join(out)
 
@@ -262,18 +425,23 @@ class MavCodec:
 
     def parse(self, data: bytes | bytearray | memoryview) -> list[MAVLinkMessage]:
         """Every valid message in one datagram; everything else is counted, never raised."""
-        self._reset_rx()
-        if isinstance(self._rx, _VerifyingMAVLink):
-            self._rx.reasons.clear()
-        try:
-            raw = self._rx.parse_buffer(bytes(data)) or []
-        except Exception as exc:  # pymavlink should not raise in robust mode; be safe anyway
+        data = bytes(data)
+        raw: list[Any] | None = self._fast.parse(data)
+        leftover = 0
+        reasons: deque[str] = deque()
+        if raw is None:  # not only well-formed hot-path frames: the full parser counts every reason
             self._reset_rx()
-            self._reject("mavlink_bad_frame", f"{type(exc).__name__}: {exc}")
-            return []
-        leftover = self._rx.buf_len()
-        self._reset_rx()
-        reasons: deque[str] = getattr(self._rx, "reasons", deque())
+            if isinstance(self._rx, _VerifyingMAVLink):
+                self._rx.reasons.clear()
+            try:
+                raw = self._rx.parse_buffer(data) or []
+            except Exception as exc:  # pymavlink should not raise in robust mode; be safe anyway
+                self._reset_rx()
+                self._reject("mavlink_bad_frame", f"{type(exc).__name__}: {exc}")
+                return []
+            leftover = self._rx.buf_len()
+            self._reset_rx()
+            reasons = getattr(self._rx, "reasons", deque())
         out: list[MAVLinkMessage] = []
         for m in raw:
             if isinstance(m, mavlink.MAVLink_bad_data):

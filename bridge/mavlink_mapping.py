@@ -17,9 +17,16 @@
 * **Run control** (the end of a run, complete or failed): a :class:`bridge.messages.ControlMsg`
   in an exact TUNNEL, validated by each receiver against the run it flies
   (:func:`bridge.messages.control_fits`), not a STATUSTEXT.
+* **Standard wire** (``--wire standard``, docs/wire.md): ODOMETRY and HIL_ACTUATOR_CONTROLS
+  alone. Senders leave the TUNNEL out (``exact=False``); receivers refuse an exact TUNNEL copy
+  (counted ``"tunnel"``) and, given their mode, a command whose LOCKSTEP flag says otherwise
+  (``"lockstep"``). The end of the run is read from standard messages (:class:`RunControl`):
+  the state of the planned last tick completes it; a plant HEARTBEAT in ``MAV_STATE_POWEROFF``
+  followed by silence fails it.
 
 The conversions raise :class:`bridge.messages.MessageError` (reasons of
-:data:`bridge.messages.REJECT_REASONS` plus ``"frame"``); the batch readers
+:data:`bridge.messages.REJECT_REASONS` plus ``"frame"``, and on a standard wire ``"tunnel"``,
+``"lockstep"``); the batch readers
 (:func:`states_from_messages`, :func:`actuators_from_messages`, :func:`controls_from_messages`)
 count and skip bad messages; which ticks to take is the receiver's acceptance window.
 """
@@ -28,6 +35,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeAlias
@@ -38,6 +46,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.messages import (
+    CONTROL_COMPLETE,
+    CONTROL_FAILED,
     QUAT_NORM_TOL,
     ActuatorMsg,
     ControlMsg,
@@ -339,12 +349,14 @@ def actuator_messages(msg: ActuatorMsg, omega_max: float, dt_us: int, *, lockste
 
 
 def _by_tick(msgs: Iterable[Any], standard: str, kind: type, convert: Callable[[Any], Any], dt_us: int,
-             counter: RejectCounter | None) -> list[Any]:
+             counter: RejectCounter | None, exact_wire: bool = True) -> list[Any]:
     """Every ``kind`` message of a batch, oldest first, one per tick (the exact TUNNEL preferred).
 
     A datagram carries the standard message and the exact TUNNEL of the same content; a
     ``standard`` message is converted only when no TUNNEL of its tick came along (a
     third-party peer). Messages that do not convert are skipped and counted with their reason.
+    On a standard wire (``exact_wire=False``) every exact TUNNEL copy of a ``kind`` message is
+    refused and counted (``"tunnel"``): only the standard messages are read.
     """
     exact: dict[int, Any] = {}
     others: list[Any] = []
@@ -353,6 +365,9 @@ def _by_tick(msgs: Iterable[Any], standard: str, kind: type, convert: Callable[[
             if is_exact_tunnel(m):
                 inner = from_tunnel(m)
                 if isinstance(inner, kind):
+                    if not exact_wire:
+                        raise MessageError("tunnel", f"exact TUNNEL copy of a {kind.__name__} for tick "
+                                                     f"{inner.tick} on a standard wire")
                     exact[inner.tick] = inner
             elif m.get_type() == standard:
                 others.append(m)
@@ -378,10 +393,11 @@ def _counted(convert: Callable[[Any], Any], m: Any, counter: RejectCounter | Non
         return None
 
 
-def states_from_messages(msgs: Iterable[Any], dt_us: int,
-                         counter: RejectCounter | None = None) -> list[StateMsg]:
-    """Every state of a batch of messages (ODOMETRY, exact TUNNEL), oldest first, one per tick."""
-    return _by_tick(msgs, "ODOMETRY", StateMsg, lambda m: odometry_to_state(m, dt_us), dt_us, counter)
+def states_from_messages(msgs: Iterable[Any], dt_us: int, counter: RejectCounter | None = None, *,
+                         exact: bool = True) -> list[StateMsg]:
+    """Every state of a batch of messages (ODOMETRY, exact TUNNEL), oldest first, one per tick.
+    ``exact=False`` (a standard wire): ODOMETRY only, TUNNEL copies refused (``"tunnel"``)."""
+    return _by_tick(msgs, "ODOMETRY", StateMsg, lambda m: odometry_to_state(m, dt_us), dt_us, counter, exact)
 
 
 def state_from_messages(msgs: Iterable[Any], dt_us: int,
@@ -392,11 +408,32 @@ def state_from_messages(msgs: Iterable[Any], dt_us: int,
     return states[-1] if states else None
 
 
+def hil_to_actuator_in_mode(m: Any, omega_max: float, dt_us: int, lockstep: bool) -> ActuatorMsg:
+    """:func:`hil_to_actuator` for a receiver running in lockstep (``lockstep``) or realtime: a
+    command whose ``HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP`` says otherwise raises
+    :class:`MessageError` (``"lockstep"``): a lockstep plant steps only on LOCKSTEP commands,
+    a realtime plant takes none (the flight controller runs in the other mode)."""
+    if m.get_type() == "HIL_ACTUATOR_CONTROLS" and hil_lockstep(m) != lockstep:
+        raise MessageError("lockstep", f"HIL_ACTUATOR_CONTROLS for time_usec {m.time_usec} "
+                           + ("without the LOCKSTEP flag to a lockstep plant" if lockstep else
+                              "with the LOCKSTEP flag to a realtime plant"))
+    return hil_to_actuator(m, omega_max, dt_us)
+
+
 def actuators_from_messages(msgs: Iterable[Any], omega_max: float, dt_us: int,
-                            counter: RejectCounter | None = None) -> list[ActuatorMsg]:
-    """Every command of a batch (HIL_ACTUATOR_CONTROLS, exact TUNNEL), oldest first, one per tick."""
-    return _by_tick(msgs, "HIL_ACTUATOR_CONTROLS", ActuatorMsg, lambda m: hil_to_actuator(m, omega_max, dt_us),
-                    dt_us, counter)
+                            counter: RejectCounter | None = None, *, exact: bool = True,
+                            lockstep: bool | None = None) -> list[ActuatorMsg]:
+    """Every command of a batch (HIL_ACTUATOR_CONTROLS, exact TUNNEL), oldest first, one per tick.
+    ``exact=False`` (a standard wire): HIL_ACTUATOR_CONTROLS only, TUNNEL copies refused
+    (``"tunnel"``); ``lockstep`` (the receiver's mode, if given): HIL_ACTUATOR_CONTROLS whose
+    LOCKSTEP flag disagrees are refused (``"lockstep"``, :func:`hil_to_actuator_in_mode`)."""
+    if lockstep is None:
+        def convert(m: Any) -> ActuatorMsg:
+            return hil_to_actuator(m, omega_max, dt_us)
+    else:
+        def convert(m: Any) -> ActuatorMsg:
+            return hil_to_actuator_in_mode(m, omega_max, dt_us, lockstep)
+    return _by_tick(msgs, "HIL_ACTUATOR_CONTROLS", ActuatorMsg, convert, dt_us, counter, exact)
 
 
 def actuator_from_messages(msgs: Iterable[Any], omega_max: float, dt_us: int,
@@ -415,11 +452,90 @@ def control_messages(msg: ControlMsg) -> list[MAVLinkMessage]:
     return [exact_tunnel(msg)]
 
 
-def controls_from_messages(msgs: Iterable[Any], counter: RejectCounter | None = None) -> list[ControlMsg]:
+def controls_from_messages(msgs: Iterable[Any], counter: RejectCounter | None = None, *,
+                           exact: bool = True) -> list[ControlMsg]:
     """The run-control messages of a batch (malformed ones counted and skipped).
 
     A receiver then checks each with :func:`bridge.messages.control_fits`; the run's status
-    no longer travels as free-form STATUSTEXT, which any sender could forge.
+    no longer travels as free-form STATUSTEXT, which any sender could forge. On a standard
+    wire (``exact=False``) a run-control TUNNEL is refused and counted (``"tunnel"``); the end
+    of the run is then :class:`RunControl`'s reading of the standard messages.
     """
-    inner = (_counted(from_tunnel, m, counter) for m in msgs if is_exact_tunnel(m))
-    return [c for c in inner if isinstance(c, ControlMsg)]
+    inner = [c for c in (_counted(from_tunnel, m, counter) for m in msgs if is_exact_tunnel(m))
+             if isinstance(c, ControlMsg)]
+    if exact:
+        return inner
+    if counter is not None:
+        for c in inner:
+            counter.reject("tunnel", f"run-control TUNNEL ({c.text} at tick {c.tick}) on a standard wire")
+    return []
+
+
+def run_end_heartbeat(component: Component) -> mavlink.MAVLink_heartbeat_message:
+    """``component``'s HEARTBEAT with ``system_status = MAV_STATE_POWEROFF``: the plant stops
+    (sent at the end of every run, on a standard wire the only word of a failed one)."""
+    hb = heartbeat(component)
+    hb.system_status = mavlink.MAV_STATE_POWEROFF
+    return hb
+
+
+def is_run_end_heartbeat(m: Any) -> bool:
+    """True for a HEARTBEAT whose ``system_status`` is ``MAV_STATE_POWEROFF``."""
+    return bool(m.get_type() == "HEARTBEAT" and m.system_status == mavlink.MAV_STATE_POWEROFF)
+
+
+class RunControl:
+    """The end of the run as a receiver reads it from the plant's messages, on either wire.
+
+    * **exact** wire: the plant's :class:`bridge.messages.ControlMsg` in an exact TUNNEL
+      (:func:`controls_from_messages`).
+    * **standard** wire (ODOMETRY + HIL_ACTUATOR_CONTROLS + HEARTBEAT only): every service
+      knows the planned number of ticks from the run's spec, and the plant sends the state of
+      that last tick when it gets there (lockstep: the state it would have stepped from next;
+      realtime: the state it publishes anyway): a state of tick ``planned`` reads as
+      ``ControlMsg(planned, complete, planned)``. A plant that stops early sends its
+      HEARTBEAT with ``system_status = MAV_STATE_POWEROFF`` (:func:`run_end_heartbeat`): if
+      no state follows it within ``grace`` s, that reads as ``ControlMsg(newest, failed,
+      planned)`` (``newest``: the newest state tick the receiver accepted); a state that does
+      follow proves the plant alive: the heartbeat was not the plant's word, and is counted
+      (``"control"``).
+
+    Either way the receiver then checks each ControlMsg with
+    :func:`bridge.messages.control_fits` against the run it flies, so a completion is taken
+    only at the planned last tick and within the acceptance window of the states it has seen:
+    forging one means forging the state stream itself (which the acceptance windows and, with
+    a key, MAVLink signing refuse).
+    """
+
+    GRACE_S = 1.0  #: s of silence after a POWEROFF heartbeat before the run counts as failed
+
+    def __init__(self, exact: bool, planned: int, *, grace: float = GRACE_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.exact = exact
+        self.planned = planned
+        self.grace = grace
+        self._clock = clock
+        self._off_at: float | None = None  #: when a POWEROFF heartbeat came with no state since
+
+    def controls(self, msgs: Sequence[Any], states: Sequence[StateMsg], counter: RejectCounter | None = None,
+                 *, newest: int | None = None) -> list[ControlMsg]:
+        """The run-control messages of one batch: ``msgs`` as parsed, ``states`` the states read
+        from it (:func:`states_from_messages` with the same wire), ``newest`` the newest state
+        tick the receiver has accepted (the tick of a failure)."""
+        out = controls_from_messages(msgs, counter, exact=self.exact)
+        if self.exact:
+            return out
+        now = self._clock()
+        if states:
+            if any(st.tick == self.planned for st in states):
+                out.append(ControlMsg(self.planned, CONTROL_COMPLETE, self.planned))
+            if self._off_at is not None:  # the plant still sends: that POWEROFF was not its word
+                self._off_at = None
+                if counter is not None:
+                    counter.reject("control", "a POWEROFF HEARTBEAT, but the plant's states go on")
+        if self._off_at is None and any(is_run_end_heartbeat(m) for m in msgs):
+            self._off_at = now
+        if self._off_at is not None and now - self._off_at >= self.grace:
+            self._off_at = None
+            out.append(ControlMsg(newest or 0, CONTROL_FAILED, self.planned))
+        return out

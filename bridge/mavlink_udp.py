@@ -205,6 +205,8 @@ class MavConnection:
         self.codec = MavCodec(component, counter, signing=signing, senders=senders, refuse_unsigned=refuse_unsigned)
         #: the fault harness's loss / delay at this receiver (None or inactive: none)
         self.impairment = impairment if impairment is not None and impairment.active else None
+        #: wall-clock time (ns) the first datagram of the last :meth:`poll` was in hand (foundation.hops)
+        self.rx_ns = 0
 
     @property
     def counter(self) -> RejectCounter:
@@ -228,6 +230,8 @@ class MavConnection:
             return self._poll_impaired(timeout)
         out: list[MAVLinkMessage] = []
         data = self.link.recv(timeout)
+        if data is not None:
+            self.rx_ns = time.time_ns()
         while data is not None:
             out.extend(self.codec.parse(data))
             data = self.link.recv(0.0)
@@ -250,6 +254,8 @@ class MavConnection:
                 imp.push(data)
                 data = self.link.recv(0.0)
             ready = imp.due()
+            if ready:
+                self.rx_ns = time.time_ns()
             if ready or (deadline is not None and time.monotonic() >= deadline):
                 out: list[MAVLinkMessage] = []
                 for d in ready:

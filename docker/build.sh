@@ -2,15 +2,18 @@
 # Registry-free build of the quadcascade image (only Debian's mirror and PyPI are needed):
 #   1. docker/build-base-image.sh   -> quadcascade-base:bookworm   (debootstrap + docker import)
 #   2. docker/make-wheelhouse.sh    -> wheelhouse/                 (wheels pinned in docker/requirements.lock)
-#   3. docker build --build-arg BASE_IMAGE=quadcascade-base:bookworm -t quadcascade:latest .
+#   3. docker build -f docker/deps.Dockerfile wheelhouse/  -> quadcascade-deps:<hash>, tagged :latest
+#      (base + gcc + the venv; skipped when that tag exists: the wheels are sent only when they change)
+#   4. docker build --build-arg DEPS_IMAGE=quadcascade-deps:<hash> --build-arg BASE_IMAGE=... -t quadcascade:latest .
+#      (the source tree only; what `docker-compose build` does with the :latest tag)
 #
 # Usage: docker/build.sh [--no-cache] [--force-base] [TAG]          (default TAG: quadcascade:latest)
 #
-#   --no-cache    pass --no-cache to docker build (cold build)
+#   --no-cache    cold build: rebuild the deps image and pass --no-cache to both docker builds
 #   --force-base  rebuild the base image (see build-base-image.sh --force)
 # Environment: BASE_IMAGE (default quadcascade-base:bookworm; set to e.g. python:3.11-slim-bookworm
 # to use a registry image instead, then step 1 is skipped), PYTHON (for make-wheelhouse.sh).
-# Steps 1 and 2 are skipped when their result is already there, step 3 uses Docker's layer cache.
+# Steps 1-3 are skipped when their result is already there, step 4 uses Docker's layer cache.
 # As root, a missing debootstrap is installed with apt-get.
 set -euo pipefail
 
@@ -18,13 +21,14 @@ HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 REPO="$(cd "$HERE/.." && pwd)"
 
 NO_CACHE=()
+COLD=0
 FORCE_BASE=()
 TAG=""
 for arg in "$@"; do
     case "$arg" in
-        --no-cache) NO_CACHE=(--no-cache) ;;
+        --no-cache) NO_CACHE=(--no-cache); COLD=1 ;;
         --force-base) FORCE_BASE=(--force) ;;
-        -h | --help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h | --help) sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         -*) echo "build: unknown option: $arg" >&2; exit 2 ;;
         *) TAG="$arg" ;;
     esac
@@ -49,6 +53,8 @@ if [[ $BASE_IMAGE == quadcascade-base:* ]]; then
             || die "apt-get install debootstrap failed"
     fi
     "$HERE/build-base-image.sh" "${FORCE_BASE[@]}" "$BASE_IMAGE"
+elif ! docker image inspect "$BASE_IMAGE" >/dev/null 2>&1; then
+    docker pull "$BASE_IMAGE" || die "cannot pull $BASE_IMAGE (no registry? unset BASE_IMAGE for the registry-free base)"
 fi
 t_base=$((SECONDS - t0))
 
@@ -57,21 +63,46 @@ t0=$SECONDS
 "$HERE/make-wheelhouse.sh" "$REPO/wheelhouse"
 t_wheels=$((SECONDS - t0))
 
-# 3. image. The Dockerfile is plain (no BuildKit-only syntax); without the buildx plugin the
-# docker CLI cannot use BuildKit, so ask for the classic builder instead of failing.
+# The Dockerfiles are plain (no BuildKit-only syntax); without the buildx plugin the docker CLI
+# cannot use BuildKit, so ask for the classic builder instead of failing.
 if [[ -z ${DOCKER_BUILDKIT:-} ]] && ! docker buildx version >/dev/null 2>&1; then
     export DOCKER_BUILDKIT=0
 fi
 LEGACY=()
 # The classic builder leaves the container of a failed step behind unless told otherwise.
 [[ ${DOCKER_BUILDKIT:-} == 0 ]] && LEGACY=(--force-rm)
+
+# 3. deps image, named after what goes into it; its context is the wheelhouse (plus the lock and the
+# list of packages left out), never the source tree.
 t0=$SECONDS
-docker build "${NO_CACHE[@]}" "${LEGACY[@]}" --build-arg BASE_IMAGE="$BASE_IMAGE" -t "$TAG" "$REPO"
+base_id="$(docker image inspect -f '{{.Id}}' "$BASE_IMAGE" 2>/dev/null)" \
+    || die "base image $BASE_IMAGE not found (docker/build-base-image.sh makes quadcascade-base:bookworm)"
+deps_hash="$({ cat "$HERE/requirements.lock" "$HERE/not-installed.txt" "$HERE/deps.Dockerfile"; echo "$base_id"; } \
+    | sha256sum | cut -c1-16)"
+DEPS_IMAGE="quadcascade-deps:$deps_hash"
+if [[ $COLD -eq 0 ]] && docker image inspect "$DEPS_IMAGE" >/dev/null 2>&1; then
+    log "deps image $DEPS_IMAGE exists; skipping"
+else
+    cp "$HERE/requirements.lock" "$HERE/not-installed.txt" "$REPO/wheelhouse/"
+    docker build "${NO_CACHE[@]}" "${LEGACY[@]}" -f "$HERE/deps.Dockerfile" --build-arg BASE_IMAGE="$BASE_IMAGE" \
+        -t "$DEPS_IMAGE" "$REPO/wheelhouse"
+fi
+docker tag "$DEPS_IMAGE" quadcascade-deps:latest
+# deps images of other hashes are superseded: untag them (their layers go when nothing uses them)
+while read -r old; do
+    [[ $old == "$DEPS_IMAGE" || $old == quadcascade-deps:latest ]] || docker rmi "$old" >/dev/null 2>&1 || true
+done < <(docker image ls --format '{{.Repository}}:{{.Tag}}' quadcascade-deps)
+t_deps=$((SECONDS - t0))
+
+# 4. image
+t0=$SECONDS
+docker build "${NO_CACHE[@]}" "${LEGACY[@]}" --build-arg DEPS_IMAGE="$DEPS_IMAGE" --build-arg BASE_IMAGE="$BASE_IMAGE" \
+    -t "$TAG" "$REPO"
 t_image=$((SECONDS - t0))
 
-docker run --rm "$TAG" python -c "import casadi, zenoh, pymavlink, fmpy, numpy, matplotlib" \
+docker run --rm "$TAG" sh -c "python -c 'import casadi, zenoh, pymavlink, fmpy, numpy, matplotlib, quadcascade.cli' && quadcascade --help >/dev/null" \
     || die "import check in $TAG failed"
 
 size="$(docker image inspect -f '{{.Size}}' "$TAG" | awk '{printf "%.0f MB", $1/1e6}')"
 log "image $TAG: $size"
-log "times: base ${t_base} s, wheelhouse ${t_wheels} s, docker build ${t_image} s, total $((SECONDS - START)) s"
+log "times: base ${t_base} s, wheelhouse ${t_wheels} s, deps image ${t_deps} s, docker build ${t_image} s, total $((SECONDS - START)) s"

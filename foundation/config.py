@@ -25,6 +25,13 @@ is well conditioned); every cost weight is at most :data:`MAX_WEIGHT`. Table 1 l
 inside all of them.
 
 ``[verdict]`` holds the bounds a run is judged by (:mod:`foundation.verdict`, docs/verdicts.md).
+
+``[plant]`` says which plant flies (``fmu = "builtin"`` or the path of an FMU) and, for a
+foreign FMU, how its variables map onto the model: either ``map = "MAP.toml"`` or the map
+file's keys inline (``inputs``, ``initial_state``, ``disturbance`` and the tables
+``[plant.names]``, ``[plant.scale]``, ``[plant.fmu_params]``; docs/fmu.md). Relative paths are
+relative to the config file. This layer checks the shape (keys, types); what the names mean
+is checked by :mod:`plant.fmu.mapping`, which turns the section into an ``FmuMapping``.
 """
 
 from __future__ import annotations
@@ -75,6 +82,8 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     if meta["choices"]:
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
     lo, hi = meta["lo"], meta["hi"]
+    if lo is None and hi is None and not meta["unit"]:
+        return ""
     left = "(" if meta["lo_open"] else "["
     lo_s = "-inf" if lo is None else f"{lo:g}"
     hi_s = "inf" if hi is None else f"{hi:g}"
@@ -277,15 +286,95 @@ class VerdictBounds:
         _validate(self, "verdict")
 
 
+#: the keys of a plant mapping (the map file's, and ``[plant]``'s besides ``fmu`` and ``map``)
+PLANT_MAP_KEYS: tuple[str, ...] = ("inputs", "initial_state", "disturbance", "names", "scale", "fmu_params")
+_PLANT_TABLES = ("names", "scale", "fmu_params")
+
+
+def _doc(doc: str, choices: tuple[str, ...] | None = None) -> dict[str, Any]:
+    return {"unit": "", "doc": doc, "lo": None, "hi": None, "lo_open": False, "length": None, "choices": choices}
+
+
+@dataclass(frozen=True)
+class PlantSection:
+    """``[plant]``: the plant that flies and, for a foreign FMU, its mapping (plain data, docs/fmu.md).
+
+    The mapping fields are the map file's keys; :func:`plant.fmu.mapping.mapping_from_config`
+    checks what they name and makes the ``FmuMapping``.
+    """
+
+    fmu: str = field(default="builtin", metadata=_doc("the plant: builtin or the path of an FMU (--plant)"))
+    map: str = field(default="", metadata=_doc("a map file for a foreign FMU (--plant-map), instead of the "
+                                               "inline keys below"))
+    inputs: str = field(default="auto", metadata=_doc("FMU inputs: motor speeds, the wrench, or auto",
+                                                      ("auto", "motors", "wrench")))
+    initial_state: str = field(default="parameters", metadata=_doc(
+        "how the scenario's initial state reaches the FMU: <state>_start parameters or the state outputs' "
+        "start values", ("parameters", "start_values")))
+    disturbance: bool = field(default=True, metadata=_doc("the FMU has the disturbance inputs d_x, d_y, d_z"))
+    names: Mapping[str, str] = field(default_factory=dict, metadata=_doc(
+        "[plant.names] model quantity = FMU variable name (\"\" = the FMU has none)"))
+    scale: Mapping[str, float | str] = field(default_factory=dict, metadata=_doc(
+        "[plant.scale] model quantity = factor (FMU value = factor x model value) or a unit, e.g. \"rpm\""))
+    fmu_params: Mapping[str, float | int | bool] = field(default_factory=dict, metadata=_doc(
+        "[plant.fmu_params] FMU parameter = value, set before initialisation"))
+
+    def __post_init__(self) -> None:
+        for name in ("fmu", "map"):
+            if not isinstance(getattr(self, name), str):
+                raise ConfigError(f"[plant] {name} = {getattr(self, name)!r} must be a string (a path)")
+        if not self.fmu.strip():
+            raise ConfigError("[plant] fmu = '' must be builtin or the path of an FMU")
+        for name in ("inputs", "initial_state"):
+            choices = type(self).__dataclass_fields__[name].metadata["choices"]
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"[plant] {name} = {getattr(self, name)!r} is invalid: allowed "
+                                  f"{', '.join(map(repr, choices))}")
+        if not isinstance(self.disturbance, bool):
+            raise ConfigError(f"[plant] disturbance = {self.disturbance!r} must be true or false")
+        for name, kinds, what in (("names", (str,), "a string (the FMU's variable name)"),
+                                  ("scale", (int, float, str), "a number or a unit name"),
+                                  ("fmu_params", (int, float, bool), "a number or a boolean")):
+            table = getattr(self, name)
+            if not isinstance(table, Mapping):
+                raise ConfigError(f"[plant] {name} = {table!r} must be a table ([plant.{name}])")
+            for key, value in table.items():
+                if not isinstance(value, kinds) or (name == "scale" and isinstance(value, bool)):
+                    raise ConfigError(f"[plant.{name}] {key} = {value!r} must be {what}")
+            object.__setattr__(self, name, dict(table))
+        if self.map and self.mapping_given:
+            raise ConfigError(f"[plant] map = {self.map!r} and inline mapping keys "
+                              f"({', '.join(self.mapping_keys())}): give one or the other")
+
+    def __hash__(self) -> int:  # the tables are dicts: hash their items (Config stays hashable)
+        return hash(tuple(tuple(sorted(dict(v).items())) if k in _PLANT_TABLES else v
+                          for k, v in ((f.name, getattr(self, f.name)) for f in dataclasses.fields(self))))
+
+    def mapping_keys(self) -> list[str]:
+        """The inline mapping keys that differ from the defaults."""
+        default = PlantSection()
+        return [k for k in PLANT_MAP_KEYS if getattr(self, k) != getattr(default, k)]
+
+    @property
+    def mapping_given(self) -> bool:
+        """Does the section map the FMU inline (any mapping key not at its default)?"""
+        return bool(self.mapping_keys())
+
+    def mapping(self) -> dict[str, Any]:
+        """The inline mapping as the map file's plain data (only the keys given)."""
+        return {k: getattr(self, k) for k in self.mapping_keys()}
+
+
 @dataclass(frozen=True)
 class Config:
-    """The whole configuration: airframe, both stages, the simulation clock and the verdict's bounds."""
+    """The whole configuration: airframe, both stages, the simulation clock, the verdict's bounds, the plant."""
 
     airframe: Airframe = field(default_factory=Airframe)
     position: PositionStage = field(default_factory=PositionStage)
     attitude: AttitudeStage = field(default_factory=AttitudeStage)
     sim: Sim = field(default_factory=Sim)
     verdict: VerdictBounds = field(default_factory=VerdictBounds)
+    plant: PlantSection = field(default_factory=PlantSection)
 
     def __post_init__(self) -> None:
         if abs(self.sim.dt * 1e6 - self.sim.dt_us) > 1e-6:
@@ -311,7 +400,7 @@ class Config:
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain-data form (for metadata in result files)."""
-        return {s: {k: (list(v) if isinstance(v, tuple) else v)
+        return {s: {k: (list(v) if isinstance(v, tuple) else dict(v) if isinstance(v, Mapping) else v)
                     for k, v in dataclasses.asdict(getattr(self, s)).items()}
                 for s in _SECTIONS}
 
@@ -321,11 +410,30 @@ class Config:
 
 
 _SECTIONS: dict[str, type] = {"airframe": Airframe, "position": PositionStage,
-                              "attitude": AttitudeStage, "sim": Sim, "verdict": VerdictBounds}
+                              "attitude": AttitudeStage, "sim": Sim, "verdict": VerdictBounds, "plant": PlantSection}
 
 
-def from_dict(data: Mapping[str, Any]) -> Config:
-    """Build a validated :class:`Config` from nested plain data (e.g. parsed TOML)."""
+def _plant_section(values: Mapping[str, Any], source: Path | None) -> PlantSection:
+    """``[plant]``, its paths made relative to the config file's folder; errors name the file."""
+    where = f"{source}: " if source is not None else ""
+    known = {f.name for f in dataclasses.fields(PlantSection)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f"{where}[plant] has unknown key {unknown[0]!r}; known: {', '.join(sorted(known))}")
+    vals = dict(values)
+    if source is not None:
+        for key in ("fmu", "map"):
+            v = vals.get(key)
+            if isinstance(v, str) and v and v != "builtin" and not Path(v).is_absolute():
+                vals[key] = str(source.parent / v)
+    try:
+        return PlantSection(**vals)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}{exc}") from None
+
+
+def from_dict(data: Mapping[str, Any], source: Path | None = None) -> Config:
+    """Build a validated :class:`Config` from nested plain data (e.g. parsed TOML from ``source``)."""
     sections: dict[str, Any] = {}
     for name, values in data.items():
         if name not in _SECTIONS:
@@ -333,6 +441,9 @@ def from_dict(data: Mapping[str, Any]) -> Config:
         cls = _SECTIONS[name]
         if not isinstance(values, Mapping):
             raise ConfigError(f"[{name}] must be a table of values")
+        if cls is PlantSection:
+            sections[name] = _plant_section(values, source)
+            continue
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
@@ -355,7 +466,9 @@ def load(path: str | Path | None) -> Config:
         raise ConfigError(f"config file {str(p)!r} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
-    return from_dict(data)
+    except IsADirectoryError:
+        raise ConfigError(f"config file {str(p)!r} is a directory, not a TOML file") from None
+    return from_dict(data, p)
 
 
 def describe() -> str:
@@ -365,5 +478,6 @@ def describe() -> str:
     lines = []
     for name, f in rows:
         m = f.metadata
-        lines.append(f"{name:{width}s} = {f.default!s:42s} {m['unit']:16s} {_range_text(m):28s} {m['doc']}")
+        default = f.default if f.default is not dataclasses.MISSING else "{}"
+        lines.append(f"{name:{width}s} = {default!s:42s} {m['unit']:16s} {_range_text(m):28s} {m['doc']}")
     return "\n".join(lines)

@@ -23,8 +23,10 @@ from foundation.window import Impairment
 
 RunMode = Literal["lockstep", "realtime"]
 Controller = Literal["cascade", "monolithic"]
+Wire = Literal["exact", "standard"]
 RUN_MODES: tuple[RunMode, ...] = get_args(RunMode)
 CONTROLLERS: tuple[Controller, ...] = get_args(Controller)
+WIRES: tuple[Wire, ...] = get_args(Wire)
 
 
 # -- argparse types: one-line errors for bad numbers ------------------------------------------
@@ -85,6 +87,8 @@ class RunSpec:
     config_file: Path | None = None
     config: config_mod.Config = field(default_factory=config_mod.Config)
     plant: str = "builtin"  #: ``builtin`` or the path of a plant FMU
+    plant_map: Path | None = None  #: TOML file mapping a foreign FMU's variables (``--plant-map``)
+    wire: Wire = "exact"  #: MAVLink wire: ``exact`` (float64 TUNNEL copies) or ``standard`` (ODOMETRY/HIL only)
     out: Path | None = None
     peer_timeout: float = 10.0  #: s
     linger: float = 0.0  #: s
@@ -113,6 +117,10 @@ class RunSpec:
             f += ["--linger", repr(self.linger)]
         if plant:
             f += ["--plant", self.plant]
+            if self.plant_map is not None:
+                f += ["--plant-map", str(self.plant_map)]
+        if self.wire != "exact":
+            f += ["--wire", self.wire]
         if self.loss:
             f += ["--inject-loss", repr(self.loss)]
         if self.delay_ms:
@@ -125,12 +133,13 @@ class RunSpec:
 
 
 def add_run_args(p: argparse.ArgumentParser, *, service: bool = False, controller: bool = True,
-                 plant: bool = True, distributed: bool = False,
+                 plant: bool = True, distributed: bool = False, wire: bool | None = None,
                  out_help: str = "results folder (trajectory, metrics, logs)") -> None:
     """The flags that describe a run. ``service``: the services' set (defaults from the
     environment, ``--run-mode``, ``--peer-timeout``, ``--linger``); otherwise the CLI's
     (``distributed`` adds ``--peer-timeout``, for ``quadcascade run``)."""
     env = service
+    wire = (service or distributed) if wire is None else wire
     g = p.add_argument_group("run")
     g.add_argument("--scenario", choices=sorted(SCENARIOS), default=_env("SCENARIO", env) or "step")
     if controller:
@@ -144,8 +153,18 @@ def add_run_args(p: argparse.ArgumentParser, *, service: bool = False, controlle
     g.add_argument("--no-preview", action="store_true",
                    help="the position stage sees only the current set point, not the future ones")
     if plant:
-        g.add_argument("--plant", default=_env("PLANT_FMU", env) or "builtin", metavar="builtin|PATH.fmu",
-                       help="the built-in model or a plant FMU" + (" (env PLANT_FMU)" if env else ""))
+        g.add_argument("--plant", default=_env("PLANT_FMU", env), metavar="builtin|PATH.fmu",
+                       help="the built-in model or a plant FMU (default: the config's [plant] fmu, else builtin)"
+                       + (" (env PLANT_FMU)" if env else ""))
+        plant_map = _env("PLANT_MAP", env)
+        g.add_argument("--plant-map", dest="plant_map", type=Path, default=Path(plant_map) if plant_map else None,
+                       metavar="MAP.toml", help="how a foreign FMU's variables map onto the model (docs/fmu.md)"
+                       + (" (env PLANT_MAP)" if env else ""))
+    if wire:
+        g.add_argument("--wire", choices=WIRES, default=_env("WIRE", env) or "exact",
+                       help="MAVLink between plant and flight controller: exact (float64 TUNNEL copies beside the "
+                       "standard messages, bit-exact) or standard (ODOMETRY + HIL_ACTUATOR_CONTROLS only, float32)"
+                       + (" (env WIRE)" if env else ""))
     results = _env("RESULTS", env)
     g.add_argument("--out", type=Path, default=Path(results) if results else None, help=out_help)
     if service:
@@ -185,8 +204,12 @@ def run_spec(ns: argparse.Namespace, *, mode: str | None = None) -> RunSpec:
         if v is not None and not (math.isfinite(v) and v >= 0 and (v > 0 or name in ("disturbance", "linger"))):
             raise UsageError(f"--{name.replace('_', '-')} {v} must be a finite number "
                              f"{'>= 0' if name in ('disturbance', 'linger') else '> 0'}")
+    wire = getattr(ns, "wire", "exact")
+    if wire not in WIRES:
+        raise UsageError(f"wire {wire!r} is invalid: allowed {', '.join(WIRES)}")
     return RunSpec(scenario=ns.scenario, controller=cast(Controller, controller), mode=cast(RunMode, mode),
                    duration=ns.duration, sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview,
-                   config_file=ns.config, config=cfg, plant=getattr(ns, "plant", "builtin"), out=ns.out,
+                   config_file=ns.config, config=cfg, plant=getattr(ns, "plant", None) or cfg.plant.fmu,
+                   plant_map=getattr(ns, "plant_map", None), wire=cast(Wire, wire), out=ns.out,
                    peer_timeout=getattr(ns, "peer_timeout", 10.0), linger=getattr(ns, "linger", 0.0),
                    loss=getattr(ns, "inject_loss", 0.0), delay_ms=getattr(ns, "inject_delay", 0.0))

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from foundation.errors import EXIT_RUNTIME, EXIT_USAGE, PeerError, QuadcascadeError
+from foundation.errors import EXIT_RUNTIME, EXIT_USAGE, PeerError, QuadcascadeError, RunError
 from foundation.runargs import RunSpec
 
 
@@ -147,6 +147,24 @@ def publish_summary(put: Callable[[bytes], Any], spec: RunSpec, service: str, su
     for _ in range(3):  # the bridge may be busy; it keeps the last copy
         put(payload)
         time.sleep(0.02)
+
+
+#: a file the service writes once its sockets and sessions are open (compose's healthchecks test it)
+READY_FILE_ENV = "QC_READY_FILE"
+
+
+def ready() -> None:
+    """Say that this service's sockets and sessions are open: write ``$QC_READY_FILE`` (the compose
+    file sets it to a file in the container's tmpfs; its healthcheck tests for it). Without the
+    variable nothing happens."""
+    path = os.environ.get(READY_FILE_ENV)
+    if not path:
+        return
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(f"{os.getpid()}\n")
+    except OSError as exc:
+        raise RunError(f"cannot write the ready file {path} ({READY_FILE_ENV}): {exc.strerror or exc}") from None
 
 
 def linger(spec: RunSpec, stop: StopFlag, log: Logger) -> None:

@@ -8,11 +8,13 @@ It returns a :class:`Verdict`: ``ok`` and the :class:`Reason` s it is not, most 
 Every reason kind has an exit code (:data:`EXIT_CODES`, in ``foundation.errors``); a verdict's
 exit code is that of its most severe reason, 0 when it is ok. Severity, most severe first::
 
-    failsafe > diverged > stage_lost > incomplete > solver_failures > overruns > rejected_input
+    failsafe > disarmed > diverged > stage_lost > incomplete > solver_failures > overruns > rejected_input
 
-(the plant had to cut the motors -- the vehicle is lost, and the cut says why > the vehicle
-is lost > a part of the system is missing > the record is partial > the controllers did not
-do their job as specified > the inputs were dirty). Every kind keeps its own code (10 to 16,
+(the plant had to cut the motors -- the vehicle is lost, and the cut says why > the motors
+were idled because the flight controller was disarmed (a ground station's command): not a
+fault of the controllers, but no run to call ok either > the vehicle is lost > a part of the
+system is missing > the record is partial > the controllers did not do their job as
+specified > the inputs were dirty). Every kind keeps its own code (10 to 17,
 :data:`EXIT_CODES`): a run whose motors were cut exits 11 even though it also diverged.
 """
 
@@ -31,6 +33,7 @@ from foundation.state import NX, P, Q
 
 DIVERGED = "diverged"  #: non-finite state, position error or tilt beyond its bound
 FAILSAFE = "failsafe"  #: the plant cut the motors
+DISARMED = "disarmed"  #: the flight controller was disarmed: the plant idled the motors
 STAGE_LOST = "stage_lost"  #: a stage fell silent past its timeout and did not come back
 INCOMPLETE = "incomplete"  #: the run did not reach its end
 SOLVER_FAILURES = "solver_failures"  #: position solves / attitude QPs failed more often than tolerated
@@ -40,6 +43,7 @@ REJECTED_INPUT = "rejected_input"  #: more inputs refused than tolerated
 #: every reason kind with its exit code, most severe first
 EXIT_CODES: dict[str, int] = {
     FAILSAFE: errors.EXIT_FAILSAFE,
+    DISARMED: errors.EXIT_DISARMED,
     DIVERGED: errors.EXIT_DIVERGED,
     STAGE_LOST: errors.EXIT_STAGE_LOST,
     INCOMPLETE: errors.EXIT_INCOMPLETE,
@@ -154,7 +158,7 @@ def tilt_deg(quaternions: npt.ArrayLike) -> np.ndarray:
 def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.ArrayLike | None = None,
           positions: npt.ArrayLike | None = None, setpoints: npt.ArrayLike | None = None,
           counts: Counts | None = None, incomplete: str | None = None, failsafe: Sequence[str] = (),
-          stages_lost: Sequence[str] = ()) -> Verdict:
+          stages_lost: Sequence[str] = (), disarmed: Sequence[str] = ()) -> Verdict:
     """Judge a run from plain data against ``bounds``.
 
     * ``states`` (n, 13): a row with a non-finite entry, a tilt above ``max_tilt_deg`` or
@@ -164,8 +168,9 @@ def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.
     * ``counts``: solver / QP failures and overruns above their tolerated fraction are
       ``solver_failures`` / ``overruns``; refused inputs above their tolerated count are
       ``rejected_input``;
-    * ``incomplete``, ``failsafe``, ``stages_lost``: what the run's services reported, each a
-      one-line detail (``incomplete`` None if the run reached its end).
+    * ``incomplete``, ``failsafe``, ``stages_lost``, ``disarmed``: what the run's services
+      reported, each a one-line detail (``incomplete`` None if the run reached its end;
+      ``disarmed``: the plant idled the motors because the flight controller was disarmed).
     """
     reasons: list[Reason] = []
     times = None if t is None else np.asarray(t, dtype=float).reshape(-1)
@@ -191,6 +196,7 @@ def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.
             reasons += _above(np.where(finite, tilt_deg(X[:, Q]), np.nan), bounds.max_tilt_deg, at,
                               "tilted {:.3g} deg", "max_tilt_deg", "deg")
     reasons += [Reason(FAILSAFE, d) for d in failsafe]
+    reasons += [Reason(DISARMED, d) for d in disarmed]
     reasons += [Reason(STAGE_LOST, d) for d in stages_lost]
     if incomplete is not None:
         reasons.append(Reason(INCOMPLETE, incomplete))

@@ -145,7 +145,8 @@ class FmuPlant:
     and, with ``airframe_params=True``, the values written into the FMU's parameters
     ``mass, Ixx, Iyy, Izz, a, b, c`` when present (so the FMU is the same vehicle).
     ``params`` sets further FMU parameters by the FMU's variable name (e.g.
-    ``{"tau_motor": 0.03}``), after the airframe's. ``motor_start`` (rad/s, 4 values) is the
+    ``{"tau_motor": 0.03}``), after the airframe's and the mapping's ``fmu_params`` (which may be
+    Real, Integer or Boolean parameters). ``motor_start`` (rad/s, 4 values) is the
     initial motor speed for FMUs with motor states (default: the hover speeds).
     ``debug_logging`` switches the FMU's debug logging on (slow; errors are always collected).
     """
@@ -174,12 +175,13 @@ class FmuPlant:
         fi = self.interface
         self._where = fi.path.name
         if sigma > 0.0 and not fi.disturbance:
-            raise FmuError(f"{self._where}: the FMU has no disturbance inputs, so sigma = {sigma:g} "
-                           "rad/s^2 cannot be applied")
+            raise FmuError(f"{self._where}: the FMU has no disturbance inputs (its mapping says disturbance = "
+                           f"false), so sigma = {sigma:g} rad/s^2 cannot be applied")
         self._wrench = fi.input_kind == "wrench"
         self._fmi3 = fi.is_fmi3
         self._api = "fmi3" if self._fmi3 else "fmi2"  # prefix of the FMI function names in messages
         self._params = self._parameter_values(airframe, params, airframe_params)
+        self._typed_params = self._typed_parameter_values()
         if fi.motor_initial:
             ms = (model.hover_speeds(airframe) if motor_start is None
                   else np.asarray(motor_start, dtype=float).reshape(-1))
@@ -366,6 +368,7 @@ class FmuPlant:
                 var = fi.airframe_params.get(name)
                 if var is not None:
                     values.append((var.vr, value * var.scale))
+        values += [(q.vr, float(q.value)) for q in fi.fmu_params if q.type in ("Real", "Float64")]
         for name, value in (params or {}).items():
             v = fi.variable(name)
             if v is None or v.causality != "parameter":
@@ -377,6 +380,25 @@ class FmuPlant:
                 raise FmuError(f"{self._where}: parameter {name} = {value!r} is not a finite number")
             values.append((int(v.valueReference), float(value)))
         return values
+
+    def _typed_parameter_values(self) -> list[tuple[str, list[int], list[Any]]]:
+        """The mapping's non-Real ``fmu_params`` grouped by fmpy setter (``setInteger``, ``setBoolean``, ...)."""
+        groups: dict[str, tuple[list[int], list[Any]]] = {}
+        for q in self.interface.fmu_params:
+            if q.type in ("Real", "Float64"):
+                continue
+            if self._fmi3:
+                setter = "set" + ("Int64" if q.type == "Enumeration" else q.type)
+            else:
+                setter = "setBoolean" if q.type == "Boolean" else "setInteger"
+            vrs, vals = groups.setdefault(setter, ([], []))
+            vrs.append(q.vr)
+            vals.append(q.value)
+        return [(k, v[0], v[1]) for k, v in groups.items()]
+
+    def _set_typed(self, fmu: FMU2Slave | FMU3Slave) -> None:
+        for setter, vrs, vals in self._typed_params:
+            getattr(fmu, setter)(vrs, vals)
 
     def _set(self, fmu: FMU2Slave | FMU3Slave, pairs: list[tuple[int, float]]) -> None:
         if pairs:
@@ -396,6 +418,7 @@ class FmuPlant:
             start += [(v.vr, float(self._motor_start[i]) * v.scale) for i, v in enumerate(fi.motor_initial)]
         try:
             if self._fmi3:
+                self._set_typed(fmu)
                 self._set(fmu, self._params)
                 self._set(fmu, start)
                 fmu.enterInitializationMode(startTime=0.0)
@@ -403,6 +426,7 @@ class FmuPlant:
                 fmu.fmi3GetFloat64(fmu.component, self._out_vr, model.NX, self._out_ptr, model.NX)
             else:
                 _claim_logger()
+                self._set_typed(fmu)
                 self._set(fmu, self._params)
                 self._set(fmu, start)
                 fmu.setupExperiment(startTime=0.0)

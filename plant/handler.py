@@ -18,6 +18,10 @@ sensor output.
   (zero speed, as PX4's simulators do when the flight controller goes silent), logs the
   event with its tick, and keeps integrating and recording until the end of the run; the
   cut is latched (a flight controller that comes back does not restart the motors).
+* **Disarmed**: a command whose HIL_ACTUATOR_CONTROLS says the flight controller is disarmed
+  (``MAV_MODE_FLAG_SAFETY_ARMED`` clear; ``armed=False`` to :meth:`on_actuator`) idles the
+  motors (zero speed, whatever the command says) until an armed command comes; the plant
+  records the ticks flown disarmed and each change as an event (docs/gcs.md).
 
 **Acceptance** (docs/conventions.md): the plant is the clock, so a command is acceptable only
 if it answers a state it has published: lockstep exactly the tick it waits for (older ticks
@@ -56,6 +60,9 @@ class PlantRecord:
     failsafe_tick: int | None = None  #: realtime: the tick the motors were cut at
     failsafe_reason: str = ""
     events: list[str] = field(default_factory=list)
+    disarmed_ticks: int = 0  #: plant steps flown with the motors idled because the flight controller was disarmed
+    disarms: list[int] = field(default_factory=list)  #: the ticks the flight controller disarmed at
+    arms: list[int] = field(default_factory=list)  #: the ticks it armed again at
 
 
 class PlantHandler:
@@ -82,6 +89,7 @@ class PlantHandler:
         self._timeout_ticks = max(1, round(cfg.sim.command_timeout / cfg.sim.dt))
         self._window_ticks = max(cfg.ticks_a, round(cfg.sim.accept_window / cfg.sim.dt))
         self.clock_start: float | None = None  #: perf_counter() when the run's clock started (services)
+        self.armed = True  #: the flight controller's armed flag of the newest command taken
 
     @property
     def tick(self) -> int:
@@ -100,14 +108,28 @@ class PlantHandler:
         return StateMsg(self.plant.tick, stamp_ns, self.plant.state)
 
     def _step(self, omega: np.ndarray) -> None:
+        if not self.armed:
+            self.rec.disarmed_ticks += 1
         x = self.plant.step(omega)
         self.log.append_step(omega, x)
 
     def _reject(self, msg: ActuatorMsg, reason: str, detail: str) -> None:
         self.counter.reject(reason, f"command for tick {msg.tick} {detail} (plant at tick {self.plant.tick})")
 
-    def on_actuator(self, msg: ActuatorMsg, now_ns: int = 0) -> StateMsg | None:
-        """Take a command. Lockstep: if it is the one awaited, step and return the next state."""
+    def _arming(self, armed: bool, tick: int) -> None:
+        """The armed flag of a command taken at plant tick ``tick``: record a change."""
+        if armed == self.armed:
+            return
+        self.armed = armed
+        (self.rec.arms if armed else self.rec.disarms).append(tick)
+        at = f"tick {tick} (t = {tick * self.cfg.sim.dt:.3f} s)"
+        self.rec.events.append(f"{at}: the flight controller armed again: motors follow its commands" if armed else
+                               f"{at}: the flight controller is disarmed: motors idle")
+
+    def on_actuator(self, msg: ActuatorMsg, now_ns: int = 0, armed: bool = True) -> StateMsg | None:
+        """Take a command. Lockstep: if it is the one awaited, step and return the next state.
+
+        ``armed``: the flight controller's SAFETY_ARMED flag sent with it; False idles the motors."""
         tick = self.plant.tick
         if msg.tick > tick:
             self._reject(msg, "future", "answers a state not yet published")
@@ -121,9 +143,10 @@ class PlantHandler:
                 return None
             self._latency(msg, now_ns)
             self.rec.commands += 1
-            self._omega = msg.omega
+            self._arming(armed, tick)
+            self._omega = msg.omega if armed else np.zeros(NMOTORS)
             for _ in range(min(self.cfg.ticks_a, self.n_ticks - tick)):
-                self._step(msg.omega)
+                self._step(self._omega)
             return None if self.done else self.state_msg()
         # realtime: take it unless it is older than the window or a duplicate
         if msg.tick < tick - self._window_ticks:
@@ -140,8 +163,9 @@ class PlantHandler:
             gap = (tick - self._cmd_at) * self.cfg.sim.dt * 1e3
             self.rec.max_command_gap_ms = max(self.rec.max_command_gap_ms, gap)
         self._cmd_tick, self._cmd_at = msg.tick, tick
+        self._arming(armed, tick)
         if not self.failsafe:
-            self._omega = msg.omega
+            self._omega = msg.omega if armed else np.zeros(NMOTORS)
         return None
 
     def _latency(self, msg: ActuatorMsg, now_ns: int) -> None:

@@ -4,6 +4,11 @@
     plant --the same, as telemetry----------------> bridge           (--telemetry)
     plant <--HIL_ACTUATOR_CONTROLS + exact TUNNEL-- attitude stage   (--listen)
 
+With ``--wire standard`` (docs/wire.md) the TUNNEL copies stay off the wire (and are refused
+when they arrive), a command must carry the LOCKSTEP flag in lockstep runs and must not in
+realtime runs, and the end of the run is the state of the last tick and a POWEROFF heartbeat
+(:class:`bridge.mavlink_mapping.RunControl`).
+
 It integrates on ``dt`` and publishes its state every ``h_a``. In lockstep runs the plant is
 the clock master (as PX4 SITL's simulator): it sends the state of tick k and steps only when
 the command stamped k arrives, re-sending the state while it waits (:class:`Retransmit`: a
@@ -32,9 +37,11 @@ from bridge.mavlink_udp import (
     MavConnection,
     udpout,
 )
+from bridge.mavlink_vehicle import armed_by_tick
 from bridge.messages import CONTROL_COMPLETE, CONTROL_FAILED, ControlMsg, RejectCounter, StateMsg
-from foundation import runargs, service
+from foundation import hops, realtime, runargs, service
 from foundation.errors import PeerError, QuadcascadeError
+from foundation.hops import HopLog
 from foundation.runargs import RunSpec
 from foundation.stats import summary
 from foundation.ticks import ticks_for
@@ -91,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink endpoint of the bridge ('none' to send no telemetry)")
     runargs.add_run_args(p, service=True)
     security.add_security_args(p)
+    realtime.add_args(p)
     return p
 
 
@@ -107,18 +115,47 @@ class _Links:
             self.out.append(MavConnection(ns.telemetry, mav.PLANT))
         self.dt_us = spec.config.sim.dt_us
         self.omega_max = spec.config.airframe.omega_max
+        self.exact = spec.wire == "exact"  #: False: ODOMETRY / HIL_ACTUATOR_CONTROLS only (docs/wire.md)
+        #: standard wire: the mode a command's LOCKSTEP flag must announce (None: not checked)
+        self.lockstep = None if self.exact else spec.mode == "lockstep"
+        self._armed: dict[int, bool] = {}  #: the SAFETY_ARMED flag of the newest batch's commands, by tick
+        self._armed_last = True
 
     def send_state(self, state: StateMsg) -> None:
-        self.send(*mav.state_messages(state, self.dt_us))
+        self.send_bytes(self.pack_state(state))
 
-    def send(self, *msgs: Any) -> None:
-        data = self.out[0].codec.pack(*msgs)
+    def pack_state(self, state: StateMsg) -> bytes:
+        """The one datagram that carries ``state`` to the attitude stage and the bridge."""
+        return self.out[0].codec.pack(*mav.state_messages(state, self.dt_us, exact=self.exact))
+
+    def send_bytes(self, data: bytes) -> None:
         for link in self.out:
             link.link.send(data)
 
+    def end_messages(self, h: PlantHandler) -> list[Any]:
+        """What tells the peers the run is over: the exact wire's run-control TUNNEL; on a standard
+        wire the state of the last tick (if the run got there) and a POWEROFF heartbeat."""
+        if self.exact:
+            control = ControlMsg(h.tick, CONTROL_COMPLETE if h.done else CONTROL_FAILED, h.n_ticks)
+            return [mav.heartbeat(mav.PLANT), *mav.control_messages(control)]
+        final = mav.state_messages(h.state_msg(), self.dt_us, exact=False) if h.done else []
+        return [*final, mav.run_end_heartbeat(mav.PLANT)]
+
+    def send(self, *msgs: Any) -> None:
+        self.send_bytes(self.out[0].codec.pack(*msgs))
+
     def commands(self, timeout: float) -> list[Any]:
         """The commands that arrived within ``timeout`` s (oldest first)."""
-        return mav.actuators_from_messages(self.rx.poll(timeout), self.omega_max, self.dt_us, self.rx.counter)
+        msgs = self.rx.poll(timeout)
+        self._armed = armed_by_tick(msgs, self.dt_us)
+        return mav.actuators_from_messages(msgs, self.omega_max, self.dt_us, self.rx.counter,
+                                           exact=self.exact, lockstep=self.lockstep)
+
+    def armed(self, tick: int) -> bool:
+        """The flight controller's armed flag sent with the command of ``tick`` (the HIL_ACTUATOR_CONTROLS
+        beside it; the last one known if none came)."""
+        self._armed_last = self._armed.get(tick, self._armed_last)
+        return self._armed_last
 
     def close(self) -> None:
         self.rx.close()
@@ -133,17 +170,19 @@ def main(argv: list[str] | None = None) -> int:
     log = service.Logger("plant")
     stop = service.StopFlag().install()
     n = ticks_for(cfg, spec.run_duration)
-    plant, plant_name = make_plant(spec.plant, cfg, spec.sigma)
+    plant, plant_name = make_plant(spec.plant, cfg, spec.sigma, spec.plant_map, spec.config_file)
     counter = RejectCounter()
     handler = PlantHandler(cfg, plant, spec.mode, n, spec.seed, record_dir=spec.out, counter=counter)
     links = _Links(ns, spec, counter)
-    log(f"{plant_name} plant, {spec.mode}, {n} ticks of {cfg.sim.dt * 1e3:g} ms; actuator commands on "
-        f"{ns.mav_listen}; state to {ns.attitude}; telemetry to {ns.telemetry}"
+    log(f"{plant_name} plant, {spec.mode}, {spec.wire} wire, {n} ticks of {cfg.sim.dt * 1e3:g} ms; actuator "
+        f"commands on {ns.mav_listen}; state to {ns.attitude}; telemetry to {ns.telemetry}"
         + (f"; failsafe after {cfg.sim.command_timeout * 1e3:g} ms without a command" if spec.mode == "realtime"
            else "")
         + (f"; fault injection: loss {spec.loss:g}, delay {spec.delay_ms:g} ms" if spec.loss or spec.delay_ms
            else ""))
     log(links.security)
+    log(realtime.tune(ns, spec.mode == "realtime"))
+    service.ready()  # sockets open: the container's healthcheck passes
     failure: str | None = None
     wall0 = time.perf_counter()
     resend = {"sample": Retransmit(), "solve": Retransmit()}  # position-sample ticks wait for a solve too
@@ -163,9 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         if spec.out is not None:
             _write(spec.out, handler, counter, plant_name, wall, failure, bool(stop), resend)
         handler.log.close()
-        control = ControlMsg(handler.tick, CONTROL_COMPLETE if handler.done else CONTROL_FAILED, n)
+        end = links.end_messages(handler)
         for _ in range(3):
-            links.send(mav.heartbeat(mav.PLANT), *mav.control_messages(control))
+            links.send(*end)
             time.sleep(0.05)
         links.close()
         log(f"{'done' if handler.done else 'stopped'} at tick {handler.tick}/{n} after {wall:.2f} s on the clock "
@@ -191,7 +230,7 @@ def _lockstep(h: PlantHandler, links: _Links, spec: RunSpec, stop: service.StopF
         cmds = links.commands(wait)
         now = time.monotonic()
         for cmd in cmds:
-            nxt = h.on_actuator(cmd, service.now_ns())
+            nxt = h.on_actuator(cmd, service.now_ns(), links.armed(cmd.tick))
             if nxt is not None or h.done:
                 resend.answered(now - last_send, first_try)
                 first_try = True
@@ -211,8 +250,11 @@ def _lockstep(h: PlantHandler, links: _Links, spec: RunSpec, stop: service.StopF
             links.send(mav.heartbeat(mav.PLANT))
             next_beat = now + 1.0
         if now - last_progress > spec.peer_timeout:
+            refused = links.rx.counter.counts().get("lockstep", 0)
             raise PeerError(f"no actuator command for tick {h.tick} from the attitude stage within "
-                            f"{spec.peer_timeout:g} s (is it running and sending to this plant?)")
+                            f"{spec.peer_timeout:g} s (is it running and sending to this plant?"
+                            + (f" {refused} commands came without the LOCKSTEP flag: is it in --mode lockstep?"
+                               if refused else "") + ")")
 
 
 def _realtime(h: PlantHandler, links: _Links, spec: RunSpec, stop: service.StopFlag,
@@ -227,11 +269,14 @@ def _realtime(h: PlantHandler, links: _Links, spec: RunSpec, stop: service.StopF
         deadline = time.monotonic() + 0.05
         while not started and time.monotonic() < deadline:
             for cmd in links.commands(max(0.0, deadline - time.monotonic())):
-                h.on_actuator(cmd, service.now_ns())
+                h.on_actuator(cmd, service.now_ns(), links.armed(cmd.tick))
                 started = started or h.rec.commands > 0
         if not started and time.monotonic() - waited > spec.peer_timeout:
+            refused = links.rx.counter.counts().get("lockstep", 0)
             raise PeerError(f"no actuator command from the attitude stage within {spec.peer_timeout:g} s "
-                            "of start-up (is it running and sending to this plant?)")
+                            "of start-up (is it running and sending to this plant?"
+                            + (f" {refused} commands came with the LOCKSTEP flag: is it in --mode realtime?"
+                               if refused else "") + ")")
     if stop:
         return
     log("first command received: clock started")
@@ -239,24 +284,47 @@ def _realtime(h: PlantHandler, links: _Links, spec: RunSpec, stop: service.StopF
     h.clock_start = t0
     next_beat = time.monotonic() + 1.0
     reported = len(h.rec.events)
-    while not h.done and not stop:
-        target = t0 + (h.tick + 1) * dt
-        while True:
-            remaining = target - time.perf_counter()
-            for cmd in links.commands(max(0.0, remaining)):
-                h.on_actuator(cmd, service.now_ns())
-            if remaining <= 0:
-                break
-        state_out = h.advance(service.now_ns())
-        if state_out is not None:
-            links.send_state(state_out)
-        while reported < len(h.rec.events):
-            log(h.rec.events[reported])
-            reported += 1
-        now = time.monotonic()
-        if now >= next_beat:
-            links.send(mav.heartbeat(mav.PLANT))
-            next_beat = now + 1.0
+    out = spec.out
+    hops_out = HopLog(hops.PLANT_OUT, None if out is None else out / ".plant.hops.f64")
+    hops_in = HopLog(hops.PLANT_IN, None if out is None else out / ".plant.in.hops.f64")
+    perf_ns, wall_ns = time.perf_counter_ns, time.time_ns
+    try:
+        while not h.done and not stop:
+            target = t0 + (h.tick + 1) * dt
+            while True:
+                remaining = target - time.perf_counter()
+                cmds = links.commands(max(0.0, remaining))
+                if cmds:
+                    now_ns = wall_ns()
+                    rx_ns = links.rx.rx_ns
+                    for cmd in cmds:
+                        h.on_actuator(cmd, now_ns, links.armed(cmd.tick))
+                        if cmd.state_stamp_ns:
+                            hops_in.add(cmd.tick, (rx_ns - cmd.state_stamp_ns) / 1e3, (now_ns - rx_ns) / 1e3)
+                if remaining <= 0:
+                    break
+            p0 = perf_ns()
+            state_out = h.advance(wall_ns())
+            if state_out is not None:
+                p1 = perf_ns()
+                data = links.pack_state(state_out)
+                p2 = perf_ns()
+                links.send_bytes(data)
+                hops_out.add(state_out.tick, (p1 - p0) / 1e3, (p2 - p1) / 1e3, (perf_ns() - p2) / 1e3)
+            while reported < len(h.rec.events):
+                log(h.rec.events[reported])
+                reported += 1
+            now = time.monotonic()
+            if now >= next_beat:
+                links.send(mav.heartbeat(mav.PLANT))
+                next_beat = now + 1.0
+    finally:
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            hops_out.save(out / "plant.hops.npz")
+            hops_in.save(out / "plant.in.hops.npz")
+        hops_out.close()
+        hops_in.close()
 
 
 def _write(out: Path, h: PlantHandler, counter: RejectCounter, plant_name: str, wall: float,
@@ -275,6 +343,9 @@ def _write(out: Path, h: PlantHandler, counter: RejectCounter, plant_name: str, 
             "tick": rec.failsafe_tick, "t": rec.failsafe_tick * h.cfg.sim.dt, "reason": rec.failsafe_reason},
         "events": rec.events, "resends": {k: r.resends for k, r in resend.items()},
         "saturated_commands": h.plant.stats.saturated_commands,
+        "disarmed": {"ticks": rec.disarmed_ticks, "s": rec.disarmed_ticks * h.cfg.sim.dt,
+                     "disarmed_at": [t * h.cfg.sim.dt for t in rec.disarms],
+                     "armed_at": [t * h.cfg.sim.dt for t in rec.arms]},
         "rejected": counter.counts(),
     })
 

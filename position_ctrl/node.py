@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     log.sink = lambda text: events.put(text.encode())
     log(f"{spec.scenario} position stage, {spec.mode}; states from {keys.state}; references to {keys.reference}")
     log(zenoh_security)
+    service.ready()  # session open: the container's healthcheck passes
     bridge = service.PeerWatch(spec.peer_timeout, "the bridge never relayed a state", "no state from the bridge",
                                "is it running, and the plant sending it telemetry?")
     reported = 0

@@ -365,19 +365,25 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
 
     The scenario is ``step``: hover, then the 1 m step at t = 1 s, flown for ``duration`` s.
     """
+    from foundation import realtime
     from quadcascade import launch
 
     runs = {}
     cases: tuple[tuple[str, Controller, RunMode], ...] = (
-        ("realtime cascade", "cascade", "realtime"), ("realtime monolithic", "monolithic", "realtime"),
+        ("realtime cascade", "cascade", "realtime"), ("realtime cascade pinned", "cascade", "realtime"),
+        ("realtime monolithic", "monolithic", "realtime"),
         ("lockstep cascade", "cascade", "lockstep"), ("lockstep monolithic", "monolithic", "lockstep"),
         ("realtime cascade insecure", "cascade", "realtime"), ("lockstep cascade insecure", "cascade", "lockstep"))
+    pins = realtime.pinning()
     for name, controller, mode in cases:  # security on, except the "insecure" runs (the cost of signing + auth)
         spec = RunSpec(scenario="step", controller=controller, mode=mode, duration=duration)
-        m = launch.run(spec, out / name.replace(" ", "-"), insecure=name.endswith("insecure"))
+        extra = {s: ["--cpu", ",".join(map(str, sorted(c)))] for s, c in pins.items()} if "pinned" in name else {}
+        m = launch.run(spec, out / name.replace(" ", "-"), insecure=name.endswith("insecure"), extra=extra)
         runs[name] = {"latency_ms": m["latency_ms"], "deadline_misses": m["deadline_misses"],
+                      "commands": m.get("plant_stats", {}).get("commands"),
                       "realtime_factor": m["realtime_factor"], "mse_cm2": m["mse_cm2"],
-                      "solve_ms": m["solve_ms"]}
+                      "solve_ms": m["solve_ms"], "hops_us": m.get("hops_us"),
+                      "verdict": "ok" if m["verdict"]["ok"] else ", ".join(r["kind"] for r in m["verdict"]["reasons"])}
         if progress:
             print(f"bench wire: {name} done", file=sys.stderr, flush=True)
     return {"duration_s": duration, "runs": runs, "codec_us": _codec_cost_us()}
@@ -404,6 +410,16 @@ def _codec_cost_us(n: int = 5000) -> dict[str, Any]:
     return out
 
 
+def format_hops(name: str, hops_us: dict[str, Any]) -> str:
+    """The per-hop table of one realtime run (foundation.hops), us."""
+    lines = [f"where the control latency goes, {name} (us per command; n = {hops_us['total']['n']}):",
+             f"  {'hop':28s} {'median':>8s} {'q3':>8s} {'p99':>8s} {'max':>9s}"]
+    for hop, s in hops_us.items():
+        if s["n"]:
+            lines.append(f"  {hop:28s} {s['median']:8.1f} {s['q3']:8.1f} {s['p99']:8.1f} {s['max']:9.1f}")
+    return "\n".join(lines)
+
+
 def format_wire(res: dict[str, Any]) -> str:
     def f(v: Any) -> str:
         return f"{v:8.3f}" if isinstance(v, (int, float)) else "       -"
@@ -418,6 +434,9 @@ def format_wire(res: dict[str, Any]) -> str:
                     if k == "control" else "")
             lines.append(f"{name if k == 'control' else '':22s} {k:>9s} {f(s['median'])} {f(s['p99'])} "
                          f"{f(s['max'])} {s['n']:7d}{tail}")
+    for name, r in res["runs"].items():
+        if r.get("hops_us"):
+            lines.append(format_hops(name, r["hops_us"]))
     for name, s in res.get("codec_us", {}).items():
         lines.append(f"codec pack+parse of one command datagram, {name:8s}: median {s['median']:.1f} us, "
                      f"p99 {s['p99']:.1f} us")

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from foundation import config as config_mod
-from foundation import runargs
+from foundation import realtime, runargs
 from foundation.errors import EXIT_INTERRUPTED, EXIT_USAGE, QuadcascadeError, UsageError
 from foundation.verdict import Verdict, combine
 from quadcascade import bench_memory
@@ -83,6 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "forge:reference-future@T, forge:control-complete@T, forge:actuator@T, forge:actuator-badkey@T, "
                    "forge:actuator-replay@T, forge:actuator-sysid@T, forge:reference@T, forge:state@T, "
                    "forge:metrics@T (docs/verdicts.md, docs/security.md)")
+    p.add_argument("--pin-cpus", action="store_true",
+                   help="pin the plant and the attitude stage to a CPU each (the last two; docs/realtime.md)")
+    p.add_argument("--rt-priority", dest="rt_priority", type=realtime.rt_priority, metavar="P",
+                   help="run the plant and the attitude stage at SCHED_FIFO priority P (needs CAP_SYS_NICE)")
     p.add_argument("--insecure", action="store_true",
                    help="no MAVLink signing, no Zenoh authentication or access control: for debugging only "
                         "(by default every run makes a fresh secrets set in <out>/secrets)")
@@ -150,7 +154,7 @@ def _run_one(ns: argparse.Namespace, cfg: config_mod.Config, controller: runargs
     from quadcascade import cosim
 
     scenario = scenarios.get(ns.scenario)
-    plant, plant_name = make_plant(ns.plant, cfg, ns.disturbance)
+    plant, plant_name = make_plant(ns.plant or cfg.plant.fmu, cfg, ns.disturbance, ns.plant_map, ns.config)
     progress = None if ns.quiet else cosim.stderr_progress(f"{scenario.name}/{controller}")
     return cosim.run(cfg, scenario, controller,
                      duration=ns.duration, sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview,
@@ -184,6 +188,18 @@ def cmd_sim(ns: argparse.Namespace, out: TextIO) -> int:
     return _verdict_exit("sim", Verdict.from_dict(m["verdict"]))
 
 
+def _service_extra(ns: argparse.Namespace) -> dict[str, list[str]]:
+    """The services' own flags from ``run``'s: the ground station, CPU pinning, realtime priority."""
+    extra: dict[str, list[str]] = {"bridge": ["--gcs", ns.gcs]} if ns.gcs else {}
+    pins = realtime.pinning() if ns.pin_cpus else {}
+    for s in ("plant", "attitude"):
+        flags = (["--cpu", ",".join(map(str, sorted(pins[s])))] if s in pins else []) + (
+            ["--rt-priority", str(ns.rt_priority)] if ns.rt_priority is not None else [])
+        if flags:
+            extra[s] = flags
+    return extra
+
+
 def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
     import dataclasses
 
@@ -195,13 +211,14 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
     injected = tuple(faults_mod.parse(f) for f in ns.inject)  # and a bad fault
     loss, delay = faults_mod.wire_settings(injected)
     spec = dataclasses.replace(spec, loss=loss, delay_ms=delay)
+    launch.preflight(spec)  # and a bad FMU or plant mapping: nothing has started yet
     if not ns.quiet:
         print(f"run: starting bridge, position, attitude and plant ({ns.mode}); logs in {folder}"
               + (f"; injecting {', '.join(str(f) for f in injected)}" if injected else ""),
               file=sys.stderr, flush=True)
     try:
-        m = launch.run(spec, folder, extra={"bridge": ["--gcs", ns.gcs]} if ns.gcs else {}, faults=injected,
-                       insecure=ns.insecure)
+        m = launch.run(spec, folder, extra=_service_extra(ns), faults=injected,
+                       insecure=ns.insecure, check=False)
     except launch.LaunchError as exc:
         raise launch.LaunchError(f"{exc} (logs in {folder})") from None
     if ns.json:
@@ -294,7 +311,7 @@ def cmd_fmu(ns: argparse.Namespace, out: TextIO) -> int:
         from plant.fmu import fmu_main
     except ImportError:
         raise CliError("FMU support is not available in this build") from None
-    return int(fmu_main(list(ns.fmu_args)))
+    return int(fmu_main(list(ns.fmu_args), out))
 
 
 COMMANDS = {"sim": cmd_sim, "run": cmd_run, "compare": cmd_compare, "bench": cmd_bench, "paper": cmd_paper,

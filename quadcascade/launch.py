@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -44,12 +45,35 @@ class LaunchError(RunError):
     """A service failed, or the run did not finish in time (one line, names the service)."""
 
 
-def free_ports(kind: int, n: int) -> list[int]:
-    """``n`` distinct free loopback ports (all held open while choosing, so none repeats)."""
-    socks = [socket.socket(socket.AF_INET, kind) for _ in range(n)]
+def _ephemeral_range() -> tuple[int, int]:
+    """The kernel's range of ports for sockets bound to port 0 (Linux; the IANA range elsewhere)."""
     try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
+        lo, hi = (int(v) for v in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+        return lo, hi
+    except (OSError, ValueError):
+        return 49152, 65535
+
+
+def free_ports(kind: int, n: int) -> list[int]:
+    """``n`` distinct free loopback ports (all held open while choosing, so none repeats).
+
+    They are drawn at random from below the kernel's ephemeral range: the services bind them a
+    moment after this returns, and a port from that range could meanwhile be handed to any
+    socket bound to port 0 (a udpout link, a Zenoh session), which then takes a service's port."""
+    lo, hi = _ephemeral_range()
+    top = lo - 1 if lo > 11000 else 65535
+    bottom = 10000 if lo > 11000 else hi + 1
+    rng = random.SystemRandom()
+    socks: list[socket.socket] = []
+    try:
+        while len(socks) < n:
+            s = socket.socket(socket.AF_INET, kind)
+            try:
+                s.bind(("127.0.0.1", rng.randint(bottom, top)))
+            except OSError:
+                s.close()
+                continue
+            socks.append(s)
         return [int(s.getsockname()[1]) for s in socks]
     finally:
         for s in socks:
@@ -99,7 +123,8 @@ class Launcher:
                          "--mavlink-plant", f"udpout:127.0.0.1:{to_plant}", "--mode", "client", "--connect", z],
             "plant": [*py("plant"), "--mavlink-listen", f"udpin:127.0.0.1:{udp['plant']}",
                       "--mavlink-attitude", f"udpout:127.0.0.1:{udp['attitude']}",
-                      "--mavlink-telemetry", f"udpout:127.0.0.1:{udp['bridge']}", "--plant", self.spec.plant],
+                      "--mavlink-telemetry", f"udpout:127.0.0.1:{udp['bridge']}", "--plant", self.spec.plant,
+                      *(["--plant-map", str(self.spec.plant_map)] if self.spec.plant_map is not None else [])],
         }
         return {s: c + common + sec(s) + self.extra.get(s, []) for s, c in cmds.items()}
 
@@ -250,13 +275,26 @@ class Launcher:
         self.stop()
 
 
+def preflight(spec: RunSpec) -> None:
+    """Check the plant before any service starts: an FMU is read, its mapping (``--plant-map`` or
+    the config's ``[plant]``) resolved against it, and it is instantiated and initialised once, so
+    a bad FMU or a mapping that does not fit it is one line (FmuError, exit code 2), not a run
+    that starts four services and fails in the plant."""
+    from plant.factory import check_plant
+
+    check_plant(spec.plant, spec.config, spec.sigma, spec.plant_map, spec.config_file)
+
+
 def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str, list[str]] | None = None,
-        faults: tuple[Fault, ...] = (), insecure: bool = False) -> dict[str, Any]:
+        faults: tuple[Fault, ...] = (), insecure: bool = False, check: bool = True) -> dict[str, Any]:
     """Fly one run with the services as processes; record it (``metrics.json``) and return its metrics.
 
     ``faults``: the timed faults of ``--inject`` (the wire faults are already in ``spec``).
     ``insecure``: no signing, no Zenoh authentication (else a fresh secrets set in ``out/secrets``).
+    ``check``: run :func:`preflight` first (``quadcascade run`` has done it already).
     """
+    if check:
+        preflight(spec)
     timeout = timeout if timeout is not None else 60.0 + 10.0 * spec.run_duration + 3 * spec.peer_timeout
     forged = {f.target for f in faults if f.kind == "forge"}
     launcher = Launcher(spec, out, extra, insecure=insecure, insider=bool(forged & set(INSIDER_FORGERIES)),
@@ -311,6 +349,6 @@ def service_main(name: str, argv: list[str]) -> int:
         v = verdict.Verdict.from_dict(m["verdict"])
         service.Logger("bridge")(f"metrics written to {spec.out / 'metrics.json'}: MSE {m['mse_cm2']:.2f} cm², "
                                  f"verdict {'ok' if v.ok else 'NOT ok: ' + ', '.join(v.kinds)}")
-        return v.exit_code if not v.ok else rc  # the exit code is the run's (docker-compose --exit-code-from)
+        return v.exit_code if not v.ok else rc  # the exit code is the run's (compose: docker wait on the bridge)
 
     return service.run_service(name, relay_then_record, argv)

@@ -38,12 +38,13 @@ def counts(r: RunResult) -> verdict.Counts:
 
 
 def judge(r: RunResult, *, run_counts: verdict.Counts | None = None, incomplete: str | None = None,
-          failsafe: tuple[str, ...] = (), stages_lost: tuple[str, ...] = ()) -> verdict.Verdict:
+          failsafe: tuple[str, ...] = (), stages_lost: tuple[str, ...] = (),
+          disarmed: tuple[str, ...] = ()) -> verdict.Verdict:
     """The verdict of ``r``: its trajectory against its set points and ``[verdict]`` bounds, and its counters
     (:func:`counts` unless given; a distributed run passes what its services reported)."""
     return verdict.judge(r.config.verdict, t=r.t, states=r.X, setpoints=r.P_ref,
                          counts=counts(r) if run_counts is None else run_counts, incomplete=incomplete,
-                         failsafe=failsafe, stages_lost=stages_lost)
+                         failsafe=failsafe, stages_lost=stages_lost, disarmed=disarmed)
 
 
 def summarize(r: RunResult, judged: verdict.Verdict | None = None) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from foundation import scenarios, verdict
+from foundation import hops, scenarios, verdict
 from foundation.errors import RunError
 from foundation.runargs import RunSpec
 from foundation.service import write_json
@@ -86,6 +86,17 @@ def _reasons(plant: dict[str, Any], att: dict[str, Any], services: dict[str, dic
     return incomplete, failsafe, tuple(lost)
 
 
+def _disarmed(plant: dict[str, Any]) -> tuple[str, ...]:
+    """The plant's report of ticks flown with the motors idled because the flight controller was disarmed."""
+    d = plant.get("disarmed")
+    if not isinstance(d, dict) or not d.get("ticks"):
+        return ()
+    at = ", ".join(f"{t:.3f}" for t in d.get("disarmed_at", [])) or "?"
+    back = d.get("armed_at", [])
+    return (f"the flight controller was disarmed at t = {at} s: the plant idled the motors for {d.get('s', 0):.3f} s"
+            + (f" (armed again at t = {', '.join(f'{t:.3f}' for t in back)} s)" if back else ""),)
+
+
 def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     """Merge the services' records in ``out`` (default ``spec.out``) into ``metrics.json``; return it.
 
@@ -112,7 +123,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     faults = load_faults(folder)
     if not (folder / "plant.npz").exists():
         v = verdict.judge(spec.config.verdict, counts=run_counts, incomplete=incomplete or "no plant record",
-                          failsafe=failsafe, stages_lost=lost)
+                          failsafe=failsafe, stages_lost=lost, disarmed=_disarmed(plant))
         m: dict[str, Any] = {"scenario": spec.scenario, "controller": spec.controller, "mode": spec.mode,
                              "complete": False, "mse_cm2": None, "samples": 0, "verdict": v.to_dict(),
                              "rejected_inputs": rejected, "faults": faults, "plant_stats": plant,
@@ -125,7 +136,8 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     r.motor_limit_violations = int(att.get("motor_limit_violations", 0))
     r.position_solver_failures = run_counts.solver_failures
     m = metrics.summarize(r, judged=metrics.judge(r, run_counts=run_counts, incomplete=incomplete,
-                                                 failsafe=failsafe, stages_lost=lost))
+                                                 failsafe=failsafe, stages_lost=lost,
+                                                 disarmed=_disarmed(plant)))
     m["rejected_inputs"] = rejected
     m["position_overruns"] = run_counts.overruns
     none = summary([])
@@ -136,6 +148,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     m["latency_ms"] = {"control": plant.get("latency_ms", {}).get("control", none),
                        "reference": att.get("latency_ms", {}).get("reference", none)}
     m["deadline_misses"] = plant.get("deadline_misses", 0)
+    m["hops_us"] = hops.breakdown(folder)  # realtime: where the control latency goes (None in lockstep)
     m["complete"] = plant.get("complete", False)
     m["realtime_factor"] = plant.get("realtime_factor")
     m["wall_s"] = plant.get("wall_s", m["wall_s"])

@@ -1,19 +1,24 @@
-"""The system in containers: build without a registry, fly, fault, swap the FMU, clean up.
+"""The system in containers: build without a registry, fly (non-root, hardened, healthy), fault, swap the
+FMU, check it before the start, clean up.
 
 Marked ``docker``: not part of the default test run; ``.ci/run`` runs these when a Docker
-engine answers (``pytest -m docker``) and says loudly when it does not.
+engine answers (``pytest -m docker``) and says loudly when it does not. The runs are started as
+docker-compose.yml documents them: ``up -d``, then ``docker wait`` on the bridge (its exit code is
+the run's verdict).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -84,6 +89,26 @@ def project(tmp_path: Path, image: str) -> Iterator[list[Project]]:
         assert p.leftovers() == [], f"compose down left {p.leftovers()}"
 
 
+def container(p: Project, service: str) -> str:
+    cid = p.run("ps", "-q", service).stdout.strip()
+    assert cid, f"no {service} container"
+    return cid
+
+
+def inspect(cid: str) -> dict[str, Any]:
+    r = subprocess.run(["docker", "inspect", cid], capture_output=True, text=True, check=True)
+    return json.loads(r.stdout)[0]
+
+
+def health(p: Project) -> dict[str, str]:
+    """Each running co-simulation service's health status (``docker inspect``), by service."""
+    out = {}
+    for svc in ("bridge", "position", "attitude", "plant"):
+        state = inspect(container(p, svc))["State"]
+        out[svc] = state.get("Health", {}).get("Status", "none") if state["Running"] else "exited"
+    return out
+
+
 def fly_detached(p: Project, seconds: float) -> None:
     """``up -d``, then wait until the plant's clock has run ``seconds`` (about)."""
     p.run("up", "-d", timeout=300)
@@ -105,7 +130,9 @@ def in_process_mse(duration: float) -> float:
 def test_compose_up_flies_the_step_in_realtime(tmp_path: Path, project: list[Project]) -> None:
     p = Project(tmp_path, SCENARIO="step", DURATION="5", RUN_MODE="realtime")
     project.append(p)
-    p.run("up", "--exit-code-from", "bridge", timeout=900)
+    p.run("up", "-d", timeout=900)
+    rc = bridge_exit(p)
+    assert rc == "0", (p.results / "logs" / "bridge.log").read_text()[-2000:]
     m = json.loads((p.results / "metrics.json").read_text())
     lockstep = in_process_mse(5.0)
     assert m["complete"] and m["mode"] == "realtime"
@@ -116,6 +143,96 @@ def test_compose_up_flies_the_step_in_realtime(tmp_path: Path, project: list[Pro
               "logs/position.log", "logs/bridge.log"):
         assert (p.results / f).exists(), f
     p.down()
+    assert p.leftovers() == []
+
+
+def test_compose_runs_non_root_hardened_and_healthy_and_results_belong_to_qc_uid(
+        tmp_path: Path, project: list[Project]) -> None:
+    """QC_UID/QC_GID: every service runs as that user (CI runs as root) and ./results ends up theirs;
+    the healthchecks pass during the run; read-only root, no capabilities, no new privileges."""
+    uid = gid = 4321
+    p = Project(tmp_path, SCENARIO="hover", DURATION="8", RUN_MODE="realtime", QC_UID=str(uid), QC_GID=str(gid))
+    project.append(p)
+    fly_detached(p, 1.0)
+    status = health(p)
+    assert status == dict.fromkeys(status, "healthy"), status
+    ps = p.run("ps").stdout
+    assert ps.count("(healthy)") >= 4, ps
+    for svc in ("bridge", "position", "attitude", "plant"):
+        info = inspect(container(p, svc))
+        host = info["HostConfig"]
+        assert info["Config"]["User"] == f"{uid}:{gid}", (svc, info["Config"]["User"])
+        assert host["ReadonlyRootfs"] is True and host["CapDrop"] == ["ALL"] and not host["CapAdd"], svc
+        assert "no-new-privileges:true" in host["SecurityOpt"], svc
+        assert "exec" in host["Tmpfs"]["/tmp"], "the compiled solvers load from /tmp: it must allow exec"
+        assert host["CpuShares"] == (4096 if svc in ("plant", "attitude") else 0), (svc, host["CpuShares"])
+    init = inspect(p.run("ps", "-a", "-q", "init").stdout.strip())
+    caps = sorted(c.removeprefix("CAP_") for c in init["HostConfig"]["CapAdd"])
+    assert init["Config"]["User"] == "0:0" and init["HostConfig"]["CapDrop"] == ["ALL"], init["Config"]["User"]
+    assert caps == ["CHOWN", "DAC_OVERRIDE", "FOWNER"], caps
+    assert bridge_exit(p) == "0", (p.results / "logs" / "bridge.log").read_text()[-2000:]
+    assert json.loads((p.results / "metrics.json").read_text())["complete"]
+    owners = {(f.stat().st_uid, f.stat().st_gid) for f in [p.results, *p.results.rglob("*")]}
+    assert owners == {(uid, gid)}, owners
+    plant_log = (p.results / "logs" / "plant.log").read_text()
+    assert "error" not in plant_log.lower()
+
+
+def test_up_builds_once_pulls_nothing_and_a_bad_fmu_stops_it_before_any_service_starts(
+        tmp_path: Path, project: list[Project]) -> None:
+    """No registry: `up` on an image name that does not exist yet builds it once (the init service) and
+    pulls nothing; the check service then refuses the FMU, so no co-simulation container is made."""
+    tag = f"qctest-{uuid.uuid4().hex[:8]}:latest"
+    (tmp_path / "fmus").mkdir(exist_ok=True)
+    (tmp_path / "fmus" / "broken.fmu").write_text("not a zip archive")
+    p = Project(tmp_path, QC_IMAGE=tag, PLANT_FMU="/fmus/broken.fmu")
+    project.append(p)
+    try:
+        r = p.run("up", "-d", timeout=900, check=False)
+        out = r.stdout + r.stderr
+        assert r.returncode != 0, out[-3000:]
+        assert out.count("Building init") == 1 and "Building " not in out.replace("Building init", ""), out[-3000:]
+        assert "Pulling" not in out and "pull access denied" not in out, out[-3000:]
+        logs = p.run("logs", "check").stdout
+        assert "broken.fmu" in logs and "Traceback" not in logs, logs
+        check = inspect(p.run("ps", "-a", "-q", "check").stdout.strip())
+        assert check["State"]["ExitCode"] != 0 and check["Config"]["Image"] == tag
+        for svc in ("bridge", "position", "attitude", "plant"):
+            assert p.run("ps", "-a", "-q", svc).stdout.strip() == "", f"{svc} was created although the FMU is bad"
+    finally:
+        p.down()
+        subprocess.run(["docker", "rmi", tag], capture_output=True)
+
+
+def test_compose_build_builds_the_one_image_without_variables(image: str) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("BASE_IMAGE", "DEPS_IMAGE", "QC_IMAGE")}
+    r = subprocess.run([*compose_cmd(), "-f", str(ROOT / "docker-compose.yml"), "build"], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=900)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-3000:]
+    built = re.findall(r"^Building (\w+)", out, re.M)
+    assert built == ["init"], (built, out[-2000:])
+
+
+def test_init_refuses_the_default_uid_for_another_users_folder(tmp_path: Path, image: str) -> None:
+    """QC_UID unset and the project folder someone else's: one line saying to export QC_UID, no run."""
+    folder = tmp_path / "proj"
+    folder.mkdir()
+    shutil.copy(ROOT / "docker-compose.yml", folder / "docker-compose.yml")
+    os.chown(folder, 4321, 4321)
+    p = Project(tmp_path)
+    p.env.pop("QC_UID", None)
+    p.env.pop("QC_GID", None)
+    try:
+        r = subprocess.run([*compose_cmd(), "-p", p.name, "-f", str(folder / "docker-compose.yml"), "up", "-d"],
+                           cwd=folder, env=p.env, capture_output=True, text=True, timeout=600)
+        assert r.returncode != 0
+        logs = subprocess.run([*compose_cmd(), "-p", p.name, "-f", str(folder / "docker-compose.yml"), "logs", "init"],
+                              cwd=folder, env=p.env, capture_output=True, text=True).stdout
+        assert "export QC_UID=$(id -u) QC_GID=$(id -g)" in logs and "uid 4321" in logs, logs
+    finally:
+        subprocess.run([*compose_cmd(), "-p", p.name, "-f", str(folder / "docker-compose.yml"), "down", "-v", "-t",
+                        "5"], cwd=folder, env=p.env, capture_output=True)
     assert p.leftovers() == []
 
 
@@ -146,9 +263,27 @@ def test_the_fmu_is_swapped_through_compose(tmp_path: Path, project: list[Projec
     build_fmu(tmp_path / "fmus" / "variant.fmu", variant="motorlag_gyro", params={"mass": 1.65})
     p = Project(tmp_path, SCENARIO="step", DURATION="3", RUN_MODE="realtime", PLANT_FMU="/fmus/variant.fmu")
     project.append(p)
-    p.run("up", "--exit-code-from", "bridge", timeout=600)
+    p.run("up", "-d", timeout=600)
+    assert bridge_exit(p) == "0", (p.results / "logs" / "bridge.log").read_text()[-2000:]
     m = json.loads((p.results / "metrics.json").read_text())
     assert m["plant"] == "variant.fmu" and m["complete"]
+    assert "variant.fmu" in p.run("logs", "check").stdout
+
+
+def test_a_bad_plant_map_stops_compose_before_any_service_starts(tmp_path: Path, project: list[Project]) -> None:
+    """PLANT_MAP goes through the check service (`quadcascade fmu check --plant-map`) before the run."""
+    from plant.fmu.build import build_fmu
+
+    (tmp_path / "fmus").mkdir(exist_ok=True)
+    build_fmu(tmp_path / "fmus" / "variant.fmu")
+    (tmp_path / "fmus" / "map.toml").write_text("this is = = not toml\n")
+    p = Project(tmp_path, PLANT_FMU="/fmus/variant.fmu", PLANT_MAP="/fmus/map.toml")
+    project.append(p)
+    r = p.run("up", "-d", timeout=600, check=False)
+    assert r.returncode != 0
+    logs = p.run("logs", "check").stdout
+    assert "map.toml" in logs and "TOML" in logs and "Traceback" not in logs, logs
+    assert p.run("ps", "-a", "-q", "bridge").stdout.strip() == ""
 
 
 def test_killing_the_attitude_container_fails_safe_and_the_bridge_says_so(

@@ -1,4 +1,5 @@
-"""The container build: Dockerfile, docker/ scripts, the pinned lock; and the built image if present.
+"""The container build: Dockerfile, docker/deps.Dockerfile, docker/ scripts, the pinned lock; and the built
+image if present.
 
 The static checks always run. The image checks (marked ``docker``, run by ``.ci/run`` when a
 Docker engine answers) build ``quadcascade:latest`` with ``docker/build.sh`` first;
@@ -21,8 +22,10 @@ from packaging.utils import canonicalize_name
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCKERFILE = ROOT / "Dockerfile"
+DEPS_DOCKERFILE = ROOT / "docker" / "deps.Dockerfile"
 LOCK = ROOT / "docker" / "requirements.lock"
-SCRIPTS = [ROOT / "docker" / n for n in ("build-base-image.sh", "make-wheelhouse.sh", "build.sh")]
+NOT_INSTALLED = ROOT / "docker" / "not-installed.txt"
+SCRIPTS = [ROOT / "docker" / n for n in ("build-base-image.sh", "make-wheelhouse.sh", "build.sh", "compose-init.sh")]
 IMAGE = os.environ.get("QUADCASCADE_IMAGE", "quadcascade:latest")
 
 
@@ -41,36 +44,76 @@ def _lock() -> dict[str, str]:
     return pins
 
 
-def _instructions() -> list[str]:
+def _instructions(path: Path = DOCKERFILE) -> list[str]:
     """Dockerfile instructions with continuation lines joined, comments dropped."""
-    text = re.sub(r"\\\n", " ", DOCKERFILE.read_text())
+    text = re.sub(r"\\\n", " ", path.read_text())
     return [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
 
 
-def test_dockerfile_base_image_arg_defaults_to_python_slim():
-    ins = _instructions()
-    assert ins[0] == "ARG BASE_IMAGE=python:3.11-slim-bookworm"
-    froms = [i for i in ins if i.upper().startswith("FROM ")]
-    assert froms[0].startswith("FROM ${BASE_IMAGE}")
-    assert froms[-1] == "FROM ${BASE_IMAGE}"
+def _names(path: Path) -> list[str]:
+    lines = (ln.split("#", 1)[0].strip() for ln in path.read_text().splitlines())
+    return [canonicalize_name(ln) for ln in lines if ln]
 
 
-def test_dockerfile_uses_no_buildkit_only_syntax():
+def test_base_image_defaults_to_the_registry_free_base():
+    """`docker-compose build` needs no variable where docker/build.sh made the local images."""
+    deps = _instructions(DEPS_DOCKERFILE)
+    assert deps[0] == "ARG BASE_IMAGE=quadcascade-base:bookworm"
+    assert [i for i in deps if i.startswith("FROM ")] == ["FROM ${BASE_IMAGE} AS venv", "FROM ${BASE_IMAGE}"]
+    main = _instructions()
+    assert main[:2] == ["ARG DEPS_IMAGE=quadcascade-deps:latest", "ARG BASE_IMAGE=quadcascade-base:bookworm"]
+    froms = [i for i in main if i.startswith("FROM ")]
+    assert froms[0] == "FROM ${DEPS_IMAGE} AS deps"
+    assert froms[-1] == "FROM ${DEPS_IMAGE}", "the final image is the deps image plus the project"
+
+
+def test_dockerfiles_use_no_buildkit_only_syntax():
     """docker-compose 1.29 and a docker CLI without buildx build with the legacy builder."""
-    text = DOCKERFILE.read_text()
-    assert not re.search(r"^#\s*syntax\s*=", text, re.M)
-    for ins in _instructions():
-        assert not re.match(r"(RUN|COPY|ADD)\s+.*--(mount|link|chmod|parents|exclude)\b", ins), ins
-        assert "<<" not in ins, f"heredoc needs BuildKit: {ins}"
+    for path in (DOCKERFILE, DEPS_DOCKERFILE):
+        text = path.read_text()
+        assert not re.search(r"^#\s*syntax\s*=", text, re.M)
+        for ins in _instructions(path):
+            assert not re.match(r"(RUN|COPY|ADD)\s+.*--(mount|link|chmod|parents|exclude)\b", ins), ins
+            assert "<<" not in ins, f"heredoc needs BuildKit: {ins}"
 
 
-def test_dependencies_are_installed_before_the_source_is_copied():
+def test_the_main_build_never_sees_the_wheels_and_no_project_step_runs_on_the_deps_image():
+    """The wheels reach only the deps image's build; a source change re-runs cheap steps only."""
     ins = _instructions()
-    copy_src = next(i for i, s in enumerate(ins) if re.match(r"COPY\s+\.\s", s))
-    install = next(i for i, s in enumerate(ins) if "requirements.lock" in s and s.startswith("RUN"))
-    assert install < copy_src
-    assert "ENV" in " ".join(ins) and "MPLBACKEND=Agg" in " ".join(ins)
-    assert any(re.match(r"USER\s+(?!root\b|0\b)", s) for s in ins), "runs as a non-root user"
+    assert not any("whl" in i or "wheelhouse" in i for i in ins), "the main Dockerfile must not touch the wheels"
+    stages: dict[str, list[str]] = {}
+    current = ""
+    for i in ins:
+        if i.startswith("FROM "):
+            current = i.split()[-1] if " AS " in i else "final"
+            stages[current] = []
+        elif current:
+            stages[current].append(i)
+    # the source is copied only into the empty "src" stage, which the final image copies once
+    assert all(not re.match(r"COPY\s+(?!--from)", i) or "compose-init.sh" in i for i in stages["final"])
+    assert [i for i in stages["final"] if i.startswith("RUN")] == [
+        'RUN useradd --create-home --uid "${UID}" --user-group --shell /bin/bash quad']
+    assert stages["final"][-1] == "COPY --from=src /prefix/ /opt/venv/"
+    assert next(i for i in ins if i.startswith("FROM scratch"))
+    assert any(re.match(r"USER\s+(?!root\b|0\b)", s) for s in stages["final"]), "runs as a non-root user"
+    assert "MPLBACKEND=Agg" in " ".join(_instructions(DEPS_DOCKERFILE))
+
+
+def test_the_src_stage_copies_every_package_of_pyproject():
+    include = [p.rstrip("*") for p in _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]]
+    copies = re.findall(r"^COPY (\w+) /prefix/lib/python3\.11/site-packages/(\w+)$", DOCKERFILE.read_text(), re.M)
+    assert all(a == b for a, b in copies)
+    assert sorted(a for a, _ in copies) == sorted(include)
+
+
+def test_packages_left_out_of_the_image_are_pinned_and_only_fmpys_tools():
+    """not-installed.txt names locked packages that only fmpy's build/notebook tools need."""
+    pins = _lock()
+    skipped = _names(NOT_INSTALLED)
+    assert skipped and all(n in pins for n in skipped), "every skipped package is in the lock"
+    direct = {canonicalize_name(Requirement(r).name) for r in _pyproject()["project"]["dependencies"]}
+    assert not direct & set(skipped), "a direct dependency of the project cannot be left out"
+    assert "cmake" in skipped
 
 
 def test_lock_pins_every_dependency_within_pyproject_bounds():
@@ -106,13 +149,43 @@ def test_dockerignore_keeps_what_the_build_needs():
     for must in (".git", ".venv"):
         assert _ignored(must, patterns), f"{must} should be excluded from the build context"
     include = _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]
-    needed = ["pyproject.toml", "docker/requirements.lock", "wheelhouse/x.whl"]
+    needed = ["pyproject.toml", "docker/requirements.lock", "docker/not-installed.txt", "docker/compose-init.sh"]
     needed += [p.rstrip("*") + "/__init__.py" for p in include]
     readme = _pyproject()["project"].get("readme")
     if isinstance(readme, str):
         needed.append(readme)
     for path in needed:
         assert not _ignored(path, patterns), f"{path} must stay in the build context"
+    for path in ("wheelhouse/casadi-3.8.2-cp311-abi3-manylinux_2_28_x86_64.whl", "wheelhouse", "results/x",
+                 "docker-compose.yml", ".env", "fmus/variant.fmu", "docker/build.sh"):
+        assert _ignored(path, patterns), f"{path} must stay out of the build context"
+
+
+def _context_files() -> list[str]:
+    """What `docker build .` sends: the files not excluded by .dockerignore (first-match semantics as above)."""
+    patterns = _dockerignore()
+    out = []
+    for dirpath, dirnames, filenames in os.walk(ROOT):
+        rel_dir = os.path.relpath(dirpath, ROOT)
+        keep = []
+        for d in dirnames:
+            rel = os.path.normpath(os.path.join(rel_dir, d))
+            if not _ignored(rel, patterns) or rel == "docker":
+                keep.append(d)
+        dirnames[:] = keep
+        for f in filenames:
+            rel = os.path.normpath(os.path.join(rel_dir, f))
+            if not _ignored(rel, patterns):
+                out.append(rel)
+    return out
+
+
+def test_the_build_context_is_the_source_tree_only():
+    files = _context_files()
+    assert not [f for f in files if f.endswith(".whl") or f.startswith("wheelhouse")]
+    size = sum((ROOT / f).stat().st_size for f in files)
+    print(f"build context: {len(files)} files, {size / 1e6:.2f} MB")
+    assert size < 20e6, f"the build context is {size / 1e6:.0f} MB: something large is not in .dockerignore"
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
@@ -125,7 +198,7 @@ def test_scripts_are_strict_executable_bash(script: Path):
 
 
 def test_scripts_hard_code_no_mirror_or_registry_host():
-    for script in [*SCRIPTS, DOCKERFILE]:
+    for script in [*SCRIPTS, DOCKERFILE, DEPS_DOCKERFILE]:
         text = script.read_text()
         urls = re.findall(r"https?://[^\s\"')]+", text)
         assert not urls, f"{script.name} names {urls}; read mirrors from the machine's configuration"
@@ -173,3 +246,50 @@ def test_image_runs_as_non_root_with_the_console_script(image: str) -> None:
     assert uid != "0"
     assert script == "/opt/venv/bin/quadcascade"
     assert backend == "Agg"
+
+
+@pytest.mark.docker
+def test_image_flies_an_fmu_without_the_packages_left_out(image: str) -> None:
+    """fmpy's build and notebook dependencies are not installed, and the FMU plant still builds, checks and flies."""
+    skipped = _names(NOT_INSTALLED)
+    probe = "import importlib.metadata as m, sys; print(' '.join(d.metadata['Name'] for d in m.distributions()))"
+    r = _run("python", "-c", probe)
+    assert r.returncode == 0, r.stderr
+    installed = {canonicalize_name(n) for n in r.stdout.split()}
+    assert "fmpy" in installed and not installed & set(skipped), sorted(installed & set(skipped))
+    r = _run("sh", "-c", "cd /tmp && quadcascade fmu build -o /tmp/p.fmu >/dev/null && quadcascade fmu check /tmp/p.fmu"
+             " && quadcascade sim --plant /tmp/p.fmu --scenario hover --duration 0.2 --json")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert '"mse_cm2"' in r.stdout
+
+
+@pytest.mark.docker
+def test_image_size_is_reported(image: str) -> None:
+    r = subprocess.run(["docker", "image", "inspect", "-f", "{{.Size}}", image], capture_output=True, text=True,
+                       check=True)
+    size = int(r.stdout.strip())
+    print(f"image {image}: {size / 1e6:.0f} MB")
+    venv = _run("du", "-sm", "/opt/venv")
+    assert venv.returncode == 0, venv.stderr
+    print(f"/opt/venv: {venv.stdout.split()[0]} MB")
+    assert 300e6 < size < 1.5e9, f"{size / 1e6:.0f} MB"
+
+
+def test_ready_writes_the_file_named_by_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The healthchecks of docker-compose.yml test the file foundation.service.ready() writes."""
+    from foundation import service
+    from foundation.errors import RunError
+
+    monkeypatch.delenv(service.READY_FILE_ENV, raising=False)
+    service.ready()  # no variable: nothing happens
+    target = tmp_path / "run" / "qc-ready"
+    monkeypatch.setenv(service.READY_FILE_ENV, str(target))
+    service.ready()
+    assert target.read_text() == f"{os.getpid()}\n"
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv(service.READY_FILE_ENV, str(blocker / "ready"))
+    with pytest.raises(RunError, match="cannot write the ready file"):
+        service.ready()
+    compose = (ROOT / "docker-compose.yml").read_text()
+    assert f"{service.READY_FILE_ENV}: /tmp/qc-ready" in compose and '"-f", "/tmp/qc-ready"' in compose

@@ -573,8 +573,18 @@ def test_unsupported_version_and_no_cosimulation(fmus: Fmus, fmi: int, tmp_path:
         return xml.replace("</CoSimulation>", "</ModelExchange>")
 
     me = rewrite(fmus.nominal, tmp_path / "me.fmu", model_exchange)
-    with pytest.raises(FmuError, match="no co-simulation interface"):
+    with pytest.raises(FmuError, match=r"me\.fmu: ModelExchange only; quadcascade needs an FMI CoSimulation interface"):
         check_fmu(me)
+    if fmi == 3:
+        def scheduled(xml: str) -> str:
+            xml = re.sub(r"<CoSimulation ", "<ScheduledExecution ", xml)
+            return xml.replace("</CoSimulation>", "</ScheduledExecution>")
+
+        se = rewrite(fmus.nominal, tmp_path / "se.fmu", scheduled)
+        with pytest.raises(FmuError, match=r"se\.fmu: ScheduledExecution only; quadcascade needs an FMI CoSimulation "
+                           "interface") as exc:
+            check_fmu(se)
+        assert "ModelExchange only" not in str(exc.value)
     broken = rewrite(fmus.nominal, tmp_path / "broken.fmu", lambda s: s[: len(s) // 2])
     with pytest.raises(FmuError, match=r"invalid modelDescription\.xml"):
         check_fmu(broken)
@@ -756,9 +766,11 @@ def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
     junk = tmp_path / "junk.fmu"
     junk.write_text("nope")
     for argv, code, pattern in (
-        (["check", str(junk)], 1, "not a zip archive"),
-        (["build", "--param", "mass=heavy", "-o", str(out)], 1, "is not a number"),
-        (["build", "--param", "tau_motor=0.1", "-o", str(out)], 1, "unknown parameter 'tau_motor'"),
+        (["check", str(junk)], 2, "not a zip archive"),
+        (["check", str(tmp_path)], 2, "is a directory, not an .fmu file"),
+        (["check", str(junk), "--plant-map", str(tmp_path / "none.toml")], 2, "map file .*none.toml' does not exist"),
+        (["build", "--param", "mass=heavy", "-o", str(out)], 2, "is not a number"),
+        (["build", "--param", "tau_motor=0.1", "-o", str(out)], 2, "unknown parameter 'tau_motor'"),
         (["build", "--fmi", "4", "-o", str(out)], 2, "invalid choice"),
         (["build", "--variant", "nope", "-o", str(out)], 2, "invalid choice"),
         (["frobnicate"], 2, "invalid choice"),

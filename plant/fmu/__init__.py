@@ -5,11 +5,12 @@
 * :func:`check_fmu` -- a report of what :class:`plant.fmu_plant.FmuPlant` would use, or an
   :class:`FmuError`.
 * :func:`fmu_main` -- the ``build`` / ``check`` subcommands for the CLI.
+* :func:`load_mapping` -- a map file (``--plant-map MAP.toml``, docs/fmu.md) as an :class:`FmuMapping`.
 """
 
 from plant.fmu.build import VARIANTS, build_fmu
 from plant.fmu.cli import check_fmu, fmu_main
-from plant.fmu.mapping import FmuError, FmuInterface, FmuMapping, inspect_fmu
+from plant.fmu.mapping import FmuError, FmuInterface, FmuMapping, inspect_fmu, load_mapping
 
 __all__ = ["VARIANTS", "FmuError", "FmuInterface", "FmuMapping", "build_fmu", "check_fmu", "fmu_main",
-           "inspect_fmu"]
+           "inspect_fmu", "load_mapping"]

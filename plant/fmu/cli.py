@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import NoReturn
+from typing import NoReturn, TextIO
 
+from foundation import config as config_mod
+from foundation import runargs
 from foundation.config import Airframe, ConfigError, Sim
+from foundation.errors import QuadcascadeError
 from plant import model
 from plant.fmu.build import VARIANTS, build_fmu
-from plant.fmu.mapping import FmuError, FmuMapping, describe_interface, inspect_fmu
+from plant.fmu.mapping import FmuError, FmuMapping, describe_interface, inspect_fmu, load_mapping, mapping_from_config
 
 
 def check_fmu(path: str | Path, mapping: FmuMapping | None = None, *, load: bool = True) -> str:
@@ -63,9 +66,16 @@ def _parser() -> _Parser:
     b.add_argument("--dt", type=float, default=0.001, help="fixed internal step, s (default 0.001)")
     b.add_argument("--substeps", type=int, default=1, help="RK4 sub-steps per internal step (default 1)")
     b.add_argument("-o", "--output", required=True, metavar="FILE.fmu", help="where to write the FMU")
-    c = sub.add_parser("check", help="check an FMU and report what the plant would use")
+    c = sub.add_parser("check", help="check an FMU and report what the plant would use (and the mapping)")
     c.add_argument("path", metavar="PATH.fmu")
+    c.add_argument("--plant-map", dest="plant_map", type=Path, metavar="MAP.toml",
+                   help="map file of a foreign FMU (docs/fmu.md); shown and checked against the FMU")
+    c.add_argument("--config", type=Path, metavar="CONFIG.toml",
+                   help="use the mapping of this config's [plant] section (unless --plant-map is given)")
     c.add_argument("--no-load", action="store_true", help="only read the archive, do not load the binary")
+    f = sub.add_parser("preflight", help="check the plant the plant service would fly (its flags and environment: "
+                       "PLANT_FMU, PLANT_MAP, ...), e.g. before compose starts the services; exit 0 if it can fly")
+    runargs.add_run_args(f, service=True)
     return p
 
 
@@ -87,8 +97,11 @@ def _parse_params(items: list[str], variant: str) -> dict[str, float]:
     return out
 
 
-def fmu_main(argv: list[str]) -> int:
-    """``build ... -o FILE.fmu`` / ``check PATH.fmu``; one-line errors on stderr, exit code != 0."""
+def fmu_main(argv: list[str], out: TextIO | None = None) -> int:
+    """``build ... -o FILE.fmu`` / ``check PATH.fmu [--plant-map MAP.toml]`` / ``preflight [service flags]``;
+    one-line errors on stderr,
+    the error's exit code (2: a bad FMU, map or flag). The report goes to ``out`` (default stdout)."""
+    out = out if out is not None else sys.stdout
     try:
         args = _parser().parse_args(argv)
     except _ArgError as exc:
@@ -99,13 +112,31 @@ def fmu_main(argv: list[str]) -> int:
     try:
         if args.command == "build":
             params = _parse_params(args.param, args.variant)
-            out = build_fmu(Path(args.output), inputs=args.inputs, fmi_version=args.fmi, variant=args.variant,
-                            params=params, dt=args.dt, substeps=args.substeps)
-            print(f"built {out} (FMI {args.fmi}.0 co-simulation, variant {args.variant}, {args.inputs} "
-                  f"inputs, internal step {args.dt:g} s x {args.substeps} RK4 sub-step(s))")
+            path = build_fmu(Path(args.output), inputs=args.inputs, fmi_version=args.fmi, variant=args.variant,
+                             params=params, dt=args.dt, substeps=args.substeps)
+            print(f"built {path} (FMI {args.fmi}.0 co-simulation, variant {args.variant}, {args.inputs} "
+                  f"inputs, internal step {args.dt:g} s x {args.substeps} RK4 sub-step(s))", file=out)
+        elif args.command == "preflight":
+            from plant.factory import check_plant  # here: plant.factory loads plant.fmu_plant, which imports us
+
+            spec = runargs.run_spec(args)
+            check_plant(spec.plant, spec.config, spec.sigma, spec.plant_map, spec.config_file)
+            what = "the built-in plant" if spec.plant in ("", "builtin") else spec.plant
+            mapped = f" mapped by {spec.plant_map}" if spec.plant_map is not None else (
+                " mapped by the config's [plant]" if spec.config.plant.map or spec.config.plant.mapping_given
+                else "")
+            print(f"plant preflight: {what}{mapped}: OK", file=out)
         else:
-            print(check_fmu(Path(args.path), load=not args.no_load))
-    except (FmuError, ConfigError, OSError) as exc:
+            mapping = None
+            if args.plant_map is not None:
+                mapping = load_mapping(args.plant_map)
+            elif args.config is not None:
+                mapping = mapping_from_config(config_mod.load(args.config).plant, args.config)
+            print(check_fmu(Path(args.path), mapping, load=not args.no_load), file=out)
+    except QuadcascadeError as exc:
         print(f"quadcascade fmu: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 1
+        return exc.code
+    except OSError as exc:
+        print(f"quadcascade fmu: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     return 0

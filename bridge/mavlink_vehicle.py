@@ -1,0 +1,394 @@
+"""The vehicle a ground station sees: MAVLink system 1, component 1 (the attitude stage), docs/gcs.md.
+
+The attitude stage is the flight controller (:data:`bridge.mavlink_mapping.ATTITUDE_CTRL`,
+MAV_COMP_ID_AUTOPILOT1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC). :class:`Vehicle` is its
+MAVLink face, without sockets:
+
+* **HEARTBEAT** (1 Hz, :meth:`Vehicle.heartbeat`): ``base_mode`` = HIL | STABILIZE | GUIDED |
+  AUTO | CUSTOM_MODE (+ SAFETY_ARMED when armed), ``custom_mode`` = :data:`CUSTOM_MODE_AUTO`
+  (the vehicle flies its scenario; 3 is the number MAVProxy names "AUTO" for multirotors);
+  ``system_status`` STANDBY (disarmed), ACTIVE (armed), CRITICAL (armed, but flying on a lost
+  reference or without fresh states).
+* **SYS_STATUS** (1 Hz, :meth:`Vehicle.sys_status`): the control loops present / enabled /
+  healthy, the RTI's load, refused inputs.
+* **Parameters** (:func:`param_table`): the configuration the services fly
+  (``[airframe]``, ``[position]``, ``[attitude]``, ``[sim]``), as float32 PARAM_VALUEs with ids
+  of at most 16 characters (``AF_MASS``, ``POS_Q_Z``, ``ATT_R_TX``, ``SIM_CMD_TMO``...).
+  PARAM_REQUEST_LIST answers every one (``param_count`` / ``param_index``), PARAM_REQUEST_READ
+  one by index or id. They are **read-only**: PARAM_SET on a signed link is answered with the
+  current value and a STATUSTEXT; unsigned it is refused (at the bridge already).
+* **COMMAND_LONG** MAV_CMD_COMPONENT_ARM_DISARM, honoured only from a signed link, answered
+  with COMMAND_ACK. The vehicle is always airborne (there is no ground), so a disarm needs the
+  force value ``param2 = 21196`` (as PX4 and ArduPilot require in flight); disarmed, the stage
+  sends zero motor commands without ``MAV_MODE_FLAG_SAFETY_ARMED`` and the plant idles the
+  motors. Other commands: MAV_RESULT_UNSUPPORTED.
+
+The path between the ground station and the vehicle (:class:`bridge.keys.Keys`):
+
+    GCS --UDP--> bridge (signature checked, unsigned vehicle-moving commands refused)
+        --Zenoh <prefix>/<vehicle>/gcs/up: one byte of flags (bit 0: signed) + the frame-->
+    attitude stage (Vehicle.receive) --Zenoh .../gcs/down: MAVLink frames of 1/1--> bridge --UDP--> GCS
+
+The ACL lets only the bridge put ``gcs/up`` and only the attitude stage put ``gcs/down``; the
+bridge re-sends the vehicle's messages to the ground station as component 1 (signed with the
+ground station's key if it has one). Malformed input is counted, never raised.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from bridge import mavlink_mapping as mav
+from bridge.mavlink_codec import MavCodec
+from bridge.mavlink_mapping import MAVLinkMessage, mavlink
+from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
+from foundation.config import Config
+from foundation.state import NMOTORS, Q, W
+
+PARAM_ID_LEN = 16  #: characters of a MAVLink parameter id
+#: HEARTBEAT.custom_mode of the vehicle flying its scenario (MAVProxy names 3 "AUTO" for multirotors)
+CUSTOM_MODE_AUTO = 3
+#: HEARTBEAT.base_mode without the armed flag
+BASE_MODE = (mavlink.MAV_MODE_FLAG_HIL_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+             | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+             | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+FORCE_DISARM = 21196  #: COMMAND_LONG param2 that forces a disarm in flight (the MAVLink convention)
+UP_SIGNED = 0x01  #: gcs/up flags: the frame came over a signed ground-station link
+#: the GCS telemetry the bridge sends as the vehicle (each at :data:`TELEMETRY_HZ`)
+TELEMETRY = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED")
+TELEMETRY_HZ = 20.0  #: wall-clock rate of the bridge's GCS telemetry
+STATUS_HZ = 1.0  #: HEARTBEAT and SYS_STATUS of the vehicle (and the bridge's own HEARTBEAT)
+PARAMS_PER_DATAGRAM = 16  #: PARAM_VALUEs per gcs/down message (a datagram stays below 1 kB)
+#: the control loops of SYS_STATUS (the attitude stage's, the position stage's, the motors)
+_ATTITUDE_LOOPS = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                   | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION)
+_POSITION_LOOPS = (mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                   | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+_MOTORS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+
+# --------------------------------------------------------------------------------------------
+# Parameters
+
+#: config section -> parameter id prefix (the sections a ground station sees)
+PARAM_SECTIONS: dict[str, str] = {"airframe": "AF", "position": "POS", "attitude": "ATT", "sim": "SIM"}
+#: field names shortened to fit 16 characters
+_SHORT = {"inertia": "I", "command_timeout": "CMD_TMO", "accept_window": "ACC_WIN", "Q_N": "QN"}
+#: names of the entries of list fields (default: 0, 1, 2, ...)
+_ENTRIES: dict[tuple[str, str], tuple[str, ...]] = {
+    ("airframe", "inertia"): ("XX", "YY", "ZZ"),
+    ("position", "Q"): ("X", "Y", "Z", "QW", "QX", "QY", "QZ", "WX", "WY", "WZ"),
+    ("position", "Q_N"): ("WX", "WY", "WZ"),
+    ("position", "R"): ("F", "TX", "TY", "TZ"),
+    ("attitude", "Q"): ("QW", "QX", "QY", "QZ"),
+    ("attitude", "R"): ("F", "TX", "TY", "TZ"),
+}
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: its id, where it comes from (``[section] field``, entry ``index`` of a
+    list), its value as float32, and (a text setting) the choices its value indexes."""
+
+    id: str
+    section: str
+    field: str
+    index: int | None
+    value: float
+    choices: tuple[str, ...] = ()
+
+    @property
+    def source(self) -> str:
+        return f"[{self.section}] {self.field}" + ("" if self.index is None else f"[{self.index}]")
+
+
+def _param_id(prefix: str, name: str, entry: str | None) -> str:
+    pid = f"{prefix}_{_SHORT.get(name, name).upper()}" + ("" if entry is None else f"_{entry}")
+    return pid[:PARAM_ID_LEN]
+
+
+def param_table(cfg: Config) -> list[Param]:
+    """The vehicle's parameters from ``cfg``, in a fixed order (their ``param_index``).
+
+    Numbers are sent as float32 (MAV_PARAM_TYPE_REAL32; whole numbers are exact); a text
+    setting (``solver``) as the index of its value among the field's choices.
+    """
+    out: list[Param] = []
+    for section, prefix in PARAM_SECTIONS.items():
+        obj = getattr(cfg, section)
+        for f in dataclasses.fields(obj):
+            value, meta = getattr(obj, f.name), f.metadata
+            if isinstance(value, tuple):
+                names = _ENTRIES.get((section, f.name), tuple(str(i) for i in range(len(value))))
+                out += [Param(_param_id(prefix, f.name, names[i]), section, f.name, i, float(np.float32(v)))
+                        for i, v in enumerate(value)]
+            elif isinstance(value, str):
+                choices = tuple(meta.get("choices") or (value,))
+                out.append(Param(_param_id(prefix, f.name, None), section, f.name, None,
+                                 float(choices.index(value)), choices))
+            else:
+                out.append(Param(_param_id(prefix, f.name, None), section, f.name, None, float(np.float32(value))))
+    ids = [p.id for p in out]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:  # a new config field whose id collides: caught by the tests, never at run time unnoticed
+        raise ValueError(f"parameter ids {dup} are not unique")
+    return out
+
+
+def param_value(p: Param, index: int, count: int) -> mavlink.MAVLink_param_value_message:
+    """PARAM_VALUE of ``p`` (float32) at ``index`` of ``count``."""
+    return mavlink.MAVLink_param_value_message(p.id.encode(), p.value, mavlink.MAV_PARAM_TYPE_REAL32, count, index)
+
+
+def param_id_text(raw: bytes | str) -> str:
+    """A PARAM_* message's ``param_id`` as text (pymavlink gives bytes or str, NUL-terminated or not)."""
+    text = raw.decode("ascii", errors="replace") if isinstance(raw, bytes) else str(raw)
+    return text.split("\x00", 1)[0]
+
+
+# --------------------------------------------------------------------------------------------
+# Telemetry (sent by the bridge as the vehicle)
+
+
+def euler(q: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) rad of a body->NED unit quaternion (w, x, y, z), ZYX (aerospace) order."""
+    w, x, y, z = (float(c) for c in q)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def _boot_ms(tick: int, dt_us: int) -> int:
+    return (mav.sim_time_us(tick, dt_us) // 1000) & 0xFFFFFFFF
+
+
+def state_to_attitude(state: StateMsg, dt_us: int) -> mavlink.MAVLink_attitude_message:
+    """ATTITUDE: roll, pitch, yaw (rad, body FRD w.r.t. NED) and the body rates (rad/s)."""
+    roll, pitch, yaw = euler(state.x[Q])
+    om = state.x[W]
+    return mavlink.MAVLink_attitude_message(_boot_ms(state.tick, dt_us), roll, pitch, yaw,
+                                            float(om[0]), float(om[1]), float(om[2]))
+
+
+#: POSITION_TARGET_LOCAL_NED.type_mask: position and yaw given, velocity, acceleration, yaw rate not
+TARGET_POSITION_YAW = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+
+
+def position_target(tick: int, dt_us: int, p: Sequence[float], yaw: float
+                    ) -> mavlink.MAVLink_position_target_local_ned_message:
+    """POSITION_TARGET_LOCAL_NED of the set point ``p`` (m, world NED) and ``yaw`` (rad) at ``tick``."""
+    return mavlink.MAVLink_position_target_local_ned_message(
+        _boot_ms(tick, dt_us), mavlink.MAV_FRAME_LOCAL_NED, TARGET_POSITION_YAW, float(p[0]), float(p[1]),
+        float(p[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw), 0.0)
+
+
+def gcs_telemetry(state: StateMsg, dt_us: int,
+                  setpoint: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> list[MAVLinkMessage]:
+    """The telemetry of :data:`TELEMETRY` for ``state``; ``setpoint`` is the scenario's set-point
+    function (foundation.scenarios), evaluated at the state's time."""
+    p, yaw = setpoint(np.array([mav.sim_time_us(state.tick, dt_us) * 1e-6]))
+    return [state_to_attitude(state, dt_us), *mav.telemetry(state, dt_us),
+            position_target(state.tick, dt_us, p[0], float(yaw[0]))]
+
+
+# --------------------------------------------------------------------------------------------
+# The ground-station path over Zenoh
+
+
+def up_payload(m: MAVLinkMessage, signed: bool) -> bytes:
+    """The gcs/up payload of a message the bridge accepted from the ground station: flags + its frame."""
+    return bytes([UP_SIGNED if signed else 0]) + bytes(m.get_msgbuf())
+
+
+def armed_by_tick(msgs: Iterable[Any], dt_us: int) -> dict[int, bool]:
+    """The ``MAV_MODE_FLAG_SAFETY_ARMED`` of every HIL_ACTUATOR_CONTROLS of a batch, by the tick it
+    answers (the plant idles the motors for a command whose HIL says disarmed)."""
+    out: dict[int, bool] = {}
+    for m in msgs:
+        if m.get_type() == "HIL_ACTUATOR_CONTROLS" and dt_us > 0 and m.time_usec % dt_us == 0:
+            out[int(m.time_usec) // dt_us] = mav.hil_armed(m)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The vehicle
+
+
+class Vehicle:
+    """The flight controller's MAVLink face: armed state, parameters, commands, heartbeat.
+
+    ``armed``: the state at start (a normal run starts armed and flies as ever); ``log``: where
+    arming events go (the service's logger). Not thread-safe: call from the service's loop.
+    """
+
+    def __init__(self, cfg: Config, *, armed: bool = True, component: mav.Component = mav.ATTITUDE_CTRL,
+                 log: Callable[[str], None] | None = None) -> None:
+        self.cfg = cfg
+        self.component = component
+        self.armed = armed
+        self.params = param_table(cfg)
+        self._by_id = {p.id: i for i, p in enumerate(self.params)}
+        self.counter = RejectCounter()  #: ground-station input refused here (malformed, unsigned commands)
+        self._rx = MavCodec(component, self.counter)
+        self._tx = MavCodec(component)
+        self._log = log or (lambda _text: None)
+        self.events: list[str] = []  #: arming events, with their tick
+        self.handled: dict[str, int] = {}  #: ground-station messages taken, by type
+        self.disarmed_since: int | None = None if armed else 0
+        self._solves = 0
+        self._last_beat: float | None = None
+
+    # -- out ----------------------------------------------------------------------------------
+    def system_status(self, *, degraded: bool = False) -> int:
+        """MAV_STATE: STANDBY disarmed, CRITICAL armed but ``degraded``, else ACTIVE."""
+        if not self.armed:
+            return int(mavlink.MAV_STATE_STANDBY)
+        return int(mavlink.MAV_STATE_CRITICAL if degraded else mavlink.MAV_STATE_ACTIVE)
+
+    def heartbeat(self, *, degraded: bool = False) -> mavlink.MAVLink_heartbeat_message:
+        """The vehicle's HEARTBEAT (see the module's docstring)."""
+        base = BASE_MODE | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        return mavlink.MAVLink_heartbeat_message(self.component.mav_type, self.component.autopilot, base,
+                                                 CUSTOM_MODE_AUTO, self.system_status(degraded=degraded), 3)
+
+    def sys_status(self, *, reference_lost: bool = False, load: float = 0.0,
+                   errors: int = 0) -> mavlink.MAVLink_sys_status_message:
+        """SYS_STATUS: the loops present, enabled (the motors only when armed) and healthy (the
+        position loops not while the reference is lost); ``load`` the RTI's share of ``h_a``;
+        ``errors`` the inputs refused so far; no battery (voltage UINT16_MAX, current and
+        remaining -1)."""
+        present = _ATTITUDE_LOOPS | _POSITION_LOOPS | _MOTORS
+        enabled = present if self.armed else present & ~_MOTORS
+        health = present & ~(_POSITION_LOOPS if reference_lost else 0)
+        permille = int(min(1000, max(0, round(load * 1000)))) if math.isfinite(load) else 1000
+        return mavlink.MAVLink_sys_status_message(present, enabled, health, permille, 0xFFFF, -1, -1, 0,
+                                                  min(int(errors), 0xFFFF), 0, 0, 0, 0)
+
+    def beat(self, now: float, *, solve_ms: Sequence[float] = (), reference_lost: bool = False,
+             stale: bool = False, errors: int = 0) -> tuple[mavlink.MAVLink_heartbeat_message, bytes]:
+        """The once-a-second status: the HEARTBEAT (for the plant) and the gcs/down payload of
+        HEARTBEAT + SYS_STATUS. ``solve_ms``: every RTI step's time so far (the load is the share
+        of the wall clock since the last beat spent in the new ones); ``reference_lost`` /
+        ``stale`` (no fresh state): the vehicle is degraded (CRITICAL)."""
+        new = solve_ms[self._solves:]
+        self._solves = len(solve_ms)
+        elapsed = now - self._last_beat if self._last_beat is not None else 0.0
+        self._last_beat = now
+        load = float(sum(new)) / (1e3 * elapsed) if elapsed > 0 else 0.0
+        hb = self.heartbeat(degraded=reference_lost or stale)
+        return hb, self.pack(hb, self.sys_status(reference_lost=reference_lost, load=load, errors=errors))
+
+    def pack(self, *msgs: MAVLinkMessage) -> bytes:
+        """The gcs/down payload of ``msgs`` (MAVLink frames of this component, unsigned: Zenoh
+        authenticates the attitude stage; the bridge signs towards the ground station)."""
+        return self._tx.pack(*msgs)
+
+    def output(self, cmd: ActuatorMsg) -> ActuatorMsg:
+        """The command to send: ``cmd`` when armed, zero motor speeds (the disarmed output) when not."""
+        if self.armed:
+            return cmd
+        return ActuatorMsg(cmd.tick, cmd.stamp_ns, cmd.state_stamp_ns, np.zeros(NMOTORS))
+
+    # -- in -----------------------------------------------------------------------------------
+    def receive(self, payload: bytes, tick: int | None = None) -> list[bytes]:
+        """Answer one gcs/up payload; the gcs/down payloads of the replies (may be empty).
+
+        ``tick``: the newest state tick (for the record of arming events).
+        """
+        if len(payload) < 2 or payload[0] & ~UP_SIGNED:
+            self.counter.reject("gcs_envelope", f"gcs/up payload of {len(payload)} bytes, flags "
+                                                f"{payload[0] if payload else None}")
+            return []
+        signed = bool(payload[0] & UP_SIGNED)
+        replies: list[MAVLinkMessage] = []
+        for m in self._rx.parse(payload[1:]):
+            replies += self.handle(m, signed, tick)
+        return [self.pack(*replies[i:i + PARAMS_PER_DATAGRAM]) for i in range(0, len(replies), PARAMS_PER_DATAGRAM)]
+
+    def _for_me(self, m: Any) -> bool:
+        ts = getattr(m, "target_system", 0)
+        tc = getattr(m, "target_component", 0)
+        return ts in (0, self.component.system_id) and tc in (0, self.component.component_id)
+
+    def handle(self, m: Any, signed: bool, tick: int | None = None) -> list[MAVLinkMessage]:
+        """The replies to one ground-station message (``signed``: it came over a signed link)."""
+        typ = m.get_type()
+        if typ == "HEARTBEAT" or not self._for_me(m):
+            return []
+        self.handled[typ] = self.handled.get(typ, 0) + 1
+        n = len(self.params)
+        if typ == "PARAM_REQUEST_LIST":
+            return [param_value(p, i, n) for i, p in enumerate(self.params)]
+        if typ == "PARAM_REQUEST_READ":
+            i = self._lookup(m)
+            return [] if i is None else [param_value(self.params[i], i, n)]
+        if typ == "PARAM_SET":
+            if not signed:  # the bridge refuses these already; a second line of defence
+                self.counter.reject("mavlink_unsigned_command", "PARAM_SET on an unsigned link")
+                return []
+            i = self._lookup(m)
+            if i is None:
+                return []
+            p = self.params[i]
+            return [param_value(p, i, n), self._text(mavlink.MAV_SEVERITY_WARNING,
+                                                     f"{p.id} is read-only: stays {p.value:g}")]
+        if typ in ("COMMAND_LONG", "COMMAND_INT"):
+            return self._command(m, signed, tick)
+        return []
+
+    def _lookup(self, m: Any) -> int | None:
+        index = int(getattr(m, "param_index", -1))
+        if index >= 0:
+            return index if index < len(self.params) else None
+        return self._by_id.get(param_id_text(m.param_id))
+
+    def _text(self, severity: int, text: str) -> mavlink.MAVLink_statustext_message:
+        return mavlink.MAVLink_statustext_message(severity, text.encode()[:50])
+
+    def _ack(self, m: Any, result: int) -> mavlink.MAVLink_command_ack_message:
+        return mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+
+    def _command(self, m: Any, signed: bool, tick: int | None) -> list[MAVLinkMessage]:
+        if not signed:  # the bridge refuses these already; a second line of defence
+            self.counter.reject("mavlink_unsigned_command", f"{m.get_type()} {m.command} on an unsigned link")
+            return [self._ack(m, mavlink.MAV_RESULT_DENIED)]
+        if m.get_type() != "COMMAND_LONG" or m.command != mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            return [self._ack(m, mavlink.MAV_RESULT_UNSUPPORTED)]
+        want = float(m.param1)
+        if want == 1.0:
+            if not self.armed:
+                self._set_armed(True, tick)
+            return [self._ack(m, mavlink.MAV_RESULT_ACCEPTED)]
+        if want != 0.0:
+            return [self._ack(m, mavlink.MAV_RESULT_DENIED), self._text(
+                mavlink.MAV_SEVERITY_WARNING, f"arm/disarm: param1 = {want:g} is neither 1 nor 0")]
+        if self.armed and float(m.param2) != FORCE_DISARM:
+            return [self._ack(m, mavlink.MAV_RESULT_DENIED), self._text(
+                mavlink.MAV_SEVERITY_WARNING, f"in flight: disarm needs force (param2 {FORCE_DISARM})")]
+        if self.armed:
+            self._set_armed(False, tick)
+        return [self._ack(m, mavlink.MAV_RESULT_ACCEPTED)]
+
+    def _set_armed(self, armed: bool, tick: int | None) -> None:
+        self.armed = armed
+        self.disarmed_since = None if armed else (tick or 0)
+        at = "before the first state" if tick is None else \
+            f"tick {tick} (t = {tick * self.cfg.sim.dt:.3f} s)"
+        text = (f"{at}: armed by the ground station: motor commands resume" if armed else
+                f"{at}: disarmed by the ground station (forced): motor commands zero, SAFETY_ARMED cleared")
+        self.events.append(text)
+        self._log(text)
+
+    def record(self) -> dict[str, Any]:
+        """The vehicle's part of the stage's statistics."""
+        return {"armed": self.armed, "events": self.events, "gcs_handled": self.handled,
+                "parameters": len(self.params)}

@@ -1,0 +1,109 @@
+"""Scheduling of the 500 Hz loop's two processes (the plant and the attitude stage) in realtime runs.
+
+* **Timer slack** (always, unprivileged): Linux lets a sleeping ``select`` wake up to 50 us late
+  by default so that it can batch wake-ups; the loop asks for 1 us (``prctl(PR_SET_TIMERSLACK)``),
+  so the plant's tick and the stages' timeouts end when they should.
+* **CPU affinity** (``--cpu LIST``, env ``QC_CPU``; off by default, unprivileged): pin the process
+  to those CPUs (``os.sched_setaffinity``), e.g. the plant on one core and the attitude stage on
+  the other, so that neither waits for the other's core to be free. ``quadcascade run --pin-cpus``
+  does that for both.
+* **Realtime priority** (``--rt-priority P``, env ``QC_RT_PRIORITY``; off by default): SCHED_FIFO
+  at priority P (1-99), which needs CAP_SYS_NICE (root, or a container with ``cap_add: [SYS_NICE]``).
+  Without the privilege the service stops at start-up with a one-line error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import ctypes.util
+import os
+
+from foundation.errors import UsageError
+
+PR_SET_TIMERSLACK = 29  #: prctl option (linux/prctl.h)
+TIMER_SLACK_NS = 1000  #: the loop's timer slack, ns
+
+
+def cpu_list(text: str) -> frozenset[int]:
+    """``"0"``, ``"0,1"`` or ``"0-3"`` as a set of CPU numbers (argparse type)."""
+    cpus: set[int] = set()
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            first, last = int(lo), int(hi or lo)
+            if first < 0 or last < first:
+                raise ValueError
+            cpus.update(range(first, last + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a CPU list (e.g. 1 or 0,1 or 0-3)") from None
+    return frozenset(cpus)
+
+
+def rt_priority(text: str) -> int:
+    """A SCHED_FIFO priority 1..99 (argparse type)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 1 <= v <= 99:
+        raise argparse.ArgumentTypeError(f"{v} is outside the SCHED_FIFO priorities 1..99")
+    return v
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    """``--cpu`` and ``--rt-priority`` (defaults from ``QC_CPU`` / ``QC_RT_PRIORITY``)."""
+    g = p.add_argument_group("scheduling of the realtime loop (docs/realtime.md)")
+    env_cpu, env_prio = os.environ.get("QC_CPU") or None, os.environ.get("QC_RT_PRIORITY") or None
+    try:
+        cpus = cpu_list(env_cpu) if env_cpu else None
+        prio = rt_priority(env_prio) if env_prio else None
+    except argparse.ArgumentTypeError as exc:
+        raise UsageError(f"environment variable {'QC_CPU' if env_cpu and cpus is None else 'QC_RT_PRIORITY'}: "
+                         f"{exc}") from None
+    g.add_argument("--cpu", type=cpu_list, default=cpus, metavar="LIST",
+                   help="pin this service to these CPUs, e.g. 1 or 0-1 (env QC_CPU; default: not pinned)")
+    g.add_argument("--rt-priority", dest="rt_priority", type=rt_priority, default=prio, metavar="P",
+                   help="run at SCHED_FIFO priority P (1-99; needs CAP_SYS_NICE; env QC_RT_PRIORITY; default off)")
+
+
+def pinning(cpus: frozenset[int] | None = None) -> dict[str, frozenset[int]]:
+    """``quadcascade run --pin-cpus``: the attitude stage on the last CPU this process may use, the
+    plant on the one before it (both on the same one on a single-CPU machine)."""
+    have = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
+    return {"attitude": frozenset(have[-1:]), "plant": frozenset(have[-2:-1] or have[-1:])}
+
+
+def tune(ns: argparse.Namespace, realtime: bool) -> str:
+    """Apply ``ns.cpu`` / ``ns.rt_priority`` (and, in a realtime run, the timer slack); one line
+    saying what was done. Raises :class:`UsageError` when a setting cannot be applied."""
+    done = []
+    cpus: frozenset[int] | None = getattr(ns, "cpu", None)
+    prio: int | None = getattr(ns, "rt_priority", None)
+    if cpus:
+        have = os.sched_getaffinity(0)
+        if not cpus <= have:
+            raise UsageError(f"--cpu {','.join(map(str, sorted(cpus)))}: this machine lets the process use CPUs "
+                             f"{','.join(map(str, sorted(have)))} only")
+        os.sched_setaffinity(0, cpus)
+        done.append(f"pinned to CPU {','.join(map(str, sorted(cpus)))}")
+    if prio is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except PermissionError:
+            raise UsageError(f"--rt-priority {prio}: SCHED_FIFO needs CAP_SYS_NICE (run as root, or give the "
+                             "container cap_add: [SYS_NICE]); leave it off otherwise") from None
+        done.append(f"SCHED_FIFO priority {prio}")
+    if realtime and _set_timer_slack(TIMER_SLACK_NS):
+        done.append(f"timer slack {TIMER_SLACK_NS // 1000} us")
+    return ", ".join(done) or "default scheduling"
+
+
+def _set_timer_slack(ns: int) -> bool:
+    """``prctl(PR_SET_TIMERSLACK, ns)``; False where there is no such call (not Linux)."""
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name, use_errno=True)
+        return bool(libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0)
+    except (OSError, AttributeError):
+        return False

@@ -1,0 +1,442 @@
+"""The MAVLink vehicle a ground station sees (docs/gcs.md): system 1 component 1, its heartbeat,
+telemetry, parameters and arming.
+
+The first tests check the pieces in process (the parameter table, :class:`Vehicle`'s answers,
+the plant idling its motors while disarmed, the verdict); the slow ones fly ``quadcascade run
+--gcs`` against MAVProxy (PyPI ``MAVProxy``, a dev dependency) and a pymavlink listener.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bridge import mavlink_mapping as mav
+from bridge import mavlink_vehicle as mv
+from bridge.mavlink_codec import MavCodec
+from bridge.mavlink_mapping import mavlink
+from bridge.messages import ActuatorMsg
+from foundation import errors, verdict
+from foundation.config import Config
+from plant import model
+from plant.handler import PlantHandler
+from plant.simulator import BuiltinPlant
+from quadcascade import recorder
+from quadcascade.launch import free_ports
+
+GCS = mav.Component("gcs", 255, mavlink.MAV_COMP_ID_MISSIONPLANNER, mavlink.MAV_TYPE_GCS,
+                    mavlink.MAV_AUTOPILOT_INVALID)
+ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+
+
+def arm_cmd(arm: bool, force: bool = False) -> Any:
+    return mavlink.MAVLink_command_long_message(1, 1, ARM, 0, 1.0 if arm else 0.0,
+                                                float(mv.FORCE_DISARM) if force else 0.0, 0, 0, 0, 0, 0)
+
+
+def ask(v: mv.Vehicle, *msgs: Any, signed: bool = True) -> list[Any]:
+    """What ``v`` answers to ``msgs`` from the ground station (through the gcs/up envelope)."""
+    rx = MavCodec(GCS)
+    out = []
+    for m in msgs:
+        frame = MavCodec(GCS).pack(m)
+        for down in v.receive(bytes([mv.UP_SIGNED if signed else 0]) + frame, tick=500):
+            got = rx.parse(down)
+            assert all((r.get_srcSystem(), r.get_srcComponent()) == (1, 1) for r in got)
+            out += got
+    return out
+
+
+# -- parameters --------------------------------------------------------------------------------
+
+
+def test_parameter_ids_are_short_unique_and_cover_every_controller_setting(cfg: Config) -> None:
+    table = mv.param_table(cfg)
+    ids = [p.id for p in table]
+    assert len(set(ids)) == len(ids) and all(0 < len(i) <= mv.PARAM_ID_LEN and i.isascii() for i in ids)
+    want = {(s, f.name) for s in mv.PARAM_SECTIONS for f in dataclasses.fields(getattr(cfg, s))}
+    assert {(p.section, p.field) for p in table} == want
+    for p in table:  # each value is the config's, as float32 (a text setting: its index among the choices)
+        value = getattr(getattr(cfg, p.section), p.field)
+        value = value[p.index] if p.index is not None else value
+        expect = float(p.choices.index(value)) if isinstance(value, str) else float(np.float32(value))
+        assert p.value == expect, p
+    by_id = {p.id: p for p in table}
+    assert by_id["AF_MASS"].value == 1.5 and by_id["POS_Q_Z"].value == 100.0 and by_id["ATT_R_TX"].source == \
+        "[attitude] R[1]" and by_id["SIM_CMD_TMO"].field == "command_timeout"
+    assert by_id["POS_SOLVER"].choices[int(by_id["POS_SOLVER"].value)] == cfg.position.solver
+    doc = (Path(__file__).parents[1] / "docs" / "gcs.md").read_text()
+    missing = [i for i in ids if f"`{i}`" not in doc]
+    assert not missing, f"docs/gcs.md does not list {missing}"
+
+
+def test_the_parameter_protocol_lists_reads_and_keeps_parameters_read_only(cfg: Config) -> None:
+    v = mv.Vehicle(cfg)
+    n = len(v.params)
+    got = ask(v, mavlink.MAVLink_param_request_list_message(1, 1), signed=False)
+    assert [m.get_type() for m in got] == ["PARAM_VALUE"] * n
+    assert sorted(m.param_index for m in got) == list(range(n)) and {m.param_count for m in got} == {n}
+    assert {m.param_type for m in got} == {mavlink.MAV_PARAM_TYPE_REAL32}
+    [one] = ask(v, mavlink.MAVLink_param_request_read_message(1, 1, b"ATT_H", -1), signed=False)
+    assert (mv.param_id_text(one.param_id), one.param_value, one.param_count) == ("ATT_H", np.float32(0.002), n)
+    [by_index] = ask(v, mavlink.MAVLink_param_request_read_message(1, 1, b"", one.param_index), signed=False)
+    assert mv.param_id_text(by_index.param_id) == "ATT_H"
+    assert ask(v, mavlink.MAVLink_param_request_read_message(1, 1, b"NO_SUCH", -1)) == []
+    assert ask(v, mavlink.MAVLink_param_request_read_message(1, 1, b"", n)) == []
+    assert ask(v, mavlink.MAVLink_param_request_list_message(1, 191)) == []  # another component's
+    assert ask(v, mavlink.MAVLink_param_request_list_message(2, 0)) == []  # another vehicle's
+    # PARAM_SET: signed, answered with the value that stays; unsigned, refused and counted
+    setp = mavlink.MAVLink_param_set_message(1, 1, b"AF_MASS", 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    value, text = ask(v, setp)
+    assert (mv.param_id_text(value.param_id), value.param_value) == ("AF_MASS", 1.5) and "read-only" in text.text
+    assert ask(v, setp, signed=False) == [] and v.counter.counts() == {"mavlink_unsigned_command": 1}
+    assert v.params[0].value == 1.5
+
+
+def test_arming_is_honoured_only_signed_and_a_disarm_in_flight_must_be_forced(cfg: Config) -> None:
+    v = mv.Vehicle(cfg)
+    hb = v.heartbeat()
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC,
+                                                       mv.CUSTOM_MODE_AUTO)
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
+    assert v.heartbeat(degraded=True).system_status == mavlink.MAV_STATE_CRITICAL
+    cmd = ActuatorMsg(7, 1, 2, np.full(4, 600.0))
+    assert v.output(cmd) is cmd
+    [ack] = ask(v, arm_cmd(False, force=True), signed=False)
+    assert (ack.command, ack.result) == (ARM, mavlink.MAV_RESULT_DENIED) and v.armed
+    ack, text = ask(v, arm_cmd(False))
+    assert ack.result == mavlink.MAV_RESULT_DENIED and "force" in text.text and v.armed
+    [ack] = ask(v, arm_cmd(False, force=True))
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and not v.armed and (ack.target_system, ack.target_component) \
+        == (GCS.system_id, GCS.component_id)
+    hb = v.heartbeat()
+    assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_STANDBY
+    off = v.output(cmd)
+    assert off.tick == 7 and not off.omega.any()
+    hil = mav.actuator_messages(off, cfg.airframe.omega_max, cfg.sim.dt_us, armed=v.armed)
+    assert mv.armed_by_tick(hil, cfg.sim.dt_us) == {7: False}
+    [ack] = ask(v, arm_cmd(True))
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and v.armed and v.output(cmd) is cmd
+    [ack] = ask(v, mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 5))
+    assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert len(v.events) == 2 and "tick 500" in v.events[0] and "disarmed" in v.events[0]
+    sys_status = MavCodec(GCS).parse(v.beat(1.0)[1])
+    assert [m.get_type() for m in sys_status] == ["HEARTBEAT", "SYS_STATUS"]
+
+
+def test_malformed_ground_station_input_is_counted_never_raised(cfg: Config) -> None:
+    v = mv.Vehicle(cfg)
+    frame = MavCodec(GCS).pack(mavlink.MAVLink_param_request_list_message(1, 1))
+    for bad in (b"", b"\x00", b"\x07" + frame, b"\x01" + os.urandom(40), b"\x00" + frame[:-3]):
+        assert v.receive(bad) == []
+    assert v.counter.total >= 4 and "gcs_envelope" in v.counter.counts()
+
+
+# -- the plant and the verdict ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_the_plant_idles_the_motors_while_the_flight_controller_is_disarmed(cfg: Config, mode: str) -> None:
+    h = PlantHandler(cfg, BuiltinPlant(cfg.airframe, cfg.sim), mode, n_ticks=40, seed=0)  # type: ignore[arg-type]
+    hover = model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
+    a = cfg.ticks_a
+    for k in range(0, 40, a):
+        armed = not 10 <= k < 20
+        h.on_actuator(ActuatorMsg(k, 0, 0, hover), armed=armed)
+        if mode == "realtime":
+            for _ in range(a):
+                h.advance(0)
+    _, omega = h.trajectory()
+    idle = np.asarray(~omega.any(axis=1))
+    assert idle[10:20].all() and not idle[:10].any() and not idle[20:].any()
+    assert h.rec.disarmed_ticks == 10 and h.rec.disarms == [10] and h.rec.arms == [20]
+    assert any("disarmed" in e for e in h.rec.events) and any("armed again" in e for e in h.rec.events)
+
+
+def test_a_run_with_motors_idled_by_a_disarm_is_not_ok(cfg: Config) -> None:
+    plant = {"disarmed": {"ticks": 1500, "s": 1.5, "disarmed_at": [2.0], "armed_at": [3.5]}}
+    [detail] = recorder._disarmed(plant)
+    assert "disarmed at t = 2.000 s" in detail and "1.500 s" in detail and "armed again at t = 3.500" in detail
+    v = verdict.judge(cfg.verdict, disarmed=(detail,))
+    assert v.kind == "disarmed" and v.exit_code == errors.EXIT_DISARMED
+    assert recorder._disarmed({"disarmed": {"ticks": 0, "s": 0.0, "disarmed_at": [], "armed_at": []}}) == ()
+    assert recorder._disarmed({}) == ()
+
+
+# -- quadcascade run --gcs against real ground-station software (slow) ----------------------------
+
+PASSPHRASE = "quadcascade-gcs-test"  #: MAVProxy's `signing key` makes its key as sha256(passphrase) (one word)
+N_PARAMS = len(mv.param_table(Config()))
+
+
+def start_run(out: Path, port: int, duration: float, key: Path | None = None) -> subprocess.Popen[str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("QC_")}
+    if key is not None:
+        env["QC_GCS_KEY_FILE"] = str(key)
+    return subprocess.Popen([sys.executable, "-m", "quadcascade", "run", "--mode", "realtime", "--duration",
+                             str(duration), "--gcs", f"udpout:127.0.0.1:{port}", "--out", str(out), "--json"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def finish(run: subprocess.Popen[str], out: Path) -> tuple[int, dict[str, Any]]:
+    _, err = run.communicate(timeout=240)
+    assert "Traceback" not in err, err[-3000:]
+    return run.returncode, json.loads((out / "metrics.json").read_text())
+
+
+class MAVProxy:
+    """MAVProxy on ``udpin:127.0.0.1:port``, fed commands on stdin, its output collected."""
+
+    def __init__(self, port: int, cwd: Path, modules: str, cmd: str = "") -> None:
+        exe = Path(sys.executable).with_name("mavproxy.py")
+        assert exe.exists(), "MAVProxy is a dev dependency: pip install -e .[dev]"
+        self.lines: list[str] = []
+        self.p = subprocess.Popen([str(exe), f"--master=udpin:127.0.0.1:{port}", f"--default-modules={modules}",
+                                   *([f"--cmd={cmd}"] if cmd else [])], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True, cwd=cwd)
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.lines.append(line.rstrip())
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+    def wait_for(self, needle: str, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        while needle not in self.text:
+            assert time.monotonic() < deadline, f"MAVProxy never printed {needle!r}:\n{self.text}"
+            time.sleep(0.1)
+
+    def say(self, command: str) -> None:
+        assert self.p.stdin is not None
+        self.p.stdin.write(command + "\n")
+        self.p.stdin.flush()
+
+    def close(self) -> None:
+        self.p.terminate()
+        try:
+            self.p.wait(10)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait()
+
+
+@pytest.mark.slow
+def test_mavproxy_sees_system_1_online_armed_in_auto_downloads_every_parameter_and_cannot_disarm_unsigned(
+        tmp_path: Path) -> None:
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    mp = MAVProxy(port, tmp_path, "param,arm", "param fetch")
+    run = start_run(tmp_path / "run", port, 12.0)
+    try:
+        mp.wait_for(f"Received {N_PARAMS} parameters")
+        mp.say("disarm force")
+        time.sleep(3.0)
+    finally:
+        mp.close()
+        rc, m = finish(run, tmp_path / "run")
+    lines = mp.lines
+    for needle in ("Detected vehicle 1:1 on link 0", "online system 1", "ARMED", "Mode AUTO"):
+        assert any(needle in ln for ln in lines), (needle, mp.text)
+    assert not any("DISARMED" in ln for ln in lines), mp.text
+    bridge = json.loads((tmp_path / "run" / "bridge.json").read_text())
+    assert bridge["rejected"]["gcs"] == {"mavlink_unsigned_command": 1}, bridge["rejected"]
+    assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["complete"]
+    assert rc == errors.EXIT_REJECTED_INPUT and [r["kind"] for r in m["verdict"]["reasons"]] == ["rejected_input"]
+
+
+@pytest.mark.slow
+def test_mavproxy_signing_with_the_ground_station_key_disarms_and_arms_the_vehicle(tmp_path: Path) -> None:
+    key = tmp_path / "gcs.key"
+    key.write_text(hashlib.sha256(PASSPHRASE.encode()).hexdigest() + "\n")
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    # it signs what it sends; the bridge signs its telemetry with the same key
+    mp = MAVProxy(port, tmp_path, "param,arm,signing", f"signing key {PASSPHRASE}")
+    out = tmp_path / "run"
+    run = start_run(out, port, 20.0, key)
+    try:
+        mp.wait_for("ARMED")
+        mp.say("param fetch")
+        mp.wait_for(f"Received {N_PARAMS} parameters")
+        mp.say("disarm force")
+        mp.wait_for("DISARMED", 20)
+        time.sleep(1.5)
+        mp.say("arm throttle")
+        deadline = time.monotonic() + 20
+        while sum("ARMED" in ln and "DISARMED" not in ln for ln in mp.lines) < 2:
+            assert time.monotonic() < deadline, mp.text
+            time.sleep(0.1)
+    finally:
+        mp.close()
+        rc, m = finish(run, out)
+    for needle in ("online system 1", "Mode AUTO", "Setup signing key"):
+        assert any(needle in ln for ln in mp.lines), (needle, mp.text)
+    d = m["plant_stats"]["disarmed"]
+    assert len(d["disarmed_at"]) == 1 and len(d["armed_at"]) == 1 and 1.0 < d["s"] < 20.0, d
+    with np.load(out / "plant.npz") as z:
+        t, omega = z["t"], z["omega"]
+    off, on = d["disarmed_at"][0], d["armed_at"][0]
+    steps = t[1:] if len(t) == len(omega) + 1 else t
+    idle = (steps > off + 0.002) & (steps <= on)
+    assert idle.sum() > 500 and not omega[idle].any()  # the motors at zero while disarmed
+    again = omega[steps > on + 0.01]  # turning again once armed (the controller catching the fall may idle some)
+    assert len(again) > 100 and again.any(axis=1).mean() > 0.95 and again.mean() > 300
+    assert rc == errors.EXIT_DISARMED and m["verdict"]["reasons"][0]["kind"] == "disarmed", m["verdict"]
+    assert not m["services"]["bridge"]["rejected"]["gcs"].get("mavlink_bad_signature")
+
+
+def test_pymavlink_is_an_installed_dependency() -> None:
+    from pymavlink import mavutil  # noqa: F401  (the listener below)
+
+
+@pytest.mark.slow
+def test_a_listener_sees_the_vehicle_heartbeat_at_1_hz_the_telemetry_the_parameters_and_a_signed_disarm(
+        tmp_path: Path) -> None:
+    from pymavlink import mavutil
+
+    key_bytes = os.urandom(32)
+    key = tmp_path / "gcs.key"
+    key.write_text(key_bytes.hex())
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    conn.setup_signing(key_bytes, sign_outgoing=True, link_id=9)
+    out = tmp_path / "run"
+    run = start_run(out, port, 12.0, key)
+    seen: dict[tuple[str, int], list[float]] = defaultdict(list)
+    beats: list[Any] = []
+    params: dict[int, Any] = {}
+    acks: list[Any] = []
+    texts: list[str] = []
+    phase, phase_at, t_disarm = "wait", time.monotonic(), None
+
+    def send(msg: Any, signed: bool = True) -> None:
+        conn.mav.signing.sign_outgoing = signed
+        conn.mav.send(msg)
+        conn.mav.signing.sign_outgoing = True
+
+    try:
+        deadline = time.monotonic() + 120
+        while run.poll() is None and time.monotonic() < deadline:
+            m = conn.recv_match(blocking=True, timeout=0.2)
+            now = time.monotonic()
+            if m is not None and m.get_type() != "BAD_DATA":
+                assert m.get_signed(), m  # the link is signed with the ground station's key
+                seen[(m.get_type(), m.get_srcComponent())].append(now)
+                if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                    beats.append((now, m))
+                elif m.get_type() == "PARAM_VALUE":
+                    assert m.param_index not in params, "a parameter came twice"
+                    params[m.param_index] = m
+                elif m.get_type() == "COMMAND_ACK":
+                    acks.append(m)
+                elif m.get_type() == "STATUSTEXT":
+                    texts.append(m.text)
+            if phase == "wait" and len(beats) >= 3 and seen[("LOCAL_POSITION_NED", 1)]:
+                send(mavlink.MAVLink_param_request_list_message(1, 1))
+                phase, phase_at = "params", now
+            elif phase == "params" and (len(params) == N_PARAMS or now - phase_at > 10):
+                assert len(params) == N_PARAMS
+                send(arm_cmd(False, force=True), signed=False)  # unsigned: refused at the bridge, no answer
+                send(arm_cmd(False))  # signed but not forced: denied in flight
+                phase, phase_at = "unsigned", now
+            elif phase == "unsigned" and now - phase_at > 2.0:
+                assert [a.result for a in acks] == [mavlink.MAV_RESULT_DENIED], acks
+                assert beats[-1][1].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                send(arm_cmd(False, force=True))
+                phase, phase_at, t_disarm = "disarmed", now, now
+    finally:
+        conn.close()
+        rc, m = finish(run, out)
+    assert phase == "disarmed", (phase, sorted(seen))
+    # the vehicle's heartbeat: component 1, a quadrotor with a generic autopilot, once a second
+    armed_beats = [(t, b) for t, b in beats if t_disarm is None or t < t_disarm]
+    assert all((b.type, b.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC) for _, b in beats)
+    period = (armed_beats[-1][0] - armed_beats[0][0]) / (len(armed_beats) - 1)
+    assert 1 / 1.3 <= period <= 1 / 0.7, period
+    assert all(b.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED for _, b in armed_beats)
+    last = beats[-1][1]
+    assert not last.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and last.system_status == mavlink.MAV_STATE_STANDBY
+    bridge_beats = seen[("HEARTBEAT", mav.BRIDGE.component_id)]
+    assert 0.7 <= (len(bridge_beats) - 1) / (bridge_beats[-1] - bridge_beats[0]) <= 1.3  # never at telemetry rate
+    assert not seen[("HEARTBEAT", mav.PLANT.component_id)]  # the simulator is no part of the vehicle
+    for typ in mv.TELEMETRY:  # each at about 20 Hz while the plant flies (a loaded machine: a wide range)
+        ts = seen[(typ, 1)]
+        rate = (len(ts) - 1) / (ts[-1] - ts[0])
+        assert 10 <= rate <= 25, (typ, rate)
+    assert len(seen[("SYS_STATUS", 1)]) >= 3
+    # every parameter once, with the right count
+    assert sorted(params) == list(range(N_PARAMS)) and {p.param_count for p in params.values()} == {N_PARAMS}
+    table = mv.param_table(Config())
+    assert [mv.param_id_text(params[i].param_id) for i in range(N_PARAMS)] == [p.id for p in table]
+    # the signed forced disarm: accepted, and the plant's motors at zero from then on
+    assert [a.result for a in acks] == [mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_ACCEPTED], acks
+    assert any("force" in t for t in texts), texts
+    d = m["plant_stats"]["disarmed"]
+    assert len(d["disarmed_at"]) == 1 and not d["armed_at"] and d["s"] > 0.5, d
+    with np.load(out / "plant.npz") as z:
+        t, omega = z["t"], z["omega"]
+    steps = t[1:] if len(t) == len(omega) + 1 else t
+    after = steps > d["disarmed_at"][0] + 0.002
+    assert after.sum() > 500 and not omega[after].any() and omega[~after][:100].all()
+    assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_unsigned": 1}
+    assert rc == errors.EXIT_DISARMED and m["verdict"]["reasons"][0]["kind"] == "disarmed", m["verdict"]
+    events = (out / "events.log").read_text()
+    assert "disarmed by the ground station" in events
+
+
+def test_only_the_bridge_speaks_for_the_ground_station_and_only_the_attitude_stage_for_the_vehicle(
+        tmp_path: Path) -> None:
+    import zenoh
+
+    from bridge.keys import keys
+    from bridge.session import build_config, load_config
+    from quadcascade import secrets
+
+    s = secrets.init(tmp_path / "s")
+    k = keys()
+    endpoint = f"tcp/127.0.0.1:{free_ports(socket.SOCK_STREAM, 1)[0]}"
+    router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0,
+                                     base=load_config(s.zenoh("bridge"))))
+    sessions: list[Any] = []
+    try:
+        def client(identity: str) -> Any:
+            sessions.append(zenoh.open(build_config("client", [endpoint], [], base=load_config(s.zenoh(identity)))))
+            return sessions[-1]
+
+        up: list[bytes] = []
+        down: list[bytes] = []
+        attitude, position, observer = client("attitude"), client("position"), client("observer")
+        subs = [attitude.declare_subscriber(k.gcs_up, lambda x: up.append(x.payload.to_bytes())),
+                router.declare_subscriber(k.gcs_down, lambda x: down.append(x.payload.to_bytes()))]
+        time.sleep(0.5)
+        for who, session in (("position", position), ("observer", observer), ("bridge", router)):
+            session.put(k.gcs_up, who.encode())
+        for who, session in (("position", position), ("observer", observer), ("attitude", attitude)):
+            session.put(k.gcs_down, who.encode())
+        deadline = time.monotonic() + 3.0
+        while (not up or not down) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        assert up == [b"bridge"] and down == [b"attitude"], (up, down)
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        for c in sessions:
+            c.close()
+        router.close()
