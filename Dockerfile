@@ -9,7 +9,7 @@
 #
 # It starts FROM the deps image (docker/deps.Dockerfile: the base image + gcc + /opt/venv with the
 # pinned dependencies), so the build context is the source tree only (the wheelhouse is in
-# .dockerignore). A source change re-runs a few COPY steps in an empty ("scratch") stage and one COPY
+# .dockerignore). A source change re-runs one COPY step in an empty ("scratch") stage and one COPY
 # into the final image: on storage drivers without a native diff (here fuse-overlayfs) every step on
 # top of an image walks all of its files, so no build step of the project runs on the 1 GB deps image.
 # The project's modules are not byte-compiled in the image (Python compiles the ~80 modules in about
@@ -55,21 +55,23 @@ RUN set -eu; \
     while read -r pkg; do mkdir -p "$pkg"; : > "$pkg/__init__.py"; done < packages.txt; \
     /opt/venv/bin/python -m pip install -q --no-index --no-deps --no-build-isolation --no-compile \
         --no-warn-script-location --prefix /tmp/prefix /tmp/src; \
-    while read -r pkg; do rm -r "/tmp/prefix/lib/python3.11/site-packages/$pkg"; done < packages.txt; \
+    while read -r pkg; do \
+        rm -r "/tmp/prefix/lib/python3.11/site-packages/$pkg"; \
+        ln -s "/opt/venv/share/quadcascade/src/$pkg" "/tmp/prefix/lib/python3.11/site-packages/$pkg"; \
+    done < packages.txt; \
     test -x /tmp/prefix/bin/quadcascade; \
     ls -d /tmp/prefix/lib/python3.11/site-packages/quadcascade-*.dist-info
 
 # ---------------------------------------------------------------------------------------------
-# src: the installed layout of the project in an empty stage (a COPY here costs well under a second).
-# One line per package of pyproject.toml's [tool.setuptools.packages.find] include (a test checks).
+# src: the installed layout of the project in an empty stage, in one COPY of the whole build context
+# (.dockerignore leaves the packages, pyproject.toml, README.md and three docker/ files). The
+# packages are not copied into site-packages one by one (each step costs most of a second, so a change
+# to foundation/ re-ran six of them): the context lands in share/quadcascade/src, off sys.path, and the
+# meta stage put a symlink per package of pyproject.toml's [tool.setuptools.packages.find] include into
+# site-packages.
 FROM scratch AS src
 COPY --from=meta /tmp/prefix/ /prefix/
-COPY foundation /prefix/lib/python3.11/site-packages/foundation
-COPY plant /prefix/lib/python3.11/site-packages/plant
-COPY position_ctrl /prefix/lib/python3.11/site-packages/position_ctrl
-COPY attitude_ctrl /prefix/lib/python3.11/site-packages/attitude_ctrl
-COPY bridge /prefix/lib/python3.11/site-packages/bridge
-COPY quadcascade /prefix/lib/python3.11/site-packages/quadcascade
+COPY . /prefix/share/quadcascade/src/
 
 # ---------------------------------------------------------------------------------------------
 FROM ${DEPS_IMAGE}

@@ -90,6 +90,9 @@ class PlantHandler:
         self._window_ticks = max(cfg.ticks_a, round(cfg.sim.accept_window / cfg.sim.dt))
         self.clock_start: float | None = None  #: perf_counter() when the run's clock started (services)
         self.armed = True  #: the flight controller's armed flag of the newest command taken
+        # the stamps of the states published in the accept window, by tick: the control latency of a
+        # command that does not echo its state's stamp (the standard wire: HIL_ACTUATOR_CONTROLS)
+        self._stamps: list[tuple[int, int]] = [(-1, 0)] * (self._window_ticks // cfg.ticks_a + 2)
 
     @property
     def tick(self) -> int:
@@ -105,7 +108,10 @@ class PlantHandler:
 
     def state_msg(self, stamp_ns: int = 0) -> StateMsg:
         """The current state as a message (``stamp_ns``: wall-clock send time, 0 in lockstep)."""
-        return StateMsg(self.plant.tick, stamp_ns, self.plant.state)
+        tick = self.plant.tick
+        if stamp_ns:
+            self._stamps[(tick // self.cfg.ticks_a) % len(self._stamps)] = (tick, stamp_ns)
+        return StateMsg(tick, stamp_ns, self.plant.state)
 
     def _step(self, omega: np.ndarray) -> None:
         if not self.armed:
@@ -168,9 +174,19 @@ class PlantHandler:
             self._omega = msg.omega if armed else np.zeros(NMOTORS)
         return None
 
+    def sent_ns(self, msg: ActuatorMsg) -> int:
+        """When the state ``msg`` answers was stamped: the stamp the command echoes (the exact
+        wire), else the plant's own record of it (0 if it is not in the accept window)."""
+        if msg.state_stamp_ns:
+            return msg.state_stamp_ns
+        tick, stamp = self._stamps[(msg.tick // self.cfg.ticks_a) % len(self._stamps)]
+        return stamp if tick == msg.tick else 0
+
     def _latency(self, msg: ActuatorMsg, now_ns: int) -> None:
-        if msg.state_stamp_ns and now_ns and msg.tick > 0:  # tick 0 waits for both stages' cold start
-            self.rec.control_latency_ms.append((now_ns - msg.state_stamp_ns) / 1e6)
+        if now_ns and msg.tick > 0:  # tick 0 waits for both stages' cold start
+            sent = self.sent_ns(msg)
+            if sent:
+                self.rec.control_latency_ms.append((now_ns - sent) / 1e6)
 
     def advance(self, stamp_ns: int) -> StateMsg | None:
         """Realtime: one plant step with the command held now; the new state when it is published."""

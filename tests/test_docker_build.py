@@ -77,18 +77,24 @@ def test_dockerfiles_use_no_buildkit_only_syntax():
             assert "<<" not in ins, f"heredoc needs BuildKit: {ins}"
 
 
-def test_the_main_build_never_sees_the_wheels_and_no_project_step_runs_on_the_deps_image():
-    """The wheels reach only the deps image's build; a source change re-runs cheap steps only."""
-    ins = _instructions()
-    assert not any("whl" in i or "wheelhouse" in i for i in ins), "the main Dockerfile must not touch the wheels"
+def _stages() -> dict[str, list[str]]:
+    """The main Dockerfile's instructions by stage name ("final" for the last, unnamed one)."""
     stages: dict[str, list[str]] = {}
     current = ""
-    for i in ins:
+    for i in _instructions():
         if i.startswith("FROM "):
             current = i.split()[-1] if " AS " in i else "final"
             stages[current] = []
         elif current:
             stages[current].append(i)
+    return stages
+
+
+def test_the_main_build_never_sees_the_wheels_and_no_project_step_runs_on_the_deps_image():
+    """The wheels reach only the deps image's build; a source change re-runs cheap steps only."""
+    ins = _instructions()
+    assert not any("whl" in i or "wheelhouse" in i for i in ins), "the main Dockerfile must not touch the wheels"
+    stages = _stages()
     # the source is copied only into the empty "src" stage, which the final image copies once
     assert all(not re.match(r"COPY\s+(?!--from)", i) or "compose-init.sh" in i for i in stages["final"])
     assert [i for i in stages["final"] if i.startswith("RUN")] == [
@@ -99,11 +105,19 @@ def test_the_main_build_never_sees_the_wheels_and_no_project_step_runs_on_the_de
     assert "MPLBACKEND=Agg" in " ".join(_instructions(DEPS_DOCKERFILE))
 
 
-def test_the_src_stage_copies_every_package_of_pyproject():
+def test_the_src_stage_links_every_package_of_pyproject():
+    """One COPY of the context into share/quadcascade/src; the meta stage links each package into site-packages."""
+    stages = _stages()
+    assert [i for i in stages["src"] if not i.startswith("COPY --from=")] == ["COPY . /prefix/share/quadcascade/src/"]
+    meta = " ".join(stages["meta"])
+    assert '["packages"]["find"]["include"]' in meta, "the package list comes from pyproject.toml"
+    link = 'ln -s "/opt/venv/share/quadcascade/src/$pkg" "/tmp/prefix/lib/python3.11/site-packages/$pkg"'
+    assert link in meta
+    # what the link points at is what the context holds: every package of pyproject, nothing dropped
     include = [p.rstrip("*") for p in _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]]
-    copies = re.findall(r"^COPY (\w+) /prefix/lib/python3\.11/site-packages/(\w+)$", DOCKERFILE.read_text(), re.M)
-    assert all(a == b for a, b in copies)
-    assert sorted(a for a, _ in copies) == sorted(include)
+    files = _context_files()
+    for pkg in include:
+        assert f"{pkg}/__init__.py" in files, f"{pkg} is not in the build context"
 
 
 def test_packages_left_out_of_the_image_are_pinned_and_only_fmpys_tools():
@@ -246,6 +260,20 @@ def test_image_runs_as_non_root_with_the_console_script(image: str) -> None:
     assert uid != "0"
     assert script == "/opt/venv/bin/quadcascade"
     assert backend == "Agg"
+
+
+@pytest.mark.docker
+def test_image_imports_every_package_through_its_link_and_nothing_else_from_the_context(image: str) -> None:
+    include = [p.rstrip("*") for p in _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]]
+    probe = ("import importlib, os, sys, sysconfig; site = sysconfig.get_path('purelib'); "
+             f"pkgs = {include!r}; "
+             "print(all(os.path.islink(os.path.join(site, p)) and importlib.import_module(p).__file__.startswith(site)"
+             " for p in pkgs)); "
+             "print(sorted(set(os.listdir(site)) & {'docker', 'README.md', 'pyproject.toml'})); "
+             "print(any('share/quadcascade' in p for p in sys.path))")
+    r = _run("python", "-c", probe)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split("\n")[:3] == ["True", "[]", "False"], r.stdout
 
 
 @pytest.mark.docker

@@ -36,6 +36,8 @@ from foundation.config import Config
 from foundation.runargs import RunSpec
 from foundation.scenarios import get
 from foundation.state import hover_state
+from plant.handler import PlantHandler
+from plant.simulator import BuiltinPlant
 from quadcascade import cosim, metrics
 from quadcascade.launch import Launcher, LaunchError, run
 
@@ -284,6 +286,26 @@ def test_realtime_on_the_standard_wire_with_an_fmu_plant(tmp_path: Path, cfg: Co
     lockstep = metrics.mse_cm2(ref.X[:, 0:3], ref.P_ref)
     assert abs(m["mse_cm2"] - lockstep) / lockstep < 0.25, (m["mse_cm2"], lockstep)
     assert json.loads((tmp_path / "bridge.json").read_text())["status"] == "quadcascade: run complete"
+    control = m["latency_ms"]["control"]  # measured by the plant from its own stamps (no echo on this wire)
+    assert control["n"] > 0.9 * m["samples"] / cfg.ticks_a and 0 < control["median"] < 50, control
+
+
+def test_the_plant_times_a_command_that_echoes_no_stamp_from_its_own_record(cfg: Config) -> None:
+    h = PlantHandler(cfg, BuiltinPlant(cfg.airframe, cfg.sim), "realtime", 1000, 0)
+    omega = np.full(4, 400.0)
+    h.on_actuator(ActuatorMsg(0, 0, 0, omega), 1)
+    sent: dict[int, int] = {}
+    for _ in range(300):  # 0.3 s: far beyond the accept window, so the record wraps around
+        out = h.advance(10_000 + h.tick * 1_000_000)
+        if out is not None:
+            sent[out.tick] = out.stamp_ns
+    newest = max(sent)
+    h.on_actuator(ActuatorMsg(newest, 0, 0, omega), sent[newest] + 700_000)  # standard wire: no echo
+    h.on_actuator(ActuatorMsg(newest - cfg.ticks_a, 0, 0, omega), sent[newest] + 900_000)  # a duplicate: no time
+    assert list(h.rec.control_latency_ms) == [pytest.approx(0.7)]
+    old = min(sent)
+    assert h.sent_ns(ActuatorMsg(old + cfg.ticks_a, 0, 0, omega)) == 0  # overwritten: not guessed
+    assert h.sent_ns(ActuatorMsg(newest, 0, sent[newest] - 5, omega)) == sent[newest] - 5  # an echo wins
 
 
 @pytest.mark.slow
