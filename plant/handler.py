@@ -110,7 +110,7 @@ class PlantHandler:
         """The current state as a message (``stamp_ns``: wall-clock send time, 0 in lockstep)."""
         tick = self.plant.tick
         if stamp_ns:
-            self._stamps[(tick // self.cfg.ticks_a) % len(self._stamps)] = (tick, stamp_ns)
+            self._stamps[self._slot(tick)] = (tick, stamp_ns)
         return StateMsg(tick, stamp_ns, self.plant.state)
 
     def _step(self, omega: np.ndarray) -> None:
@@ -174,12 +174,16 @@ class PlantHandler:
             self._omega = msg.omega if armed else np.zeros(NMOTORS)
         return None
 
+    def _slot(self, tick: int) -> int:
+        """Where the stamp of the state of ``tick`` is kept (a ring over the accept window)."""
+        return (tick // self.cfg.ticks_a) % len(self._stamps)
+
     def sent_ns(self, msg: ActuatorMsg) -> int:
         """When the state ``msg`` answers was stamped: the stamp the command echoes (the exact
         wire), else the plant's own record of it (0 if it is not in the accept window)."""
         if msg.state_stamp_ns:
             return msg.state_stamp_ns
-        tick, stamp = self._stamps[(msg.tick // self.cfg.ticks_a) % len(self._stamps)]
+        tick, stamp = self._stamps[self._slot(msg.tick)]
         return stamp if tick == msg.tick else 0
 
     def _latency(self, msg: ActuatorMsg, now_ns: int) -> None:

@@ -33,6 +33,11 @@ def _pyproject() -> dict:
     return tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 
+def _packages() -> list[str]:
+    """The project's packages: pyproject.toml's [tool.setuptools.packages.find] include."""
+    return [p.rstrip("*") for p in _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]]
+
+
 def _lock() -> dict[str, str]:
     pins: dict[str, str] = {}
     for line in LOCK.read_text().splitlines():
@@ -114,7 +119,7 @@ def test_the_src_stage_links_every_package_of_pyproject():
     link = 'ln -s "/opt/venv/share/quadcascade/src/$pkg" "/tmp/prefix/lib/python3.11/site-packages/$pkg"'
     assert link in meta
     # what the link points at is what the context holds: every package of pyproject, nothing dropped
-    include = [p.rstrip("*") for p in _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]]
+    include = _packages()
     files = _context_files()
     for pkg in include:
         assert f"{pkg}/__init__.py" in files, f"{pkg} is not in the build context"
@@ -162,9 +167,8 @@ def test_dockerignore_keeps_what_the_build_needs():
     patterns = _dockerignore()
     for must in (".git", ".venv"):
         assert _ignored(must, patterns), f"{must} should be excluded from the build context"
-    include = _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]
     needed = ["pyproject.toml", "docker/requirements.lock", "docker/not-installed.txt", "docker/compose-init.sh"]
-    needed += [p.rstrip("*") + "/__init__.py" for p in include]
+    needed += [p + "/__init__.py" for p in _packages()]
     readme = _pyproject()["project"].get("readme")
     if isinstance(readme, str):
         needed.append(readme)
@@ -264,7 +268,7 @@ def test_image_runs_as_non_root_with_the_console_script(image: str) -> None:
 
 @pytest.mark.docker
 def test_image_imports_every_package_through_its_link_and_nothing_else_from_the_context(image: str) -> None:
-    include = [p.rstrip("*") for p in _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]]
+    include = _packages()
     probe = ("import importlib, os, sys, sysconfig; site = sysconfig.get_path('purelib'); "
              f"pkgs = {include!r}; "
              "print(all(os.path.islink(os.path.join(site, p)) and importlib.import_module(p).__file__.startswith(site)"
