@@ -213,7 +213,7 @@ class AttitudeHandler:
         af = self.cfg.airframe
         omega, excess = model.mix(af, self._u)  # one M^-1 u for the command and the motor-box check
         cmd = ActuatorMsg(tick, now_ns, st.stamp_ns, omega)
-        self.rec.controls.append(np.concatenate(([float(tick)], self._u)))
+        self.rec.controls.append_tagged(float(tick), self._u)
         if excess > MOTOR_LIMIT_TOL:
             self.rec.motor_limit_violations += 1
         self._last_cmd = cmd

@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -291,7 +292,7 @@ class AttitudeRTI:
         t0 = time.perf_counter()
         b = self._b_xa0
         b[:] = xa0  # any 7-vector shape; a wrong size raises here
-        if not np.isfinite(b).all():
+        if not all(map(math.isfinite, b.tolist())):
             raise ValueError(f"attitude stage: state {xa0!r} is not 7 finite numbers (q, Omega)")
         self._b_Xr[:] = X_ref
         self._b_Ur[:] = U_ref
@@ -302,8 +303,8 @@ class AttitudeRTI:
         rc = self._compiled.run()  # type: ignore[union-attr]
         X, U = self._b_X, self._b_U
         box = np.dot(self._A_con, self._b_U.reshape(-1), out=self._b_box)
-        ok = rc == 0 and bool(np.isfinite(X).all()) and bool(np.isfinite(box).all()) \
-            and box.min() >= -1e-7 and box.max() <= 1 + 1e-7
+        # a NaN or inf in the box fails one of its bounds (NaN compares false), so only X needs its own check
+        ok = rc == 0 and math.isfinite(float(X.sum())) and box.min() >= -1e-7 and box.max() <= 1 + 1e-7
         if ok:
             self._b_Xh[:], self._b_Uh[:] = self._b_Xs, self._b_Us
             self._warm = True

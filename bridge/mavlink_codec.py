@@ -42,6 +42,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
+from fastcrc.crc16 import mcrf4xx  # MAVLink's CRC-16/MCRF4XX in native code (as pymavlink uses it)
+
 from bridge.mavlink_mapping import TUNNEL_PAYLOAD_TYPE, Component, MAVLinkMessage, from_tunnel, mavlink
 from bridge.messages import QUAT_NORM_TOL, MessageError, RejectCounter
 
@@ -192,6 +194,7 @@ def _bad_data_reason(text: str) -> str:
 FAST_IDS: frozenset[int] = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
                                       mavlink.MAVLINK_MSG_ID_ODOMETRY, mavlink.MAVLINK_MSG_ID_TUNNEL})
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id low 16, id high 8
+_CRC = struct.Struct("<H")
 _SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _SIG_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 
@@ -270,9 +273,7 @@ class _FastFrames:
             if plan is None or end > n or mlen > plan.size:
                 return None
             crc = data[body_end] | (data[body_end + 1] << 8)
-            check = mavlink.x25crc(data[pos + 1:body_end])
-            check.accumulate(plan.crc_extra)
-            if check.crc != crc:
+            if mcrf4xx(plan.crc_extra, mcrf4xx(data[pos + 1:body_end])) != crc:
                 return None
             if key is not None:
                 if not hmac.compare_digest(hashlib.sha256(key + data[pos:end - 6]).digest()[:6], data[end - 6:end]):
@@ -402,9 +403,7 @@ class MavCodec:
                                                   _SIGNED if key is not None else 0, 0, tx.seq, tx.srcSystem,
                                                   tx.srcComponent, msg_id & 0xFFFF, msg_id >> 16))
                 frame += payload
-                crc = mavlink.x25crc(frame[1:])
-                crc.accumulate(plan.crc_extra)
-                frame += struct.pack("<H", crc.crc)
+                frame += _CRC.pack(mcrf4xx(plan.crc_extra, mcrf4xx(frame[1:])))
                 if key is not None:
                     frame += struct.pack("<BQ", sg.link_id, sg.timestamp)[:7]
                     frame += hashlib.sha256(key + frame).digest()[:6]

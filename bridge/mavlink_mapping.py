@@ -257,8 +257,8 @@ def actuator_to_hil(msg: ActuatorMsg, omega_max: float, dt_us: int, *, lockstep:
     """HIL_ACTUATOR_CONTROLS of ``msg``: ``controls[i] = clip(omega_i / omega_max, 0, 1)``."""
     if not omega_max > 0:
         raise ValueError(f"omega_max = {omega_max} must be > 0")
-    c = np.clip(msg.omega / float(omega_max), 0.0, 1.0)
-    controls = [float(v) for v in c] + [0.0] * (HIL_CONTROLS - NMOTORS)
+    om = float(omega_max)
+    controls = [min(max(w / om, 0.0), 1.0) for w in msg.omega.tolist()] + [0.0] * (HIL_CONTROLS - NMOTORS)
     mode = mavlink.MAV_MODE_FLAG_HIL_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     flags = mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
     return mavlink.MAVLink_hil_actuator_controls_message(sim_time_us(msg.tick, dt_us), controls, mode, flags)

@@ -281,7 +281,7 @@ def _check_quaternions(name: str, xs: np.ndarray, tol: float = QUAT_NORM_TOL) ->
     """``xs`` is (13,) or (n, 13); check the quaternion of every state."""
     if xs.ndim == 1:
         qa = xs[Q]
-        n = math.sqrt(float(qa @ qa))
+        n = math.sqrt(float(qa.dot(qa)))
         if abs(n - 1.0) > tol:
             raise MessageError("quaternion", f"{name} quaternion norm {n:.6g} is not within "
                                              f"{tol:g} of 1")
@@ -295,9 +295,18 @@ def _check_quaternions(name: str, xs: np.ndarray, tol: float = QUAT_NORM_TOL) ->
                                          f"within {tol:g} of 1")
 
 
+_SMALL = 32  #: up to this many numbers, Python's isfinite over a list beats numpy's isfinite().all()
+
+
 def _check_finite(name: str, *arrays: np.ndarray | float) -> None:
     for a in arrays:
-        if not (math.isfinite(a) if isinstance(a, float) else np.isfinite(a).all()):
+        if isinstance(a, float):
+            ok = math.isfinite(a)
+        elif a.ndim == 1 and a.size <= _SMALL:
+            ok = all(map(math.isfinite, a.tolist()))
+        else:
+            ok = bool(np.isfinite(a).all())
+        if not ok:
             raise MessageError("nonfinite", f"{name} contains NaN or Inf")
 
 

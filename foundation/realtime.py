@@ -8,8 +8,10 @@
   the other, so that neither waits for the other's core to be free. ``quadcascade run --pin-cpus``
   does that for both.
 * **Realtime priority** (``--rt-priority P``, env ``QC_RT_PRIORITY``; off by default): SCHED_FIFO
-  at priority P (1-99), which needs CAP_SYS_NICE (root, or a container with ``cap_add: [SYS_NICE]``).
-  Without the privilege the service stops at start-up with a one-line error.
+  at priority P (1-99), which needs CAP_SYS_NICE (root, or a container with ``cap_add: [SYS_NICE]``)
+  and, on a cgroup-v1 host with RT group scheduling, realtime time for the process's cgroup (Docker:
+  the daemon's ``--cpu-rt-runtime`` and the container's ``cpu_rt_runtime``). Where it is refused the
+  service stops at start-up with a one-line error saying which of the two is missing.
 """
 
 from __future__ import annotations
@@ -67,6 +69,30 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="run at SCHED_FIFO priority P (1-99; needs CAP_SYS_NICE; env QC_RT_PRIORITY; default off)")
 
 
+CAP_SYS_NICE = 23  #: capability bit (linux/capability.h)
+
+
+def fifo_permitted(prio: int, status: str = "/proc/self/status") -> bool:
+    """Whether a process started by this one may run at SCHED_FIFO priority ``prio``: it has
+    CAP_SYS_NICE (``CapEff`` in ``status``), or its RLIMIT_RTPRIO allows ``prio``."""
+    try:
+        import resource
+
+        soft, _hard = resource.getrlimit(resource.RLIMIT_RTPRIO)
+        if soft == resource.RLIM_INFINITY or soft >= prio:
+            return True
+    except (ImportError, AttributeError, OSError, ValueError):
+        pass
+    try:
+        with open(status) as f:
+            for line in f:
+                if line.startswith("CapEff:"):
+                    return bool(int(line.split()[1], 16) >> CAP_SYS_NICE & 1)
+    except (OSError, ValueError, IndexError):
+        pass
+    return False
+
+
 def pinning(cpus: frozenset[int] | None = None) -> dict[str, frozenset[int]]:
     """``quadcascade run --pin-cpus``: the attitude stage on the last CPU this process may use, the
     plant on the one before it (both on the same one on a single-CPU machine)."""
@@ -91,6 +117,11 @@ def tune(ns: argparse.Namespace, realtime: bool) -> str:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
         except PermissionError:
+            if fifo_permitted(prio):  # the privilege is there: the cgroup has no realtime budget
+                raise UsageError(f"--rt-priority {prio}: the kernel refused SCHED_FIFO although this process "
+                                 "has CAP_SYS_NICE: its cgroup has no realtime time (cgroup v1 with RT group "
+                                 "scheduling; Docker: start the daemon with --cpu-rt-runtime and give the "
+                                 "container cpu_rt_runtime); leave it off otherwise") from None
             raise UsageError(f"--rt-priority {prio}: SCHED_FIFO needs CAP_SYS_NICE (run as root, or give the "
                              "container cap_add: [SYS_NICE]); leave it off otherwise") from None
         done.append(f"SCHED_FIFO priority {prio}")

@@ -37,6 +37,16 @@ class Column:
         if self._fill == CHUNK:
             self._flush()
 
+    def append_tagged(self, tag: float, values: np.ndarray) -> None:
+        """Append the row ``(tag, *values)`` (a tick and what was computed for it) without building it."""
+        row = self._buf[self._fill]
+        row[0] = tag
+        row[1:] = values
+        self._fill += 1
+        self.rows += 1
+        if self._fill == CHUNK:
+            self._flush()
+
     def _flush(self) -> None:
         if not self._fill:
             return

@@ -53,6 +53,8 @@ def hover_state(position: tuple[float, float, float] = (0.0, 0.0, 0.0), yaw: flo
 
 def int64(name: str, value: Any) -> int:
     """``value`` as a Python int that fits an int64 (ticks, stamps); TypeError/ValueError otherwise."""
+    if type(value) is int and _INT64_MIN <= value <= _INT64_MAX:  # the common case, without the checks below
+        return value
     if isinstance(value, bool):
         raise TypeError(f"{name} must be an integer, got a bool")
     try:

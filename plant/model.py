@@ -31,6 +31,7 @@ Conventions (docs/conventions.md has the full text):
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any, TypeVar
 
 import casadi as ca
@@ -276,8 +277,10 @@ def mix(af: Airframe, u: np.ndarray) -> tuple[np.ndarray, float]:
     and how far ``u`` lies outside eq. 5d's box, in units of omega_max^2 (0 if inside)."""
     s = inverse_drive_map(af) @ np.asarray(u, dtype=float)
     w2 = af.omega_max**2
-    sn = s / w2
-    return np.sqrt(np.clip(s, 0.0, w2)), float(max(0.0, -sn.min(), sn.max() - 1.0))
+    vals = s.tolist()  # 4 numbers: Python's min and max are cheaper than numpy's reductions
+    if not all(map(math.isfinite, vals)):
+        return np.sqrt(np.clip(s, 0.0, w2)), math.inf  # NaN stays NaN: the plant refuses the command
+    return np.sqrt(np.minimum(np.maximum(s, 0.0), w2)), max(0.0, -(min(vals) / w2), max(vals) / w2 - 1.0)
 
 
 def control_from_motor_speeds(af: Airframe, omega: np.ndarray) -> np.ndarray:

@@ -92,9 +92,10 @@ def check_motor_command(omega: np.ndarray, omega_max: float, stats: PlantStats) 
     w = np.asarray(omega, dtype=float).reshape(-1)
     if w.shape != (4,):
         raise PlantError(f"motor command {w!r} is not 4 finite motor speeds")
-    lo, hi = float(w.min()), float(w.max())  # NaN propagates into both, inf into one
-    if not (math.isfinite(lo) and math.isfinite(hi)):
+    vals = w.tolist()  # 4 numbers: Python's min and max are cheaper than numpy's reductions
+    if not all(map(math.isfinite, vals)):
         raise PlantError(f"motor command {w!r} is not 4 finite motor speeds")
+    lo, hi = min(vals), max(vals)
     if lo < 0.0 or hi > omega_max:
         stats.saturated_commands += 1
         w = np.clip(w, 0.0, omega_max)
@@ -162,7 +163,8 @@ class BuiltinPlant:
             fn.inputs[0][:], fn.inputs[1][:], fn.inputs[2][:] = self._x, w, d
             fn.run()
             x = fn.outputs[0].copy()
-        x[model.Q] /= np.linalg.norm(x[model.Q])
+        q = x[model.Q]
+        q /= math.sqrt(q.dot(q))  # np.linalg.norm's own sum, without its dispatch
         if not math.isfinite(float(x.sum())):  # the fast test; check_state names the culprit
             check_state(x, f"plant state at tick {self.tick + 1}")
         self._x = x

@@ -360,24 +360,38 @@ def format_study(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+BENCH_RT_PRIORITY = 50  #: the SCHED_FIFO priority of bench-wire's realtime-priority case (plant and attitude stage)
+
+
 def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str, Any]:
     """Realtime latency of both controllers and the lockstep real-time factor, services as processes.
 
-    The scenario is ``step``: hover, then the 1 m step at t = 1 s, flown for ``duration`` s.
+    The scenario is ``step``: hover, then the 1 m step at t = 1 s, flown for ``duration`` s. Beside
+    the default realtime cascade it flies it pinned (``--pin-cpus``), with the plant and the attitude
+    stage at SCHED_FIFO priority :data:`BENCH_RT_PRIORITY` ("fifo"; only where that is permitted,
+    else listed in ``skipped`` with the reason) and without security ("insecure").
     """
     from foundation import realtime
     from quadcascade import launch
 
     runs = {}
+    fifo = "realtime cascade fifo"
     cases: tuple[tuple[str, Controller, RunMode], ...] = (
         ("realtime cascade", "cascade", "realtime"), ("realtime cascade pinned", "cascade", "realtime"),
-        ("realtime monolithic", "monolithic", "realtime"),
+        (fifo, "cascade", "realtime"), ("realtime monolithic", "monolithic", "realtime"),
         ("lockstep cascade", "cascade", "lockstep"), ("lockstep monolithic", "monolithic", "lockstep"),
         ("realtime cascade insecure", "cascade", "realtime"), ("lockstep cascade insecure", "cascade", "lockstep"))
     pins = realtime.pinning()
+    skipped: dict[str, str] = {}
+    if not realtime.fifo_permitted(BENCH_RT_PRIORITY):
+        skipped[fifo] = "SCHED_FIFO needs CAP_SYS_NICE (root, or a container with cap_add: [SYS_NICE])"
     for name, controller, mode in cases:  # security on, except the "insecure" runs (the cost of signing + auth)
+        if name in skipped:
+            continue
         spec = RunSpec(scenario="step", controller=controller, mode=mode, duration=duration)
         extra = {s: ["--cpu", ",".join(map(str, sorted(c)))] for s, c in pins.items()} if "pinned" in name else {}
+        if name == fifo:
+            extra = {s: ["--rt-priority", str(BENCH_RT_PRIORITY)] for s in ("plant", "attitude")}
         m = launch.run(spec, out / name.replace(" ", "-"), insecure=name.endswith("insecure"), extra=extra)
         runs[name] = {"latency_ms": m["latency_ms"], "deadline_misses": m["deadline_misses"],
                       "commands": m.get("plant_stats", {}).get("commands"),
@@ -386,7 +400,7 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
                       "verdict": "ok" if m["verdict"]["ok"] else ", ".join(r["kind"] for r in m["verdict"]["reasons"])}
         if progress:
             print(f"bench wire: {name} done", file=sys.stderr, flush=True)
-    return {"duration_s": duration, "runs": runs, "codec_us": _codec_cost_us()}
+    return {"duration_s": duration, "runs": runs, "skipped": skipped, "codec_us": _codec_cost_us()}
 
 
 def _codec_cost_us(n: int = 5000) -> dict[str, Any]:
@@ -434,6 +448,8 @@ def format_wire(res: dict[str, Any]) -> str:
                     if k == "control" else "")
             lines.append(f"{name if k == 'control' else '':22s} {k:>9s} {f(s['median'])} {f(s['p99'])} "
                          f"{f(s['max'])} {s['n']:7d}{tail}")
+    for name, why in res.get("skipped", {}).items():
+        lines.append(f"{name:22s} not flown: {why}")
     for name, r in res["runs"].items():
         if r.get("hops_us"):
             lines.append(format_hops(name, r["hops_us"]))

@@ -94,7 +94,8 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     next_report = wall0 + 1.0
     state: StateMsg | None = plant_h.state_msg()
     while state is not None:
-        ref = pos_h.on_state(wire.carry(state))  # plant -> bridge -> Zenoh -> position stage
+        state = wire.carry(state)  # one encoding: the bridge's Zenoh copy and MAVLink's exact TUNNEL are the same bytes
+        ref = pos_h.on_state(state)  # plant -> bridge -> Zenoh -> position stage
         cmd: ActuatorMsg | None = None
         arrived = [ref] if link is None and ref is not None else []
         if link is not None:
@@ -105,7 +106,7 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
             received = wire.carry_reference(r)
             if received is not None:
                 cmd = att_h.on_reference(received) or cmd
-        cmd = att_h.on_state(wire.carry(state)) or cmd  # plant -> MAVLink -> attitude stage
+        cmd = att_h.on_state(state) or cmd  # plant -> MAVLink -> attitude stage
         if cmd is None:
             if link is None:
                 raise RuntimeError(f"attitude stage gave no command for tick {state.tick}")

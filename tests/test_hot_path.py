@@ -4,6 +4,7 @@ per-hop breakdown (foundation.hops)."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -173,7 +174,11 @@ def test_tune_pins_and_refuses_what_it_cannot_do(monkeypatch: pytest.MonkeyPatch
             raise PermissionError(1, "Operation not permitted")
 
         monkeypatch.setattr(os, "sched_setscheduler", refuse)
-        with pytest.raises(UsageError, match="CAP_SYS_NICE"):
+        monkeypatch.setattr(realtime, "fifo_permitted", lambda _prio: False)
+        with pytest.raises(UsageError, match="SCHED_FIFO needs CAP_SYS_NICE"):
+            realtime.tune(argparse.Namespace(cpu=None, rt_priority=10), False)
+        monkeypatch.setattr(realtime, "fifo_permitted", lambda _prio: True)  # privileged, but no RT budget
+        with pytest.raises(UsageError, match="its cgroup has no realtime time"):
             realtime.tune(argparse.Namespace(cpu=None, rt_priority=10), False)
         assert realtime.tune(argparse.Namespace(cpu=None, rt_priority=None), False) == "default scheduling"
     finally:
@@ -192,3 +197,28 @@ def test_a_service_with_a_bad_cpu_stops_with_one_line(tmp_path: object) -> None:
     assert r.returncode == 2, r.stderr
     assert "[plant] error: --cpu 4096: this machine lets the process use CPUs" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_fifo_permission_is_read_from_the_capabilities_and_the_rtprio_limit(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import resource
+
+    from foundation import realtime
+
+    monkeypatch.setattr(resource, "getrlimit", lambda _which: (0, 0))  # no RLIMIT_RTPRIO allowance
+    status = tmp_path / "status"
+    status.write_text("Name:\tpython\nCapEff:\t0000000000800000\n")  # CAP_SYS_NICE only (bit 23)
+    assert realtime.fifo_permitted(50, str(status))
+    status.write_text("Name:\tpython\nCapEff:\t00000000a80425fb\n")  # docker's default set: no CAP_SYS_NICE
+    assert not realtime.fifo_permitted(50, str(status))
+    assert not realtime.fifo_permitted(50, str(tmp_path / "missing"))
+    monkeypatch.setattr(resource, "getrlimit", lambda _which: (60, 60))  # an rtprio limit that allows 50
+    assert realtime.fifo_permitted(50, str(status)) and not realtime.fifo_permitted(70, str(status))
+
+
+def test_bench_wire_says_which_case_it_could_not_fly() -> None:
+    from quadcascade import bench
+
+    res = {"duration_s": 1.0, "runs": {}, "codec_us": {},
+           "skipped": {"realtime cascade fifo": "SCHED_FIFO needs CAP_SYS_NICE"}}
+    assert "realtime cascade fifo  not flown: SCHED_FIFO needs CAP_SYS_NICE" in bench.format_wire(res)

@@ -100,6 +100,21 @@ def test_mixer_saturates(cfg: Config) -> None:
     assert np.all(model.motor_speeds(af, np.array([0, 0, 0, 1.0])) >= 0)
 
 
+def test_mixer_gives_the_numbers_of_its_textbook_form_bit_for_bit(cfg: Config) -> None:
+    """The mixer's fast form (Python min/max of the 4 numbers) against clip and numpy reductions."""
+    af = cfg.airframe
+    minv, w2 = model.inverse_drive_map(af), af.omega_max**2
+    rng = np.random.default_rng(7)
+    hover = model.hover_control(af)
+    for u in hover * rng.uniform(-0.5, 3.0, (2000, 4)):
+        s = minv @ u
+        omega, excess = model.mix(af, u)
+        assert omega.tobytes() == np.sqrt(np.clip(s, 0.0, w2)).tobytes()
+        assert excess == max(0.0, -(s / w2).min(), (s / w2).max() - 1.0)
+    omega, excess = model.mix(af, np.array([np.nan, 0.0, 0.0, 0.0]))
+    assert np.isnan(omega).all() and excess == np.inf  # not a command: the plant refuses NaN
+
+
 # --- the parametrised model (the airframe as a parameter vector) --------------------------------
 
 OTHER_AIRFRAMES = (Airframe(), Airframe(mass=2.1, inertia=(0.02, 0.03, 0.05), a=1.3e-5, b=2e-6, c=3e-7, g=9.7))
