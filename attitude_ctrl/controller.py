@@ -27,7 +27,7 @@ class AttitudeController:
         if rem:
             raise ValueError(f"[position] h = {cfg.position.h} s must be a whole multiple of "
                              f"[attitude] h = {cfg.attitude.h} s")
-        self.resampler = Resampler(cfg.airframe, cfg.attitude.h, ratio)
+        self.resampler = Resampler(cfg.airframe, cfg.attitude.h, ratio, cfg.attitude.N + 1)
         self.ref_tick: int | None = None
         self.last: AttitudeSolution | None = None
 
@@ -52,6 +52,15 @@ class AttitudeController:
         N = self.cfg.attitude.N
         xs, us = self.resampler.window(j0, N + 1)
         return xs[:, ATT], us[:N]
+
+    def prepare(self, tick: int) -> None:
+        """Resample now what the step at ``tick`` will need (no effect on its result; a tick off
+        the reference's grid or before it is ignored)."""
+        if self.ref_tick is None:
+            return
+        j0, rem = divmod(tick - self.ref_tick, self.cfg.ticks_a)
+        if not rem:
+            self.resampler.prepare(j0, self.cfg.attitude.N + 1)
 
     def step(self, tick: int, x: np.ndarray) -> AttitudeSolution:
         """One RTI step from the plant state ``x`` (13) at ``tick``."""

@@ -219,6 +219,12 @@ class AttitudeHandler:
         self._last_cmd = cmd
         return cmd
 
+    def prepare_next(self) -> None:
+        """After a command has gone out: resample what the next RTI step will need, so that it
+        is not done between the next state's arrival and its command (same result either way)."""
+        if self.ctrl is not None and self._last_cmd is not None and self._active_tick >= 0:
+            self.ctrl.prepare(self._last_cmd.tick + self.cfg.ticks_a)
+
     def _watch_age(self, tick: int) -> None:
         age = tick - self._active_tick
         dt = self.cfg.sim.dt

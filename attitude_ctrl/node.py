@@ -203,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
                     if st.stamp_ns:
                         hop_log.add(st.tick, (poll_ns - st.stamp_ns) / 1e3, (p_c - p_poll) / 1e3, (p_e - p_c) / 1e3,
                                     (p_s - p_e) / 1e3, (perf_ns() - p_s) / 1e3)
+                    handler.prepare_next()  # the next step's resampling, while the plant steps
             while reported < len(handler.rec.events):
                 log(handler.rec.events[reported])
                 reported += 1

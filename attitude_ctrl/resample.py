@@ -9,8 +9,13 @@ the resampled reference passes exactly through every node of the position predic
 Reading of eq. 8's upper index: the paper writes ``j <= ceil(N_p h_p / h_a)``, which would
 simulate the whole position horizon from every node. Only ``h_p / h_a`` steps of a node are
 ever used, plus the attitude horizon ``N_a`` beyond the last sample before the next position
-solution arrives. Nodes are therefore simulated lazily, ``h_p / h_a`` steps each, and only
-those a query touches; in the cascade that is nodes 0 and 1 (``h_p/h_a + N_a`` samples).
+solution arrives. Nodes are therefore simulated lazily, only those a query touches; in the
+cascade that is nodes 0 and 1 (``h_p/h_a + N_a`` samples). Within a node the simulation runs
+ahead of the queries by at most :data:`AHEAD` samples at a time: one position sample holds
+``h_p / h_a = 150`` attitude samples (Table 1), and simulating them all in the step that first
+needs the node took about 0.7 ms, the longest part of the attitude stage's step whenever a new
+reference arrived. Simulated in pieces the states are the same bit for bit (the same RK4 step,
+applied in the same order).
 
 ``h_p`` must be a whole multiple of ``h_a`` (the two stages then sample synchronously).
 Beyond the end of the prediction (a reference that stopped coming) the last predicted state
@@ -25,48 +30,74 @@ import numpy as np
 from foundation.config import Airframe
 from plant import model
 
+#: states simulated per call beyond the ones a query needs (fewer calls against a shorter longest step)
+AHEAD = 8
+
 
 class Resampler:
     """Resample one position-stage solution ``(X (N+1, 13), U (N, 4))`` onto the h_a grid."""
 
-    def __init__(self, airframe: Airframe, h_a: float, ratio: int) -> None:
+    def __init__(self, airframe: Airframe, h_a: float, ratio: int, window: int = 0) -> None:
+        """``window``: the number of samples the stage's queries take (its horizon + 1), if known:
+        the pieces its first query of a node simulates are then made here, not in flight."""
         if ratio < 1:
             raise ValueError(f"h_p / h_a = {ratio} must be a whole number >= 1")
         self.ratio = ratio
         step = model.rk4(model.dynamics(airframe), h_a, 1, name="resample_rk4")
         x = ca.SX.sym("x", model.NX)
         u = ca.SX.sym("u", model.NU)
-        one = ca.Function("f_pa", [x, u], [step(x, u, ca.SX.zeros(model.ND))])
-        # states after 1..ratio-1 steps from a node, as columns
-        self._seq = one.mapaccum("resample_seq", max(ratio - 1, 1)) if ratio > 1 else None
+        self._one = ca.Function("f_pa", [x, u], [step(x, u, ca.SX.zeros(model.ND))])
+        self._seqs: dict[int, ca.Function] = {}  #: n -> the states after 1..n steps, as columns
         self._X = np.zeros((1, model.NX))
         self._U = np.zeros((1, model.NU))
-        self._nodes: dict[int, np.ndarray] = {}
+        self._nodes: dict[int, np.ndarray] = {}  #: k -> (ratio, 13), rows 0..filled-1 simulated
+        self._filled: dict[int, int] = {}
+        first = {window - 1 + AHEAD + j0 for j0 in range(3)} if window else set()  # a node's first piece, j0 0..2
+        for n in sorted(set(range(1, AHEAD + 2)) | first):  # the pieces of a steady flight, made before it
+            if n <= ratio - 1:
+                self._seq(n)
 
     def set_trajectory(self, X: np.ndarray, U: np.ndarray) -> None:
         """A new position-stage prediction; drops the cached nodes."""
         self._X = np.asarray(X, dtype=float)
         self._U = np.asarray(U, dtype=float)
         self._nodes = {}
+        self._filled = {}
 
-    def _node(self, k: int) -> np.ndarray:
-        """(ratio, 13) states of node k at offsets 0..ratio-1 (simulated on first use)."""
-        cached = self._nodes.get(k)
-        if cached is not None:
-            return cached
-        n_nodes = self._U.shape[0]
-        if k >= n_nodes:  # beyond the prediction: hold its last state
-            states = np.tile(self._X[-1], (self.ratio, 1))
-            self._nodes[k] = states
-            return states
-        x0, u = self._X[k], self._U[k]
-        rows = [x0[None, :]]
-        if self._seq is not None:
-            seq = np.asarray(self._seq(x0, np.tile(u, (self.ratio - 1, 1)).T)).T
-            rows.append(seq)
-        states = np.vstack(rows)
-        self._nodes[k] = states
+    def _seq(self, n: int) -> ca.Function:
+        f = self._seqs.get(n)
+        if f is None:
+            f = self._seqs[n] = self._one.mapaccum(f"resample_seq_{n}", n)
+        return f
+
+    def _node(self, k: int, upto: int) -> np.ndarray:
+        """(ratio, 13) states of node k at offsets 0..ratio-1, simulated (on demand, :data:`AHEAD`
+        beyond) at least up to offset ``upto``; the rows after that may not be filled yet."""
+        states = self._nodes.get(k)
+        if states is None:
+            if k >= self._U.shape[0]:  # beyond the prediction: hold its last state
+                states, filled = np.tile(self._X[-1], (self.ratio, 1)), self.ratio
+            else:
+                states, filled = np.empty((self.ratio, model.NX)), 1
+                states[0] = self._X[k]
+            self._nodes[k], self._filled[k] = states, filled
+        filled = self._filled[k]
+        if upto >= filled:
+            n = min(upto - filled + 1 + AHEAD, self.ratio - filled)
+            u = np.tile(self._U[k], (n, 1)).T
+            states[filled:filled + n] = np.asarray(self._seq(n)(states[filled - 1], u)).T
+            self._filled[k] = filled + n
         return states
+
+    def prepare(self, j0: int, count: int) -> None:
+        """Simulate what :meth:`window` ``(j0, count)`` will need, without building the window
+        (the attitude service calls it after sending a command, off the latency's path)."""
+        if j0 < 0:
+            return
+        last = j0 + count - 1
+        k1 = last // self.ratio
+        for k in range(j0 // self.ratio, k1 + 1):
+            self._node(k, self.ratio - 1 if k < k1 else last - k * self.ratio)
 
     def window(self, j0: int, count: int) -> tuple[np.ndarray, np.ndarray]:
         """Reference states (count, 13) and controls (count, 4) at h_a samples ``j0 .. j0+count-1``.
@@ -75,10 +106,12 @@ class Resampler:
         """
         if j0 < 0:
             raise ValueError(f"resample window starts before the trajectory (j0 = {j0})")
-        k0, k1 = j0 // self.ratio, (j0 + count - 1) // self.ratio
+        last = j0 + count - 1
+        k0, k1 = j0 // self.ratio, last // self.ratio
         n_nodes = self._U.shape[0]
-        # the nodes the window spans, stacked once: row r is sample k0 * ratio + r
-        xs = np.concatenate([self._node(k) for k in range(k0, k1 + 1)]) if k1 > k0 else self._node(k0)
+        # the nodes the window spans, stacked once: row r is sample k0 * ratio + r (as in prepare)
+        nodes = [self._node(k, self.ratio - 1 if k < k1 else last - k * self.ratio) for k in range(k0, k1 + 1)]
+        xs = np.concatenate(nodes) if k1 > k0 else nodes[0]
         ks = np.minimum(np.arange(j0, j0 + count) // self.ratio, n_nodes - 1)
         off = j0 - k0 * self.ratio
         return xs[off:off + count].copy(), self._U[ks]

@@ -116,6 +116,39 @@ def test_resampling_reproduces_the_prediction_between_nodes(
     np.testing.assert_array_equal(same.window(0, 31)[0], X)
 
 
+def test_resampling_in_pieces_gives_the_whole_node_simulation_bit_for_bit(
+        cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
+    """Windows as a realtime stage asks for them (one sample on each step, a late reference that
+    starts mid-node, a window across two nodes, one beyond the prediction) against each node
+    simulated whole, h_p / h_a RK4 steps at once, as eq. 8 reads."""
+    import casadi as ca
+
+    X, U = step_solution
+    ratio = cfg.ticks_p // cfg.ticks_a
+    f_a = model.rk4(model.dynamics(cfg.airframe), cfg.attitude.h, 1)
+    x, u = ca.SX.sym("x", model.NX), ca.SX.sym("u", model.NU)
+    whole = ca.Function("f", [x, u], [f_a(x, u, ca.SX.zeros(model.ND))]).mapaccum("whole", ratio - 1)
+
+    def node(k: int) -> np.ndarray:
+        if k >= len(U):
+            return np.tile(X[-1], (ratio, 1))
+        return np.vstack([X[k], np.asarray(whole(X[k], np.tile(U[k], (ratio - 1, 1)).T)).T])
+
+    full = np.vstack([node(k) for k in range(len(U) + 1)])
+    rs = Resampler(cfg.airframe, cfg.attitude.h, ratio, cfg.attitude.N + 1)
+    n = cfg.attitude.N + 1
+    starts = [*range(0, 2 * ratio + 3), 3 * ratio + 77, 3 * ratio + 78, 5 * ratio - 3, len(U) * ratio + 4]
+    for j0 in starts:
+        if j0 == 3 * ratio + 77:
+            rs.set_trajectory(X, U)  # a new prediction: the cache starts again, mid-node
+        elif j0 == 0:
+            rs.set_trajectory(X, U)
+        if j0 % 3 == 0:
+            rs.prepare(j0 + 1, n)  # as the service does after a command: the next step's samples, early
+        xs, _ = rs.window(j0, n)
+        assert xs.tobytes() == full[j0:j0 + n].tobytes(), j0
+
+
 def test_resampled_quaternions_stay_unit(cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
     X, U = step_solution
     rs = Resampler(cfg.airframe, cfg.attitude.h, cfg.ticks_p // cfg.ticks_a)

@@ -146,3 +146,31 @@ def test_plant_realtime_counts_deadline_misses_and_holds(cfg: Config) -> None:
     h.on_actuator(ActuatorMsg(2, 0, 0, omega))  # duplicate
     assert h.rec.deadline_misses == 1 and h.rec.stale_commands == 1
     assert h.rec.held_ticks > 0
+
+
+def test_resampling_ahead_of_the_next_step_changes_no_command(cfg: Config) -> None:
+    """The attitude service resamples the next step's reference after each command
+    (``prepare_next``); a flight with it gives the commands of a flight without, bit for bit."""
+    step = get("step")
+
+    def fly(prepare: bool) -> list[bytes]:
+        plant_h = PlantHandler(cfg, BuiltinPlant(cfg.airframe, cfg.sim), "lockstep", 2 * cfg.ticks_p + 40, 0)
+        pos = PositionHandler(cfg, step.setpoint, "lockstep")
+        att = AttitudeHandler(cfg, "cascade", "lockstep")
+        out = []
+        st: StateMsg | None = plant_h.state_msg()
+        while st is not None:
+            ref = pos.on_state(st)
+            if ref is not None:
+                att.on_reference(ref)
+            cmd = att.on_state(st)
+            assert cmd is not None
+            out.append(cmd.omega.tobytes())
+            if prepare:
+                att.prepare_next()
+            st = plant_h.on_actuator(cmd)
+        return out
+
+    with_prepare = fly(True)
+    assert len(with_prepare) > cfg.ticks_p // cfg.ticks_a  # across a new reference
+    assert with_prepare == fly(False)
