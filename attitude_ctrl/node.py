@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from attitude_ctrl.handler import AttitudeHandler
+from attitude_ctrl.resample import AHEAD
 from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.keys import Keys
@@ -95,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = spec.config
     log = service.Logger("attitude")
     stop = service.StopFlag().install()
-    handler = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out)
+    # eq. 8's simulation a few samples at a time, ahead of need (prepare_next below): not 150 in one step
+    handler = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out, resample_ahead=AHEAD)
     planned = ticks_for(cfg, spec.run_duration)
     keys: Keys = keys_from_args(ns)
     counter, ref_counter = RejectCounter(), RejectCounter()

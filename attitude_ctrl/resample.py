@@ -10,12 +10,13 @@ Reading of eq. 8's upper index: the paper writes ``j <= ceil(N_p h_p / h_a)``, w
 simulate the whole position horizon from every node. Only ``h_p / h_a`` steps of a node are
 ever used, plus the attitude horizon ``N_a`` beyond the last sample before the next position
 solution arrives. Nodes are therefore simulated lazily, only those a query touches; in the
-cascade that is nodes 0 and 1 (``h_p/h_a + N_a`` samples). Within a node the simulation runs
-ahead of the queries by at most :data:`AHEAD` samples at a time: one position sample holds
-``h_p / h_a = 150`` attitude samples (Table 1), and simulating them all in the step that first
-needs the node took about 0.7 ms, the longest part of the attitude stage's step whenever a new
-reference arrived. Simulated in pieces the states are the same bit for bit (the same RK4 step,
-applied in the same order).
+cascade that is nodes 0 and 1 (``h_p/h_a + N_a`` samples). By default a node is simulated
+whole when a query first reaches it (one call: the least work in all, what the in-process runner
+wants). With ``ahead`` the simulation runs only that many samples beyond what a query needs (the
+attitude service: one position sample holds ``h_p / h_a = 150`` attitude samples (Table 1), and
+simulating them all in the step that first needed the node took about 0.7 ms, the longest part
+of the stage's step whenever a new reference arrived). Simulated in pieces the states are the
+same bit for bit (the same RK4 step, applied in the same order).
 
 ``h_p`` must be a whole multiple of ``h_a`` (the two stages then sample synchronously).
 Beyond the end of the prediction (a reference that stopped coming) the last predicted state
@@ -30,19 +31,25 @@ import numpy as np
 from foundation.config import Airframe
 from plant import model
 
-#: states simulated per call beyond the ones a query needs (fewer calls against a shorter longest step)
+#: the attitude service's ``ahead``: states simulated per call beyond the ones a query needs
+#: (fewer calls against a shorter longest step)
 AHEAD = 8
 
 
 class Resampler:
     """Resample one position-stage solution ``(X (N+1, 13), U (N, 4))`` onto the h_a grid."""
 
-    def __init__(self, airframe: Airframe, h_a: float, ratio: int, window: int = 0) -> None:
+    def __init__(self, airframe: Airframe, h_a: float, ratio: int, window: int = 0,
+                 ahead: int | None = None) -> None:
         """``window``: the number of samples the stage's queries take (its horizon + 1), if known:
-        the pieces its first query of a node simulates are then made here, not in flight."""
+        the pieces its first query of a node simulates are then made here, not in flight.
+        ``ahead``: simulate a node only this many samples beyond a query's need (None: whole)."""
         if ratio < 1:
             raise ValueError(f"h_p / h_a = {ratio} must be a whole number >= 1")
+        if ahead is not None and ahead < 0:
+            raise ValueError(f"resampling ahead = {ahead} must be >= 0")
         self.ratio = ratio
+        self.ahead = ahead
         step = model.rk4(model.dynamics(airframe), h_a, 1, name="resample_rk4")
         x = ca.SX.sym("x", model.NX)
         u = ca.SX.sym("u", model.NU)
@@ -52,9 +59,12 @@ class Resampler:
         self._U = np.zeros((1, model.NU))
         self._nodes: dict[int, np.ndarray] = {}  #: k -> (ratio, 13), rows 0..filled-1 simulated
         self._filled: dict[int, int] = {}
-        first = {window - 1 + AHEAD + j0 for j0 in range(3)} if window else set()  # a node's first piece, j0 0..2
-        for n in sorted(set(range(1, AHEAD + 2)) | first):  # the pieces of a steady flight, made before it
-            if n <= ratio - 1:
+        if ahead is None:
+            sizes = {ratio - 1}  # every node whole
+        else:  # the steady pieces, and a node's first one for a query starting at j0 = 0..2
+            sizes = set(range(1, ahead + 2)) | ({window - 1 + ahead + j0 for j0 in range(3)} if window else set())
+        for n in sorted(sizes):  # made before the flight
+            if 1 <= n <= ratio - 1:
                 self._seq(n)
 
     def set_trajectory(self, X: np.ndarray, U: np.ndarray) -> None:
@@ -71,7 +81,7 @@ class Resampler:
         return f
 
     def _node(self, k: int, upto: int) -> np.ndarray:
-        """(ratio, 13) states of node k at offsets 0..ratio-1, simulated (on demand, :data:`AHEAD`
+        """(ratio, 13) states of node k at offsets 0..ratio-1, simulated (on demand, ``ahead``
         beyond) at least up to offset ``upto``; the rows after that may not be filled yet."""
         states = self._nodes.get(k)
         if states is None:
@@ -83,7 +93,8 @@ class Resampler:
             self._nodes[k], self._filled[k] = states, filled
         filled = self._filled[k]
         if upto >= filled:
-            n = min(upto - filled + 1 + AHEAD, self.ratio - filled)
+            rest = self.ratio - filled
+            n = rest if self.ahead is None else min(upto - filled + 1 + self.ahead, rest)
             u = np.tile(self._U[k], (n, 1)).T
             states[filled:filled + n] = np.asarray(self._seq(n)(states[filled - 1], u)).T
             self._filled[k] = filled + n

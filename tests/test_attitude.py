@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from reference_solvers import AttitudeReference, rti_iterations
 
-from attitude_ctrl.resample import Resampler
+from attitude_ctrl.resample import AHEAD, Resampler
 from attitude_ctrl.rti import AttitudeRTI
 from foundation.config import Config
 from foundation.scenarios import get
@@ -135,18 +135,22 @@ def test_resampling_in_pieces_gives_the_whole_node_simulation_bit_for_bit(
         return np.vstack([X[k], np.asarray(whole(X[k], np.tile(U[k], (ratio - 1, 1)).T)).T])
 
     full = np.vstack([node(k) for k in range(len(U) + 1)])
-    rs = Resampler(cfg.airframe, cfg.attitude.h, ratio, cfg.attitude.N + 1)
     n = cfg.attitude.N + 1
     starts = [*range(0, 2 * ratio + 3), 3 * ratio + 77, 3 * ratio + 78, 5 * ratio - 3, len(U) * ratio + 4]
+    for ahead in (None, 0, AHEAD):
+        check_pieces(Resampler(cfg.airframe, cfg.attitude.h, ratio, n, ahead), X, U, full, starts, n)
+
+
+def check_pieces(rs: Resampler, X: np.ndarray, U: np.ndarray, full: np.ndarray, starts: list[int], n: int) -> None:
     for j0 in starts:
-        if j0 == 3 * ratio + 77:
+        if j0 == 3 * rs.ratio + 77:
             rs.set_trajectory(X, U)  # a new prediction: the cache starts again, mid-node
         elif j0 == 0:
             rs.set_trajectory(X, U)
         if j0 % 3 == 0:
             rs.prepare(j0 + 1, n)  # as the service does after a command: the next step's samples, early
         xs, _ = rs.window(j0, n)
-        assert xs.tobytes() == full[j0:j0 + n].tobytes(), j0
+        assert xs.tobytes() == full[j0:j0 + n].tobytes(), (rs.ahead, j0)
 
 
 def test_resampled_quaternions_stay_unit(cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
