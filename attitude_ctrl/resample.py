@@ -100,15 +100,18 @@ class Resampler:
             self._filled[k] = filled + n
         return states
 
+    def _span(self, j0: int, count: int) -> list[np.ndarray]:
+        """The nodes samples ``j0 .. j0+count-1`` lie in, each simulated as far as they need."""
+        last = j0 + count - 1
+        k1 = last // self.ratio
+        return [self._node(k, self.ratio - 1 if k < k1 else last - k * self.ratio)
+                for k in range(j0 // self.ratio, k1 + 1)]
+
     def prepare(self, j0: int, count: int) -> None:
         """Simulate what :meth:`window` ``(j0, count)`` will need, without building the window
         (the attitude service calls it after sending a command, off the latency's path)."""
-        if j0 < 0:
-            return
-        last = j0 + count - 1
-        k1 = last // self.ratio
-        for k in range(j0 // self.ratio, k1 + 1):
-            self._node(k, self.ratio - 1 if k < k1 else last - k * self.ratio)
+        if j0 >= 0:
+            self._span(j0, count)
 
     def window(self, j0: int, count: int) -> tuple[np.ndarray, np.ndarray]:
         """Reference states (count, 13) and controls (count, 4) at h_a samples ``j0 .. j0+count-1``.
@@ -117,12 +120,11 @@ class Resampler:
         """
         if j0 < 0:
             raise ValueError(f"resample window starts before the trajectory (j0 = {j0})")
-        last = j0 + count - 1
-        k0, k1 = j0 // self.ratio, last // self.ratio
+        k0 = j0 // self.ratio
         n_nodes = self._U.shape[0]
-        # the nodes the window spans, stacked once: row r is sample k0 * ratio + r (as in prepare)
-        nodes = [self._node(k, self.ratio - 1 if k < k1 else last - k * self.ratio) for k in range(k0, k1 + 1)]
-        xs = np.concatenate(nodes) if k1 > k0 else nodes[0]
+        # the nodes the window spans, stacked once: row r is sample k0 * ratio + r
+        nodes = self._span(j0, count)
+        xs = np.concatenate(nodes) if len(nodes) > 1 else nodes[0]
         ks = np.minimum(np.arange(j0, j0 + count) // self.ratio, n_nodes - 1)
         off = j0 - k0 * self.ratio
         return xs[off:off + count].copy(), self._U[ks]

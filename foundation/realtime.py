@@ -20,6 +20,7 @@ import argparse
 import ctypes
 import ctypes.util
 import os
+import threading
 
 from foundation.errors import UsageError
 
@@ -93,6 +94,36 @@ def fifo_permitted(prio: int, status: str = "/proc/self/status") -> bool:
     return False
 
 
+def _refused(prio: int) -> str:
+    """Why SCHED_FIFO at ``prio`` was refused: the capability, or (with it) the cgroup's realtime time."""
+    if fifo_permitted(prio):
+        return ("the kernel refused SCHED_FIFO although this process has CAP_SYS_NICE: its cgroup has no "
+                "realtime time (cgroup v1 with RT group scheduling; Docker: start the daemon with "
+                "--cpu-rt-runtime and give the container cpu_rt_runtime); leave it off otherwise")
+    return ("SCHED_FIFO needs CAP_SYS_NICE (run as root, or give the container cap_add: [SYS_NICE]); "
+            "leave it off otherwise")
+
+
+def fifo_refusal(prio: int) -> str | None:
+    """None if a thread of this process can switch to SCHED_FIFO at ``prio`` (tried in a thread of
+    its own, which then ends: this process's scheduling is not touched), else why not."""
+    result: list[str | None] = []
+
+    def attempt() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0: the calling thread
+            result.append(None)
+        except PermissionError:
+            result.append(_refused(prio))
+        except OSError as exc:
+            result.append(f"SCHED_FIFO is not available here ({exc.strerror})")
+
+    probe = threading.Thread(target=attempt, name="fifo-probe")
+    probe.start()
+    probe.join()
+    return result[0] if result else "SCHED_FIFO could not be tried"
+
+
 def pinning(cpus: frozenset[int] | None = None) -> dict[str, frozenset[int]]:
     """``quadcascade run --pin-cpus``: the attitude stage on the last CPU this process may use, the
     plant on the one before it (both on the same one on a single-CPU machine)."""
@@ -117,13 +148,7 @@ def tune(ns: argparse.Namespace, realtime: bool) -> str:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
         except PermissionError:
-            if fifo_permitted(prio):  # the privilege is there: the cgroup has no realtime budget
-                raise UsageError(f"--rt-priority {prio}: the kernel refused SCHED_FIFO although this process "
-                                 "has CAP_SYS_NICE: its cgroup has no realtime time (cgroup v1 with RT group "
-                                 "scheduling; Docker: start the daemon with --cpu-rt-runtime and give the "
-                                 "container cpu_rt_runtime); leave it off otherwise") from None
-            raise UsageError(f"--rt-priority {prio}: SCHED_FIFO needs CAP_SYS_NICE (run as root, or give the "
-                             "container cap_add: [SYS_NICE]); leave it off otherwise") from None
+            raise UsageError(f"--rt-priority {prio}: {_refused(prio)}") from None
         done.append(f"SCHED_FIFO priority {prio}")
     if realtime and _set_timer_slack(TIMER_SLACK_NS):
         done.append(f"timer slack {TIMER_SLACK_NS // 1000} us")

@@ -32,16 +32,16 @@ class Column:
 
     def append(self, row: np.ndarray) -> None:
         self._buf[self._fill] = row
-        self._fill += 1
-        self.rows += 1
-        if self._fill == CHUNK:
-            self._flush()
+        self._advance()
 
     def append_tagged(self, tag: float, values: np.ndarray) -> None:
         """Append the row ``(tag, *values)`` (a tick and what was computed for it) without building it."""
         row = self._buf[self._fill]
         row[0] = tag
         row[1:] = values
+        self._advance()
+
+    def _advance(self) -> None:
         self._fill += 1
         self.rows += 1
         if self._fill == CHUNK:

@@ -382,15 +382,16 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
         ("lockstep cascade", "cascade", "lockstep"), ("lockstep monolithic", "monolithic", "lockstep"),
         ("realtime cascade insecure", "cascade", "realtime"), ("lockstep cascade insecure", "cascade", "lockstep"))
     pins = realtime.pinning()
-    skipped: dict[str, str] = {}
-    if not realtime.fifo_permitted(BENCH_RT_PRIORITY):
-        skipped[fifo] = "SCHED_FIFO needs CAP_SYS_NICE (root, or a container with cap_add: [SYS_NICE])"
+    refusal = realtime.fifo_refusal(BENCH_RT_PRIORITY)  # tried, not guessed: a cgroup may refuse it too
+    skipped = {fifo: refusal} if refusal is not None else {}
     for name, controller, mode in cases:  # security on, except the "insecure" runs (the cost of signing + auth)
         if name in skipped:
             continue
         spec = RunSpec(scenario="step", controller=controller, mode=mode, duration=duration)
-        extra = {s: ["--cpu", ",".join(map(str, sorted(c)))] for s, c in pins.items()} if "pinned" in name else {}
-        if name == fifo:
+        extra: dict[str, list[str]] = {}
+        if "pinned" in name:
+            extra = {s: ["--cpu", ",".join(map(str, sorted(c)))] for s, c in pins.items()}
+        elif name == fifo:
             extra = {s: ["--rt-priority", str(BENCH_RT_PRIORITY)] for s in ("plant", "attitude")}
         m = launch.run(spec, out / name.replace(" ", "-"), insecure=name.endswith("insecure"), extra=extra)
         runs[name] = {"latency_ms": m["latency_ms"], "deadline_misses": m["deadline_misses"],

@@ -222,3 +222,22 @@ def test_bench_wire_says_which_case_it_could_not_fly() -> None:
     res = {"duration_s": 1.0, "runs": {}, "codec_us": {},
            "skipped": {"realtime cascade fifo": "SCHED_FIFO needs CAP_SYS_NICE"}}
     assert "realtime cascade fifo  not flown: SCHED_FIFO needs CAP_SYS_NICE" in bench.format_wire(res)
+
+
+def test_the_fifo_probe_tries_in_its_own_thread_and_says_why_not(monkeypatch: pytest.MonkeyPatch) -> None:
+    from foundation import realtime
+
+    policy = os.sched_getscheduler(0)
+    realtime.fifo_refusal(50)  # whatever this machine allows: the calling thread keeps its scheduling
+    assert os.sched_getscheduler(0) == policy
+
+    def refuse(*_args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(realtime, "fifo_permitted", lambda _prio: False)
+    assert "SCHED_FIFO needs CAP_SYS_NICE" in (realtime.fifo_refusal(50) or "")
+    monkeypatch.setattr(realtime, "fifo_permitted", lambda _prio: True)
+    assert "its cgroup has no realtime time" in (realtime.fifo_refusal(50) or "")
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *_args: None)
+    assert realtime.fifo_refusal(50) is None
