@@ -42,7 +42,7 @@ from foundation.record import Column
 from foundation.runargs import CONTROLLERS, Controller, RunMode
 from foundation.state import PREDICTION_SHIFTED, Prediction
 from foundation.window import TickWindow
-from plant import model
+from model import quadrotor
 
 #: a control counts as outside the motor limits above this excess (in units of omega_max^2)
 MOTOR_LIMIT_TOL = 1e-6
@@ -62,7 +62,7 @@ class AttitudeRecord:
     references: int = 0
     events: list[str] = field(default_factory=list)
     #: each command sent: its tick and its (F, tau) as computed, before the mixer saturates
-    controls: Column = field(default_factory=lambda: Column(1 + model.NU))
+    controls: Column = field(default_factory=lambda: Column(1 + quadrotor.NU))
     motor_limit_violations: int = 0  #: commands whose (F, tau) lies outside eq. 5d's motor box
     fallback_references: int = 0  #: references the position stage flagged as a shifted fallback
     hold_s: float = 0.0  #: total time flown on a prediction older than 2 h_p (the reference lost)
@@ -104,11 +104,11 @@ class AttitudeHandler:
         self.rec = AttitudeRecord()
         if record_dir is not None:  # a service: spill the commands to the results folder as it flies
             record_dir.mkdir(parents=True, exist_ok=True)
-            self.rec.controls = Column(1 + model.NU, record_dir / ".attitude.U.f64")
+            self.rec.controls = Column(1 + quadrotor.NU, record_dir / ".attitude.U.f64")
         self._pending: StateMsg | None = None
         self._newest_ref: Prediction | None = None
         self._active_tick = -1
-        self._u = model.hover_control(cfg.airframe)
+        self._u = quadrotor.hover_control(cfg.airframe)
         self._last_cmd: ActuatorMsg | None = None
         self._lost = False
 
@@ -212,7 +212,7 @@ class AttitudeHandler:
             elif self.ctrl is None and switched and self._newest_ref is not None:
                 self._u = self._newest_ref.U[0].copy()
         af = self.cfg.airframe
-        omega, excess = model.mix(af, self._u)  # one M^-1 u for the command and the motor-box check
+        omega, excess = quadrotor.mix(af, self._u)  # one M^-1 u for the command and the motor-box check
         cmd = ActuatorMsg(tick, now_ns, st.stamp_ns, omega)
         self.rec.controls.append_tagged(float(tick), self._u)
         if excess > MOTOR_LIMIT_TOL:

@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from foundation.config import Airframe
-from plant import model
+from model import quadrotor
 
 #: the attitude service's ``ahead``: states simulated per call beyond the ones a query needs
 #: (fewer calls against a shorter longest step)
@@ -50,13 +50,13 @@ class Resampler:
             raise ValueError(f"resampling ahead = {ahead} must be >= 0")
         self.ratio = ratio
         self.ahead = ahead
-        step = model.rk4(model.dynamics(airframe), h_a, 1, name="resample_rk4")
-        x = ca.SX.sym("x", model.NX)
-        u = ca.SX.sym("u", model.NU)
-        self._one = ca.Function("f_pa", [x, u], [step(x, u, ca.SX.zeros(model.ND))])
+        step = quadrotor.rk4(quadrotor.dynamics(airframe), h_a, 1, name="resample_rk4")
+        x = ca.SX.sym("x", quadrotor.NX)
+        u = ca.SX.sym("u", quadrotor.NU)
+        self._one = ca.Function("f_pa", [x, u], [step(x, u, ca.SX.zeros(quadrotor.ND))])
         self._seqs: dict[int, ca.Function] = {}  #: n -> the states after 1..n steps, as columns
-        self._X = np.zeros((1, model.NX))
-        self._U = np.zeros((1, model.NU))
+        self._X = np.zeros((1, quadrotor.NX))
+        self._U = np.zeros((1, quadrotor.NU))
         self._nodes: dict[int, np.ndarray] = {}  #: k -> (ratio, 13), rows 0..filled-1 simulated
         self._filled: dict[int, int] = {}
         if ahead is None:
@@ -88,7 +88,7 @@ class Resampler:
             if k >= self._U.shape[0]:  # beyond the prediction: hold its last state
                 states, filled = np.tile(self._X[-1], (self.ratio, 1)), self.ratio
             else:
-                states, filled = np.empty((self.ratio, model.NX)), 1
+                states, filled = np.empty((self.ratio, quadrotor.NX)), 1
                 states[0] = self._X[k]
             self._nodes[k], self._filled[k] = states, filled
         filled = self._filled[k]

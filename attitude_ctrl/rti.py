@@ -1,6 +1,6 @@
 """The attitude stage: eq. 9-11 solved by the real-time iteration (RTI) on the fast grid h_a.
 
-Model: the rotational rows of eq. 3 (:func:`plant.model.attitude_dynamics`), RK4 with step
+Model: the rotational rows of eq. 3 (:func:`model.quadrotor.attitude_dynamics`), RK4 with step
 h_a. Decision variables ``(q, Omega)_0..N`` and ``(F, tau)_0..N-1``; ``x_0`` is fixed to the
 measured attitude (eq. 10b); the motor box of eq. 10d; cost eq. 11 with ``Q_a`` on
 ``q_ref^-1 q (w, x, y, z)`` and ``R_a`` on ``u - u_ref``, summed over k = 0..N-1 (no terminal
@@ -14,7 +14,7 @@ and the shift to the next sample -- is one function (:func:`rti_function`), run 
 (``[attitude] solver``):
 
 * ``daqp`` (default): the function with DAQP (a dual active-set solver for dense QPs) generated as
-  C, compiled and cached (:mod:`plant.codegen`), called once per step through ctypes on buffers
+  C, compiled and cached (:mod:`model.codegen`), called once per step through ctypes on buffers
   allocated once: no CasADi call and no work-vector allocation per step;
 * ``qpoases``: the function with qpOASES, evaluated by CasADi, as in the paper.
 
@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from foundation.config import Airframe, AttitudeStage
-from plant import codegen, model
+from model import codegen, quadrotor
 
 
 @dataclass(frozen=True)
@@ -66,8 +66,8 @@ def rti_function(airframe: Airframe, cfg: AttitudeStage, qp_solver: str = "qpoas
     controls ``(4, N)`` column by column: the new iterate and the next sample's linearisation point.
     ``folded``: condense the QP stage by stage in a loop (:func:`_folded_qp_data`) instead of in one
     straight-line expression; the same QP up to rounding."""
-    N, nx, nu = cfg.N, model.NXA, model.NU
-    fa = model.rk4(model.attitude_dynamics(airframe), cfg.h, 1, name="attitude_rk4")
+    N, nx, nu = cfg.N, quadrotor.NXA, quadrotor.NU
+    fa = quadrotor.rk4(quadrotor.attitude_dynamics(airframe), cfg.h, 1, name="attitude_rk4")
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", nu)
     A_fn = ca.Function("AB", [x, u], [fa(x, u), ca.jacobian(fa(x, u), x), ca.jacobian(fa(x, u), u)])
@@ -101,7 +101,7 @@ def rti_function(airframe: Airframe, cfg: AttitudeStage, qp_solver: str = "qpoas
 def _qp_data(airframe: Airframe, cfg: AttitudeStage, A_fn: ca.Function) -> ca.Function:
     """The condensed QP ``(xa0, Xh, Uh, Xr, Ur) -> (H, g, lba, uba, [S_0..S_N], [s_0..s_N])``, one
     straight-line SX expression (the paper's RTI, what the regression trajectories were recorded with)."""
-    N, nx, nu = cfg.N, model.NXA, model.NU
+    N, nx, nu = cfg.N, quadrotor.NXA, quadrotor.NU
     xa0 = ca.SX.sym("xa0", nx)
     Xh = ca.SX.sym("Xh", nx, N + 1)
     Uh = ca.SX.sym("Uh", nu, N)
@@ -119,7 +119,7 @@ def _qp_data(airframe: Airframe, cfg: AttitudeStage, A_fn: ca.Function) -> ca.Fu
     jac = []  # their Jacobians w.r.t. dU (condensed)
     for k in range(N):
         xk, uk = Xh[:, k], Uh[:, k]
-        rq = sq * model.quat_error(xk[0:4], Xr[0:4, k])
+        rq = sq * quadrotor.quat_error(xk[0:4], Xr[0:4, k])
         Jq = ca.jacobian(rq, xk)
         ru = sr * (uk - Ur[:, k])
         Eu = ca.SX.zeros(nu, nU)
@@ -148,14 +148,14 @@ def _folded_qp_data(airframe: Airframe, cfg: AttitudeStage, A_fn: ca.Function) -
     """:func:`_qp_data` condensed stage by stage: one SX stage function carries ``(S_k, s_k)`` through a
     ``mapaccum`` loop and returns each stage's condensed residual Jacobian; ``H = J' J`` and
     ``g = J' r`` are two matrix products after the loop. The same QP, the operations in another order."""
-    N, nx, nu = cfg.N, model.NXA, model.NU
+    N, nx, nu = cfg.N, quadrotor.NXA, quadrotor.NU
     nU = nu * N
     sq = ca.DM(np.sqrt(cfg.Q))
     R = np.asarray(cfg.R)
     S, s = ca.SX.sym("S", nx, nU), ca.SX.sym("s", nx)
     xk, uk, xk1, xrk = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("x1", nx), ca.SX.sym("xr", nx)
     ek = ca.SX.sym("e", 1, N)  # the stage as a one-hot row: places B_k at its columns
-    rq = sq * model.quat_error(xk[0:4], xrk[0:4])
+    rq = sq * quadrotor.quat_error(xk[0:4], xrk[0:4])
     Jq = ca.jacobian(rq, xk)
     xn, Ak, Bk = A_fn(xk, uk)
     stage = ca.Function("rti_stage", [S, s, xk, uk, xk1, xrk, ek],
@@ -186,7 +186,7 @@ def _compiled_rti(airframe: Airframe, cfg: AttitudeStage) -> tuple[Path | None, 
 
 def motor_box_matrix(airframe: Airframe, N: int) -> np.ndarray:
     """``blockdiag(M^-1 / omega_max^2)`` over the horizon: ``0 <= A vec(U) <= 1`` is eq. 10d."""
-    return np.kron(np.eye(N), model.inverse_drive_map(airframe) / airframe.omega_max**2)
+    return np.kron(np.eye(N), quadrotor.inverse_drive_map(airframe) / airframe.omega_max**2)
 
 
 class AttitudeRTI:
@@ -195,7 +195,7 @@ class AttitudeRTI:
     def __init__(self, airframe: Airframe, cfg: AttitudeStage) -> None:
         self.airframe = airframe
         self.cfg = cfg
-        N, nx, nu = cfg.N, model.NXA, model.NU
+        N, nx, nu = cfg.N, quadrotor.NXA, quadrotor.NU
         self.N = N
         self._A_con = motor_box_matrix(airframe, N)
         self.solver = cfg.solver
@@ -273,7 +273,7 @@ class AttitudeRTI:
         if self._compiled is not None:
             return self._step_compiled(xa0, X_ref, U_ref)
         xa0 = np.asarray(xa0, dtype=float).reshape(-1)
-        if xa0.shape != (model.NXA,) or not np.all(np.isfinite(xa0)):
+        if xa0.shape != (quadrotor.NXA,) or not np.all(np.isfinite(xa0)):
             raise ValueError(f"attitude stage: state {xa0!r} is not 7 finite numbers (q, Omega)")
         t0 = time.perf_counter()
         Xg, Ug = self._guess(xa0, X_ref, U_ref)
@@ -318,6 +318,6 @@ class AttitudeRTI:
 
 def saturate(airframe: Airframe, u: np.ndarray) -> np.ndarray:
     """Project ``u = (F, tau)`` into the motor box by saturating each motor's omega^2."""
-    minv = model.inverse_drive_map(airframe)
+    minv = quadrotor.inverse_drive_map(airframe)
     s = np.clip(minv @ np.asarray(u, dtype=float), 0.0, airframe.omega_max**2)
-    return model.drive_map(airframe) @ s
+    return quadrotor.drive_map(airframe) @ s

@@ -37,7 +37,7 @@ from fmpy.fmi3 import FMU3Slave
 
 from foundation.config import Airframe, Sim
 from foundation.state import hover_state
-from plant import model
+from model import quadrotor
 from plant.fmu.mapping import FmuError, FmuInterface, FmuMapping, FmuVar, inspect_fmu
 from plant.simulator import Disturbance, PlantError, PlantStats, check_motor_command, check_state
 
@@ -183,7 +183,7 @@ class FmuPlant:
         self._params = self._parameter_values(airframe, params, airframe_params)
         self._typed_params = self._typed_parameter_values()
         if fi.motor_initial:
-            ms = (model.hover_speeds(airframe) if motor_start is None
+            ms = (quadrotor.hover_speeds(airframe) if motor_start is None
                   else np.asarray(motor_start, dtype=float).reshape(-1))
             if ms.shape != (4,) or not np.all(np.isfinite(ms)):
                 raise FmuError(f"motor_start {motor_start!r} is not 4 finite motor speeds (rad/s)")
@@ -201,7 +201,7 @@ class FmuPlant:
         self._in_scale = np.array([v.scale for v in self._in_vars])
         self._in_scaled = bool(np.any(self._in_scale != 1.0))
         self._out_vr = _vr_array(fi.outputs)
-        self._out_buf = np.zeros(model.NX)
+        self._out_buf = np.zeros(quadrotor.NX)
         self._out_ptr = self._out_buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self._out_scale = np.array([v.scale for v in fi.outputs])
         # fmi3DoStep's output arguments
@@ -255,10 +255,10 @@ class FmuPlant:
     def reset(self, x0: np.ndarray, seed: int) -> np.ndarray:
         """Back to tick 0 at state ``x0`` with a fresh disturbance generator (fmi2Reset / fmi3Reset)."""
         x = check_state(x0, "initial state").copy()
-        norm = float(np.linalg.norm(x[model.Q]))
+        norm = float(np.linalg.norm(x[quadrotor.Q]))
         if not norm > 0.0:
             raise PlantError("initial state quaternion (qw, qx, qy, qz) is zero")
-        x[model.Q] /= norm
+        x[quadrotor.Q] /= norm
         fmu = self._require()
         if not self._fmi3:
             _claim_logger()
@@ -278,7 +278,7 @@ class FmuPlant:
         d = self.disturbance.sample()
         fmu = self._require()
         buf = self._in_buf
-        buf[: self._n_u] = model.control_from_motor_speeds(self.airframe, w) if self._wrench else w
+        buf[: self._n_u] = quadrotor.control_from_motor_speeds(self.airframe, w) if self._wrench else w
         if self._n_in > self._n_u:
             buf[self._n_u:] = d
         if self._in_scaled:
@@ -288,12 +288,12 @@ class FmuPlant:
             if self._fmi3:
                 fmu.fmi3SetFloat64(fmu.component, self._in_vr, self._n_in, self._in_ptr, self._n_in)
                 fmu.fmi3DoStep(fmu.component, t, self.dt, True, *self._step_out)
-                fmu.fmi3GetFloat64(fmu.component, self._out_vr, model.NX, self._out_ptr, model.NX)
+                fmu.fmi3GetFloat64(fmu.component, self._out_vr, quadrotor.NX, self._out_ptr, quadrotor.NX)
             else:
                 _claim_logger()
                 fmu.fmi2SetReal(fmu.component, self._in_vr, self._n_in, self._in_ptr)
                 fmu.fmi2DoStep(fmu.component, t, self.dt, 1)
-                fmu.fmi2GetReal(fmu.component, self._out_vr, model.NX, self._out_ptr)
+                fmu.fmi2GetReal(fmu.component, self._out_vr, quadrotor.NX, self._out_ptr)
         except FMICallException as exc:
             raise FmuError(self._message(f"{exc.function} failed at tick {self.tick} (t = {t:.6g} s, "
                                          f"step {self.dt:g} s)", exc)) from None
@@ -364,7 +364,7 @@ class FmuPlant:
         fi = self.interface
         values: list[tuple[int, float]] = []
         if airframe_params:
-            for name, value in model.parameter_values(af).items():
+            for name, value in quadrotor.parameter_values(af).items():
                 var = fi.airframe_params.get(name)
                 if var is not None:
                     values.append((var.vr, value * var.scale))
@@ -423,7 +423,7 @@ class FmuPlant:
                 self._set(fmu, start)
                 fmu.enterInitializationMode(startTime=0.0)
                 fmu.exitInitializationMode()
-                fmu.fmi3GetFloat64(fmu.component, self._out_vr, model.NX, self._out_ptr, model.NX)
+                fmu.fmi3GetFloat64(fmu.component, self._out_vr, quadrotor.NX, self._out_ptr, quadrotor.NX)
             else:
                 _claim_logger()
                 self._set_typed(fmu)
@@ -432,7 +432,7 @@ class FmuPlant:
                 fmu.setupExperiment(startTime=0.0)
                 fmu.enterInitializationMode()
                 fmu.exitInitializationMode()
-                fmu.fmi2GetReal(fmu.component, self._out_vr, model.NX, self._out_ptr)
+                fmu.fmi2GetReal(fmu.component, self._out_vr, quadrotor.NX, self._out_ptr)
         except FMICallException as exc:
             raise FmuError(self._message(f"initialising the FMU failed in {exc.function}", exc)) from None
         self._x = check_state(self._out_buf / self._out_scale, "initial FMU state")

@@ -43,7 +43,7 @@ from foundation.config import Config
 from foundation.record import TrajectoryLog
 from foundation.runargs import RunMode
 from foundation.state import NMOTORS, NX, hover_state
-from plant import model
+from model import quadrotor
 from plant.simulator import Plant
 
 
@@ -83,7 +83,7 @@ class PlantHandler:
         self.counter = counter if counter is not None else RejectCounter()
         x0 = plant.reset(hover_state(), seed)
         self.log.append_state(x0)
-        self._omega = model.hover_speeds(cfg.airframe)
+        self._omega = quadrotor.hover_speeds(cfg.airframe)
         self._cmd_tick = -1
         self._cmd_at = 0  #: realtime: the plant tick when the newest command was taken
         self._timeout_ticks = max(1, round(cfg.sim.command_timeout / cfg.sim.dt))

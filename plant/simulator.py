@@ -1,7 +1,7 @@
 """The simulated quadrotor: eq. 3 integrated on the fine plant grid, with eq. 13-14's disturbance.
 
 The plant takes **motor speeds** (rad/s), as a real vehicle's ESCs do; the controllers' mixer
-(:func:`plant.model.motor_speeds`) turns their ``(F, tau)`` into those. Commands outside
+(:func:`model.quadrotor.motor_speeds`) turns their ``(F, tau)`` into those. Commands outside
 ``[0, omega_max]`` are saturated and counted.
 
 Disturbance reading (docs/conventions.md): ``sigma`` is the **standard deviation in rad/s^2**
@@ -23,7 +23,7 @@ import numpy as np
 from foundation.config import Airframe, Sim
 from foundation.errors import RunError
 from foundation.state import STATE_NAMES, hover_state
-from plant import codegen, model
+from model import codegen, quadrotor
 
 
 class PlantError(RunError):
@@ -56,8 +56,8 @@ class Plant(Protocol):
 def check_state(x: np.ndarray, what: str = "state") -> np.ndarray:
     """Return ``x`` as a float array of 13, or raise a one-line error naming the bad entry."""
     arr = np.asarray(x, dtype=float).reshape(-1)
-    if arr.shape != (model.NX,):
-        raise PlantError(f"{what} has {arr.size} entries, expected {model.NX} (p, v, q, Omega)")
+    if arr.shape != (quadrotor.NX,):
+        raise PlantError(f"{what} has {arr.size} entries, expected {quadrotor.NX} (p, v, q, Omega)")
     bad = np.flatnonzero(~np.isfinite(arr))
     if bad.size:
         raise PlantError(f"{what} entry {STATE_NAMES[bad[0]]} is {arr[bad[0]]} (not finite)")
@@ -83,8 +83,8 @@ class Disturbance:
     def sample(self) -> np.ndarray:
         """This step's angular-acceleration disturbance (rad/s^2, body frame)."""
         if self.sigma == 0.0:
-            return np.zeros(model.ND)
-        return self._rng.normal(0.0, self.sigma, model.ND)
+            return np.zeros(quadrotor.ND)
+        return self._rng.normal(0.0, self.sigma, quadrotor.ND)
 
 
 def check_motor_command(omega: np.ndarray, omega_max: float, stats: PlantStats) -> np.ndarray:
@@ -105,20 +105,20 @@ def check_motor_command(omega: np.ndarray, omega_max: float, stats: PlantStats) 
 @functools.lru_cache(maxsize=8)
 def _compiled_step(airframe: Airframe, sim: Sim) -> Path | None:
     """The compiled library of the plant step for ``airframe`` and ``sim`` (generated once per process)."""
-    x, omega, d = ca.SX.sym("x", model.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", model.ND)
+    x, omega, d = ca.SX.sym("x", quadrotor.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", quadrotor.ND)
     return codegen.compile_functions("qc_plant_step", [_step_function(airframe, sim, x, omega, d)])
 
 
 def _step_function(airframe: Airframe, sim: Sim, x: ca.SX, omega: ca.SX, d: ca.SX) -> ca.Function:
-    step = model.rk4(model.dynamics(airframe), sim.dt, sim.substeps, name="plant_step")
-    u = ca.mtimes(ca.DM(model.drive_map(airframe)), omega * omega)
+    step = quadrotor.rk4(quadrotor.dynamics(airframe), sim.dt, sim.substeps, name="plant_step")
+    u = ca.mtimes(ca.DM(quadrotor.drive_map(airframe)), omega * omega)
     return ca.Function("plant_motor_step", [x, omega, d], [step(x, u, d)])
 
 
 class BuiltinPlant:
     """Eq. 3 integrated by RK4 on ``sim.dt`` (``sim.substeps`` sub-steps), |q| renormalised.
 
-    ``compiled`` (default): the step function generated as C and compiled (:mod:`plant.codegen`,
+    ``compiled`` (default): the step function generated as C and compiled (:mod:`model.codegen`,
     cached), called through ctypes on buffers allocated once; it does the same floating-point
     operations as CasADi evaluating :attr:`_step_fn` (``compiled=False``) and gives the same
     trajectories bit for bit (tested), about ten times faster.
@@ -128,7 +128,7 @@ class BuiltinPlant:
         self.airframe = airframe
         self.dt = sim.dt
         self.disturbance = Disturbance(sigma)
-        x, omega, d = ca.SX.sym("x", model.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", model.ND)
+        x, omega, d = ca.SX.sym("x", quadrotor.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", quadrotor.ND)
         self._step_fn = _step_function(airframe, sim, x, omega, d)
         self._compiled: codegen.GeneratedFunction | None = None
         if compiled:
@@ -146,7 +146,7 @@ class BuiltinPlant:
     def reset(self, x0: np.ndarray, seed: int) -> np.ndarray:
         """Back to tick 0 at state ``x0`` with a fresh disturbance generator."""
         self._x = check_state(x0, "initial state").copy()
-        self._x[model.Q] /= np.linalg.norm(self._x[model.Q])
+        self._x[quadrotor.Q] /= np.linalg.norm(self._x[quadrotor.Q])
         self.disturbance.reset(seed)
         self.tick = 0
         self.stats = PlantStats()
@@ -163,7 +163,7 @@ class BuiltinPlant:
             fn.inputs[0][:], fn.inputs[1][:], fn.inputs[2][:] = self._x, w, d
             fn.run()
             x = fn.outputs[0].copy()
-        q = x[model.Q]
+        q = x[quadrotor.Q]
         q /= math.sqrt(q.dot(q))  # np.linalg.norm's own sum, without its dispatch
         if not math.isfinite(float(x.sum())):  # the fast test; check_state names the culprit
             check_state(x, f"plant state at tick {self.tick + 1}")

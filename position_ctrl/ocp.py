@@ -1,6 +1,6 @@
 """The position stage: the NMPC of eq. 5-7 over the full model, on the slow grid h_p.
 
-Multiple shooting with RK4 (step h_p) of :func:`plant.model.dynamics`; decision variables
+Multiple shooting with RK4 (step h_p) of :func:`model.quadrotor.dynamics`; decision variables
 ``X (N+1 x 13)`` and ``U (N x 4)``; motor box ``0 <= M^-1 u / omega_max^2 <= 1`` (eq. 5d,
 scaled); stage cost eq. 7 with the 10-entry ``Q_p`` read as weights on
 ``[p - p_ref, q_ref^-1 q (w, x, y, z), Omega - Omega_ref]`` (see
@@ -32,7 +32,7 @@ import numpy as np
 from foundation.config import Airframe, PositionStage
 from foundation.errors import RunError
 from foundation.state import Prediction
-from plant import model
+from model import quadrotor
 from position_ctrl.sqp_rti import SqpRti
 
 
@@ -56,18 +56,18 @@ class PositionOCP:
     def __init__(self, airframe: Airframe, cfg: PositionStage) -> None:
         self.airframe = airframe
         self.cfg = cfg
-        N, nx, nu = cfg.N, model.NX, model.NU
+        N, nx, nu = cfg.N, quadrotor.NX, quadrotor.NU
         self.N = N
         self.info: SolveInfo | None = None
         #: the real-time iteration, when ``solver = "sqp_rti"`` (then no NLP is built)
         self.rti: SqpRti | None = SqpRti(airframe, cfg) if cfg.solver == "sqp_rti" else None
         if self.rti is not None:
             return
-        f = model.dynamics(airframe)
-        fd = model.rk4(f, cfg.h, 1, name="position_rk4")
+        f = quadrotor.dynamics(airframe)
+        fd = quadrotor.rk4(f, cfg.h, 1, name="position_rk4")
         x_sym = ca.SX.sym("x", nx)
         u_sym = ca.SX.sym("u", nu)
-        step = ca.Function("f_p", [x_sym, u_sym], [fd(x_sym, u_sym, ca.SX.zeros(model.ND))])
+        step = ca.Function("f_p", [x_sym, u_sym], [fd(x_sym, u_sym, ca.SX.zeros(quadrotor.ND))])
 
         X = ca.SX.sym("X", nx, N + 1)
         U = ca.SX.sym("U", nu, N)
@@ -78,18 +78,18 @@ class PositionOCP:
         Qw = ca.DM(cfg.Q)
         Rw = ca.DM(cfg.R)
         QN = ca.DM(cfg.Q_N)
-        minv = ca.DM(model.inverse_drive_map(airframe) / airframe.omega_max**2)
+        minv = ca.DM(quadrotor.inverse_drive_map(airframe) / airframe.omega_max**2)
 
         cost: ca.SX = ca.SX(0)
         g = [X[:, 0] - x0]
         for k in range(N):
             xk, xr = X[:, k], Xr[:, k]
-            e = ca.vertcat(xk[model.P] - xr[model.P], model.quat_error(xk[model.Q], xr[model.Q]),
-                           xk[model.W] - xr[model.W])
+            e = ca.vertcat(xk[quadrotor.P] - xr[quadrotor.P], quadrotor.quat_error(xk[quadrotor.Q], xr[quadrotor.Q]),
+                           xk[quadrotor.W] - xr[quadrotor.W])
             du = U[:, k] - Ur[:, k]
             cost += ca.sumsqr(ca.sqrt(Qw) * e) + ca.sumsqr(ca.sqrt(Rw) * du)
             g.append(step(xk, U[:, k]) - X[:, k + 1])
-        cost += ca.sumsqr(ca.sqrt(QN) * X[model.W, N])
+        cost += ca.sumsqr(ca.sqrt(QN) * X[quadrotor.W, N])
         g_dyn = ca.vertcat(*g)
         g_motor = ca.vec(ca.mtimes(minv, U))
         n_dyn = g_dyn.numel()
@@ -139,7 +139,7 @@ class PositionOCP:
         self._w0 = self._lam_g = self._lam_x = None
 
     def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        nx, nu, N = model.NX, model.NU, self.N
+        nx, nu, N = quadrotor.NX, quadrotor.NU, self.N
         X = w[: nx * (N + 1)].reshape(N + 1, nx)
         U = w[nx * (N + 1):].reshape(N, nu)
         return X, U
@@ -159,9 +159,9 @@ class PositionOCP:
         """Solve eq. 5 from state ``x0`` (measured at ``tick``) for the reference
         ``(X_ref (N+1, 13), U_ref (N, 4))``."""
         x0 = np.asarray(x0, dtype=float).reshape(-1)
-        if x0.shape != (model.NX,) or not np.all(np.isfinite(x0)):
+        if x0.shape != (quadrotor.NX,) or not np.all(np.isfinite(x0)):
             raise SolverError(f"position stage: state {x0!r} is not 13 finite numbers")
-        if X_ref.shape != (self.N + 1, model.NX) or U_ref.shape != (self.N, model.NU):
+        if X_ref.shape != (self.N + 1, quadrotor.NX) or U_ref.shape != (self.N, quadrotor.NU):
             raise SolverError(f"position stage: reference shapes {X_ref.shape}, {U_ref.shape} do not match "
                               f"N = {self.N}")
         if not (np.all(np.isfinite(X_ref)) and np.all(np.isfinite(U_ref))):

@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from foundation.config import Airframe
-from plant import model
+from model import quadrotor
 
 #: set point function: times (n,) s -> positions (n, 3) m (world NED) and yaws (n,) rad
 Setpoint = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -24,8 +24,8 @@ def reference_trajectory(setpoint: Setpoint, t: float, N: int, h: float, airfram
     """``(X_ref (N+1, 13), U_ref (N, 4))`` for a position solve at time ``t`` (s)."""
     times = t + h * np.arange(N + 1) if preview else np.full(N + 1, t)
     p, yaw = setpoint(times)
-    X = np.zeros((N + 1, model.NX))
-    X[:, model.P] = p
-    X[:, model.Q] = np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], 1)
-    U = np.tile(model.hover_control(airframe), (N, 1))
+    X = np.zeros((N + 1, quadrotor.NX))
+    X[:, quadrotor.P] = p
+    X[:, quadrotor.Q] = np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], 1)
+    U = np.tile(quadrotor.hover_control(airframe), (N, 1))
     return X, U

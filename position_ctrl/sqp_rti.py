@@ -1,7 +1,7 @@
 """The position stage's real-time iteration: eq. 5-7 by one Gauss-Newton SQP step per sample (HPIPM).
 
 The same multiple-shooting OCP as the NLP of :class:`position_ctrl.ocp.PositionOCP` (RK4 of
-:func:`plant.model.dynamics` at h_p, stage cost eq. 7 with the 10-entry ``Q_p``, terminal weight
+:func:`model.quadrotor.dynamics` at h_p, stage cost eq. 7 with the 10-entry ``Q_p``, terminal weight
 on ``Omega_N``, motor box eq. 5d), solved by the real-time iteration (Diehl et al. 2005; Gros et
 al. 2016): around the previous solution shifted by one sample the dynamics are linearised, the
 cost's residuals give the Gauss-Newton Hessian ``J' J`` and the gradient ``J' r``, and the QP is
@@ -14,14 +14,14 @@ QP variables, stage by stage as HPIPM wants them: ``ds_0, dx_1, ds_1, ..., ds_{N
 increments of the scaled squared motor speeds ``s_k = M^-1 u_k / omega_max^2`` (``u = T s``,
 ``T = omega_max^2 M``, a linear change of variables per stage), so the motor box of eq. 5d is the
 simple bound ``0 <= s_hat_k + ds_k <= 1`` and the QP has no general constraints and no state
-bounds (:func:`plant.codegen.generate`'s ``hpipm_bounds``). Each iteration first solves the QP
+bounds (:func:`model.codegen.generate`'s ``hpipm_bounds``). Each iteration first solves the QP
 without the box (``step_free``: one Riccati recursion); where that solution keeps every motor in
 the box it is the boxed QP's solution as well (a convex QP), otherwise the boxed QP is solved.
 
 Everything of one SQP iteration -- RK4 and its Jacobians at every node, the QP's assembly, HPIPM,
 the expansion, the shift to the next sample and the checks -- is one generated C function (two:
 with and without the box)
-(:mod:`plant.codegen`: CasADi code generation, gcc, cached by source hash) called through ctypes.
+(:mod:`model.codegen`: CasADi code generation, gcc, cached by source hash) called through ctypes.
 Its outputs besides the iterate: the largest dynamics defect ``|f(x_k, u_k) - x_{k+1}|`` of the
 new iterate, the largest residual of the QP solution's linearised dynamics, the largest step,
 the motor-box excess, the QP's cost and multiplier sizes.
@@ -52,7 +52,7 @@ import numpy as np
 
 from foundation.config import Airframe, PositionStage
 from foundation.state import Prediction
-from plant import codegen, model
+from model import codegen, quadrotor
 
 #: largest residual of the QP solution's linearised dynamics accepted
 QP_RESIDUAL_TOL = 1e-6
@@ -101,25 +101,26 @@ def _step_function(af: Airframe, cfg: PositionStage, bounded: bool) -> tuple[ca.
     """The SQP step (boxed or not) and the shift. Per-stage work is mapped over the stages and the QP's
     matrices are filled from stacked nonzeros in one operation each, so the generated code stays the
     same size whatever N (the sparsity patterns aside)."""
-    N, nx, nu = cfg.N, model.NX, model.NU
-    fd = model.rk4(model.dynamics(af), cfg.h, 1, name="position_rk4")
+    N, nx, nu = cfg.N, quadrotor.NX, quadrotor.NU
+    fd = quadrotor.rk4(quadrotor.dynamics(af), cfg.h, 1, name="position_rk4")
     xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
     xr, ur = ca.SX.sym("xr", nx), ca.SX.sym("ur", nu)
-    x_next = fd(xs, us, ca.SX.zeros(model.ND))
+    x_next = fd(xs, us, ca.SX.zeros(quadrotor.ND))
     w2 = af.omega_max**2
-    T = ca.DM(np.asarray(model.drive_map(af)) * w2)  # u = T s
-    Tinv = ca.DM(np.asarray(model.inverse_drive_map(af)) / w2)  # s = Tinv u
+    T = ca.DM(np.asarray(quadrotor.drive_map(af)) * w2)  # u = T s
+    Tinv = ca.DM(np.asarray(quadrotor.inverse_drive_map(af)) / w2)  # s = Tinv u
     sim = ca.Function("position_sim", [xs, us], [x_next])
     # one stage k: the linearised dynamics (B w.r.t. s) and the Gauss-Newton blocks of eq. 7's cost
-    e = ca.DM(np.sqrt(cfg.Q)) * ca.vertcat(xs[model.P] - xr[model.P], model.quat_error(xs[model.Q], xr[model.Q]),
-                                           xs[model.W] - xr[model.W])
+    e = ca.DM(np.sqrt(cfg.Q)) * ca.vertcat(xs[quadrotor.P] - xr[quadrotor.P],
+                                           quadrotor.quat_error(xs[quadrotor.Q], xr[quadrotor.Q]),
+                                           xs[quadrotor.W] - xr[quadrotor.W])
     Je = ca.jacobian(e, xs)
     sr = np.sqrt(np.asarray(cfg.R))
     Rs = ca.DM(np.diag(sr)) @ T  # the control residual sr * (T s - u_ref) in s
     stage = ca.Function("position_stage", [xs, us, xr, ur],
                         [x_next, ca.densify(ca.jacobian(x_next, xs)), ca.densify(ca.mtimes(ca.jacobian(x_next, us), T)),
                          ca.densify(ca.mtimes(Je.T, Je)), ca.mtimes(Je.T, e), ca.mtimes(Rs.T, sr * (us - ur))])
-    eN = ca.DM(np.sqrt(cfg.Q_N)) * xs[model.W]
+    eN = ca.DM(np.sqrt(cfg.Q_N)) * xs[quadrotor.W]
     JN = ca.jacobian(eN, xs)
     terminal = ca.Function("position_terminal", [xs], [ca.densify(ca.mtimes(JN.T, JN)), ca.mtimes(JN.T, eN)])
 
@@ -212,7 +213,7 @@ class CompiledSqp:
 def compile_functions(af: Airframe, cfg: PositionStage) -> CompiledSqp:
     """:func:`build_functions` compiled (by gcc at first use, cached on disk; generated once per process and
     configuration). In the generated HPIPM calls only the bounds that exist are declared: the motor
-    box in ``step``, none in ``step_free`` (:func:`plant.codegen.generate`)."""
+    box in ``step``, none in ``step_free`` (:func:`model.codegen.generate`)."""
     so, so_free, fns = _libraries(af, cfg)
     lib = codegen.load(so, [fns.step, fns.shift])
     free = codegen.load(so_free, [fns.step_free])
@@ -247,7 +248,7 @@ class SqpRti:
         self.N = cfg.N
         self._c = compile_functions(airframe, cfg)
         self._c.step_free.share_inputs(self._c.step)
-        N, nx, nu = cfg.N, model.NX, model.NU
+        N, nx, nu = cfg.N, quadrotor.NX, quadrotor.NU
         ins = self._c.step.inputs
         # (13, N+1) column-major is (N+1, 13) row-major: the buffers seen in the Prediction's layout
         self._x0 = ins[0]
@@ -331,11 +332,11 @@ class SqpRti:
 
 
 def _states(buf: np.ndarray, N: int) -> np.ndarray:
-    return buf.reshape(N + 1, model.NX).copy()
+    return buf.reshape(N + 1, quadrotor.NX).copy()
 
 
 def _controls(buf: np.ndarray, N: int) -> np.ndarray:
-    return buf.reshape(N, model.NU).copy()
+    return buf.reshape(N, quadrotor.NU).copy()
 
 
 def _check(rc: int, out: list[np.ndarray], qp: str) -> IterationReport:

@@ -21,7 +21,7 @@ from foundation.config import Config
 from foundation.runargs import CONTROLLERS, Controller, RunMode, RunSpec
 from foundation.state import hover_state
 from foundation.stats import summary
-from plant.model import hover_control
+from model.quadrotor import hover_control
 from position_ctrl.ocp import PositionOCP
 from position_ctrl.reference import reference_trajectory
 from quadcascade import cosim, metrics

@@ -32,7 +32,7 @@ from foundation.runargs import CONTROLLERS, Controller
 from foundation.scenarios import Scenario
 from foundation.state import Prediction
 from foundation.ticks import ticks_for
-from plant import model
+from model import quadrotor
 from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant, Plant
 from position_ctrl.handler import PositionHandler
@@ -157,7 +157,7 @@ class ReferenceLink:
 
 
 def hover_command(cfg: Config, tick: int) -> ActuatorMsg:
-    return ActuatorMsg(tick, 0, 0, model.hover_speeds(cfg.airframe))
+    return ActuatorMsg(tick, 0, 0, quadrotor.hover_speeds(cfg.airframe))
 
 
 class MemoryWire:
@@ -180,7 +180,7 @@ class MemoryWire:
 
 def controls_per_tick(cfg: Config, n: int, ticks: np.ndarray, U: np.ndarray) -> np.ndarray:
     """(n, 4): each command's (F, tau) held from its tick to the next command's (hover before the first)."""
-    out = np.tile(model.hover_control(cfg.airframe), (n, 1))
+    out = np.tile(quadrotor.hover_control(cfg.airframe), (n, 1))
     ticks = np.asarray(ticks, dtype=np.int64)
     for i, k in enumerate(ticks):
         if k >= n:

@@ -22,7 +22,7 @@ from foundation.errors import RunError
 from foundation.runargs import RunSpec
 from foundation.service import write_json
 from foundation.stats import summary
-from plant import model
+from model import quadrotor
 from quadcascade import metrics, report
 from quadcascade.cosim import RunResult, controls_per_tick
 from quadcascade.faults import load_record as load_faults
@@ -58,7 +58,7 @@ def load_run(spec: RunSpec, out: Path, plant_name: str = "builtin") -> RunResult
         with np.load(out / "attitude.npz", allow_pickle=False) as data:
             U = controls_per_tick(spec.config, len(omega), data["ticks"], data["U"])
     except (OSError, KeyError, ValueError):  # no record of the controller: the wrench the motors produced
-        U = np.array([model.control_from_motor_speeds(spec.config.airframe, w) for w in omega]).reshape(-1, 4)
+        U = np.array([quadrotor.control_from_motor_speeds(spec.config.airframe, w) for w in omega]).reshape(-1, 4)
     p_ref, _ = scenarios.get(spec.scenario).setpoint(t)
     return RunResult(scenario=spec.scenario, controller=spec.controller, config=spec.config, seed=spec.seed,
                      sigma=spec.sigma, preview=spec.preview, ticks=ticks, t=t, X=X, P_ref=p_ref, U=U, omega=omega,

@@ -2,7 +2,7 @@
 ``reference_solvers``; pytest puts tests/ on the path). Not used by any service.
 
 * :class:`AttitudeReference` solves eq. 10 to convergence with IPOPT, built here from
-  :mod:`plant.model` alone (the same model, none of the RTI's condensing or QP).
+  :mod:`model.quadrotor` alone (the same model, none of the RTI's condensing or QP).
 * :func:`rti_iterations` runs the RTI's own Gauss-Newton SQP iteration repeatedly on one
   problem, without the shift between samples, so that it should converge to that solution.
 """
@@ -16,17 +16,17 @@ import numpy as np
 
 from attitude_ctrl.rti import AttitudeRTI, AttitudeSolution
 from foundation.config import Airframe, AttitudeStage
-from plant import model
+from model import quadrotor
 
 
 class AttitudeReference:
     """Eq. 10-11 (RK4 multiple shooting, motor box, x_0 fixed) solved by IPOPT to tol 1e-12."""
 
     def __init__(self, airframe: Airframe, cfg: AttitudeStage) -> None:
-        N, nx, nu = cfg.N, model.NXA, model.NU
+        N, nx, nu = cfg.N, quadrotor.NXA, quadrotor.NU
         self.N = N
-        fa = model.rk4(model.attitude_dynamics(airframe), cfg.h, 1, name="attitude_rk4")
-        minv = model.inverse_drive_map(airframe) / airframe.omega_max**2
+        fa = quadrotor.rk4(quadrotor.attitude_dynamics(airframe), cfg.h, 1, name="attitude_rk4")
+        minv = quadrotor.inverse_drive_map(airframe) / airframe.omega_max**2
         X = ca.SX.sym("X", nx, N + 1)
         U = ca.SX.sym("U", nu, N)
         x0 = ca.SX.sym("x0", nx)
@@ -35,7 +35,7 @@ class AttitudeReference:
         cost: ca.SX = ca.SX(0)
         g = [X[:, 0] - x0]
         for k in range(N):
-            cost += ca.sumsqr(ca.DM(np.sqrt(cfg.Q)) * model.quat_error(X[0:4, k], Xr[0:4, k]))
+            cost += ca.sumsqr(ca.DM(np.sqrt(cfg.Q)) * quadrotor.quat_error(X[0:4, k], Xr[0:4, k]))
             cost += ca.sumsqr(ca.DM(np.sqrt(cfg.R)) * (U[:, k] - Ur[:, k]))
             g.append(fa(X[:, k], U[:, k]) - X[:, k + 1])
         g.append(ca.mtimes(ca.DM(np.kron(np.eye(N), minv)), ca.vec(U)))
@@ -59,8 +59,8 @@ class AttitudeReference:
         sol = self._solver(x0=w0, p=p, lbg=self._lbg, ubg=self._ubg)
         solve_ms = (time.perf_counter() - t0) * 1e3
         w = np.asarray(sol["x"]).reshape(-1)
-        X = w[:self._n_dyn].reshape(self.N + 1, model.NXA)
-        U = w[self._n_dyn:].reshape(self.N, model.NU)
+        X = w[:self._n_dyn].reshape(self.N + 1, quadrotor.NXA)
+        U = w[self._n_dyn:].reshape(self.N, quadrotor.NU)
         return AttitudeSolution(u=U[0].copy(), X=X, U=U, solve_ms=solve_ms,
                                 ok=bool(self._solver.stats()["success"]))
 

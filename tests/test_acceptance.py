@@ -18,7 +18,7 @@ from foundation.record import CHUNK, TrajectoryLog
 from foundation.scenarios import get
 from foundation.state import PREDICTION_SHIFTED, PREDICTION_UNCONVERGED, Prediction, hover_state
 from foundation.window import Impairment, TickWindow
-from plant import model
+from model import quadrotor
 from plant.handler import PlantHandler
 from plant.node import Retransmit
 from plant.simulator import BuiltinPlant
@@ -108,7 +108,7 @@ def test_impairment_is_seeded_and_transparent_when_off() -> None:
 
 # -- the plant ---------------------------------------------------------------------------------
 def hover_cmd(cfg: Config, tick: int) -> ActuatorMsg:
-    return ActuatorMsg(tick, 0, 0, model.hover_speeds(cfg.airframe))
+    return ActuatorMsg(tick, 0, 0, quadrotor.hover_speeds(cfg.airframe))
 
 
 def test_plant_rejects_commands_from_the_future_and_the_past(cfg: Config) -> None:
@@ -125,7 +125,7 @@ def test_plant_rejects_commands_from_the_future_and_the_past(cfg: Config) -> Non
     assert h.counter["stale"] == 1
     h.on_actuator(hover_cmd(cfg, 198))  # a genuine command for a state just published
     assert h.rec.commands == 96 and h.counter.total == 2
-    np.testing.assert_array_equal(h._omega, model.hover_speeds(cfg.airframe))
+    np.testing.assert_array_equal(h._omega, quadrotor.hover_speeds(cfg.airframe))
 
 
 def test_plant_failsafe_cuts_the_motors_after_the_timeout_and_keeps_recording(cfg: Config) -> None:

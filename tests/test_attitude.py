@@ -11,7 +11,7 @@ from attitude_ctrl.rti import AttitudeRTI
 from foundation.config import Config
 from foundation.scenarios import get
 from foundation.state import hover_state
-from plant import model
+from model import quadrotor
 from position_ctrl.ocp import PositionOCP
 from position_ctrl.reference import reference_trajectory
 
@@ -30,7 +30,7 @@ def tilted_problem(cfg: Config, angle: float) -> tuple[np.ndarray, np.ndarray, n
     N = cfg.attitude.N
     X_ref = np.zeros((N + 1, 7))
     X_ref[:, 0:4] = [np.cos(angle / 2), np.sin(angle / 2) * 0.6, np.sin(angle / 2) * 0.8, 0]
-    U_ref = np.tile(model.hover_control(cfg.airframe), (N, 1))
+    U_ref = np.tile(quadrotor.hover_control(cfg.airframe), (N, 1))
     xa0 = np.r_[1.0, 0, 0, 0, 0.2, -0.1, 0.05]
     return xa0, X_ref, U_ref
 
@@ -52,12 +52,12 @@ def test_rti_respects_motor_limits_when_they_bind(rti: AttitudeRTI, reference: A
     xa0, X_ref, U_ref = tilted_problem(cfg, 1.0)  # demands far more torque than the motors give
     sol = rti.step(xa0, X_ref, U_ref)
     assert sol.ok
-    s = model.inverse_drive_map(cfg.airframe) @ sol.u / cfg.airframe.omega_max**2
+    s = quadrotor.inverse_drive_map(cfg.airframe) @ sol.u / cfg.airframe.omega_max**2
     assert s.min() >= -1e-9 and s.max() <= 1 + 1e-9
     assert s.max() > 0.999 or s.min() < 1e-3  # some motor is at a limit
     full = reference.solve(xa0, X_ref, U_ref)
-    assert model.motor_limit_excess(cfg.airframe, full.u) < 1e-6
-    s_full = model.inverse_drive_map(cfg.airframe) @ full.u / cfg.airframe.omega_max**2
+    assert quadrotor.motor_limit_excess(cfg.airframe, full.u) < 1e-6
+    s_full = quadrotor.inverse_drive_map(cfg.airframe) @ full.u / cfg.airframe.omega_max**2
     assert s_full.max() > 0.999 or s_full.min() < 1e-6  # the fully solved OCP saturates a motor as well
 
 
@@ -104,12 +104,12 @@ def test_resampling_reproduces_the_prediction_between_nodes(
     ratio = cfg.ticks_p // cfg.ticks_a
     rs = Resampler(cfg.airframe, cfg.attitude.h, ratio)
     rs.set_trajectory(X, U)
-    f_a = model.rk4(model.dynamics(cfg.airframe), cfg.attitude.h)
+    f_a = quadrotor.rk4(quadrotor.dynamics(cfg.airframe), cfg.attitude.h)
     for k in range(10):
         xs, _ = rs.window(k * ratio, ratio)
         end = np.asarray(f_a(xs[-1], U[k], np.zeros(3))).ravel()
-        assert np.abs(end[model.P] - X[k + 1, model.P]).max() < 2e-3
-        assert np.abs(end[model.Q] - X[k + 1, model.Q]).max() < 2e-3
+        assert np.abs(end[quadrotor.P] - X[k + 1, quadrotor.P]).max() < 2e-3
+        assert np.abs(end[quadrotor.Q] - X[k + 1, quadrotor.Q]).max() < 2e-3
     # with h_a = h_p the resampled trajectory is the prediction itself, to the bit
     same = Resampler(cfg.airframe, cfg.position.h, 1)
     same.set_trajectory(X, U)
@@ -125,9 +125,9 @@ def test_resampling_in_pieces_gives_the_whole_node_simulation_bit_for_bit(
 
     X, U = step_solution
     ratio = cfg.ticks_p // cfg.ticks_a
-    f_a = model.rk4(model.dynamics(cfg.airframe), cfg.attitude.h, 1)
-    x, u = ca.SX.sym("x", model.NX), ca.SX.sym("u", model.NU)
-    whole = ca.Function("f", [x, u], [f_a(x, u, ca.SX.zeros(model.ND))]).mapaccum("whole", ratio - 1)
+    f_a = quadrotor.rk4(quadrotor.dynamics(cfg.airframe), cfg.attitude.h, 1)
+    x, u = ca.SX.sym("x", quadrotor.NX), ca.SX.sym("u", quadrotor.NU)
+    whole = ca.Function("f", [x, u], [f_a(x, u, ca.SX.zeros(quadrotor.ND))]).mapaccum("whole", ratio - 1)
 
     def node(k: int) -> np.ndarray:
         if k >= len(U):
@@ -159,4 +159,4 @@ def test_resampled_quaternions_stay_unit(cfg: Config, step_solution: tuple[np.nd
     rs.set_trajectory(X, U)
     xs, _ = rs.window(0, 400)
     # RK4 at h_p does not keep |q| = 1 exactly: the prediction drifts by ~1e-5, the fine grid adds nothing
-    assert np.abs(np.linalg.norm(xs[:, model.Q], axis=1) - 1).max() < 1e-4
+    assert np.abs(np.linalg.norm(xs[:, quadrotor.Q], axis=1) - 1).max() < 1e-4

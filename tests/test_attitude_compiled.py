@@ -11,7 +11,7 @@ import pytest
 from attitude_ctrl.rti import AttitudeRTI
 from foundation import scenarios
 from foundation.config import Config
-from plant import model
+from model import quadrotor
 from quadcascade import cosim, metrics
 
 CFG = Config()
@@ -23,7 +23,7 @@ def tilted(angle: float, w: tuple[float, float, float]) -> tuple[np.ndarray, np.
     N = CFG.attitude.N
     X_ref = np.zeros((N + 1, 7))
     X_ref[:, 0:4] = [np.cos(angle / 2), np.sin(angle / 2) * 0.6, np.sin(angle / 2) * 0.8, 0]
-    U_ref = np.tile(model.hover_control(CFG.airframe), (N, 1))
+    U_ref = np.tile(quadrotor.hover_control(CFG.airframe), (N, 1))
     return np.r_[1.0, 0, 0, 0, w], X_ref, U_ref
 
 
@@ -52,7 +52,7 @@ def test_compiled_and_interpreted_rti_agree(rtis: tuple[AttitudeRTI, AttitudeRTI
         np.testing.assert_allclose(a.U, b.U, rtol=0, atol=1e-12 * np.abs(b.U).max())
         np.testing.assert_allclose(a.X, b.X, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(a.u, a.U[0])
-        s = model.inverse_drive_map(CFG.airframe) @ a.u / CFG.airframe.omega_max**2
+        s = quadrotor.inverse_drive_map(CFG.airframe) @ a.u / CFG.airframe.omega_max**2
         saturated |= bool(s.max() > 1 - 1e-9 or s.min() < 1e-9)
         xa0 = a.X[1]
     if angle == 1.0:
@@ -121,7 +121,7 @@ def test_failed_qp_falls_back_to_the_saturated_reference(rtis: tuple[AttitudeRTI
     U_bad[1] = np.inf
     sol = compiled.step(xa0, X_ref, U_bad)
     assert not sol.ok
-    s = model.inverse_drive_map(CFG.airframe) @ sol.u / CFG.airframe.omega_max**2
+    s = quadrotor.inverse_drive_map(CFG.airframe) @ sol.u / CFG.airframe.omega_max**2
     assert np.all(np.isfinite(sol.u)) and s.min() >= -1e-9 and s.max() <= 1 + 1e-9
 
 
@@ -145,7 +145,7 @@ def test_folded_condensing_beyond_fold_above_agrees_with_qpoases() -> None:
         cfg_c.airframe, cfg_c.attitude)[1] is compiled.function
     X_ref = np.zeros((N + 1, 7))
     X_ref[:, 0:4] = [np.cos(0.5), np.sin(0.5) * 0.6, np.sin(0.5) * 0.8, 0]
-    U_ref = np.tile(model.hover_control(CFG.airframe), (N, 1))
+    U_ref = np.tile(quadrotor.hover_control(CFG.airframe), (N, 1))
     xa0 = np.r_[1.0, 0, 0, 0, 2.0, -1.0, 0.5]
     for _ in range(10):
         a, b = compiled.step(xa0, X_ref, U_ref), interpreted.step(xa0, X_ref, U_ref)

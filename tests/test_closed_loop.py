@@ -8,7 +8,7 @@ import pytest
 from foundation.config import Config
 from foundation.runargs import CONTROLLERS
 from foundation.scenarios import RECT_CORNERS, RECT_SIDE, RECT_SPEED, RECT_START, get
-from plant import model
+from model import quadrotor
 from quadcascade import cosim, metrics
 from quadcascade.cosim import RunResult
 
@@ -25,9 +25,9 @@ def step_runs(cfg: Config) -> dict[str, RunResult]:
 
 def test_both_controllers_settle_at_the_target(step_runs: dict[str, RunResult]) -> None:
     for r in step_runs.values():
-        final = r.X[-1, model.P]
+        final = r.X[-1, quadrotor.P]
         np.testing.assert_allclose(final, [0.0, 1.0, 0.0], atol=0.02)
-        assert np.abs(r.X[-1, model.V]).max() < 0.05
+        assert np.abs(r.X[-1, quadrotor.V]).max() < 0.05
         # settled: the last second stays within 3 cm of the target
         last = r.t >= r.t[-1] - 1.0
         assert np.abs(r.X[last, 1] - 1.0).max() < 0.03
@@ -43,7 +43,7 @@ def test_cascade_and_monolithic_agree_without_disturbance(step_runs: dict[str, R
 def test_every_applied_control_satisfies_the_motor_limits(step_runs: dict[str, RunResult], cfg: Config) -> None:
     for r in step_runs.values():
         assert r.motor_limit_violations == 0
-        excess = max(model.motor_limit_excess(cfg.airframe, u) for u in r.U)
+        excess = max(quadrotor.motor_limit_excess(cfg.airframe, u) for u in r.U)
         assert excess < 1e-6
         assert np.all((r.omega >= 0) & (r.omega <= cfg.airframe.omega_max))
     assert step_runs["cascade"].qp_failures == 0

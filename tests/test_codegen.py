@@ -1,4 +1,4 @@
-"""Compiled CasADi functions (plant.codegen) and the built-in plant's compiled step (issue 11)."""
+"""Compiled CasADi functions (model.codegen) and the built-in plant's compiled step (issue 11)."""
 
 from __future__ import annotations
 
@@ -10,13 +10,13 @@ import pytest
 
 from foundation.config import Airframe, Sim
 from foundation.state import hover_state
-from plant import codegen, model
+from model import codegen, quadrotor
 from plant.fmu.build import build_fmu
 from plant.fmu_plant import FmuPlant
 from plant.simulator import BuiltinPlant, PlantError
 
 AF, SIM = Airframe(), Sim()
-HOVER = model.hover_speeds(AF)
+HOVER = quadrotor.hover_speeds(AF)
 
 
 def commands(n: int) -> np.ndarray:
@@ -29,7 +29,7 @@ def commands(n: int) -> np.ndarray:
 
 def fly(plant: BuiltinPlant | FmuPlant, n: int, seed: int = 4) -> np.ndarray:
     x0 = hover_state()
-    x0[model.W] = [0.3, -0.2, 0.1]
+    x0[quadrotor.W] = [0.3, -0.2, 0.1]
     plant.reset(x0, seed)
     return np.array([plant.state] + [plant.step(w) for w in commands(n)])
 
@@ -58,7 +58,7 @@ def test_compiled_plant_flies_the_casadi_plants_trajectory_bit_for_bit() -> None
     interpreted = BuiltinPlant(AF, SIM, sigma=3.0, compiled=False)
     assert interpreted._compiled is None
     xc, xi = fly(compiled, n), fly(interpreted, n)
-    assert np.ptp(xc[:, model.W], axis=0).max() > 0.1  # it really moved
+    assert np.ptp(xc[:, quadrotor.W], axis=0).max() > 0.1  # it really moved
     np.testing.assert_array_equal(xc, xi)
     assert compiled.stats == interpreted.stats and compiled.stats.saturated_commands > 0
 
@@ -83,7 +83,7 @@ def test_plant_still_refuses_bad_commands_and_states() -> None:
         with pytest.raises(PlantError, match="not 4 finite motor speeds"):
             plant.step(np.array(bad))
     x = hover_state()
-    x[model.W] = [1e200, 0, 0]  # the next state overflows
+    x[quadrotor.W] = [1e200, 0, 0]  # the next state overflows
     plant.reset(x, 0)
     with pytest.raises(PlantError, match="plant state at tick 1"):
         for _ in range(3):
@@ -185,7 +185,7 @@ def test_without_a_compiler_the_same_functions_run_in_casadi(tmp_path: Path, mon
     X_ref, U_ref = reference_trajectory(scenarios.get("step").setpoint, 0.9, 30, 0.3, cfg.airframe)
     xa0 = np.r_[1.0, 0, 0, 0, 0.2, -0.1, 0.05]
     Xa = np.tile([np.cos(0.15), 0.6 * np.sin(0.15), 0.8 * np.sin(0.15), 0, 0, 0, 0], (6, 1))
-    Ua = np.tile(model.hover_control(AF), (5, 1))
+    Ua = np.tile(quadrotor.hover_control(AF), (5, 1))
 
     def everything() -> tuple[object, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         _clear_memos()

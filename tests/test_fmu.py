@@ -23,7 +23,7 @@ from fmpy.validation import validate_fmu
 
 from foundation.config import Airframe, Sim
 from foundation.state import STATE_NAMES, hover_state
-from plant import model
+from model import quadrotor
 from plant.fmu import FmuError, FmuMapping, build_fmu, check_fmu, fmu_main
 from plant.fmu import build as fmu_build
 from plant.fmu_plant import FmuPlant
@@ -32,7 +32,7 @@ from plant.simulator import BuiltinPlant, Disturbance, Plant, PlantError
 AF = Airframe()
 SIM = Sim()
 SIGMA = 0.8  # rad/s^2
-HOVER = model.motor_speeds(AF, model.hover_control(AF))
+HOVER = quadrotor.motor_speeds(AF, quadrotor.hover_control(AF))
 
 Fmi = Literal[2, 3]
 FMI = pytest.mark.parametrize("fmi", [2, 3])
@@ -109,9 +109,9 @@ def command(k: int) -> np.ndarray:
 
 def x_start() -> np.ndarray:
     x0 = hover_state((1.0, -2.0, -3.0), yaw=0.4)
-    x0[model.V] = (0.5, -0.2, 0.1)
-    x0[model.W] = (0.2, -0.1, 0.3)
-    x0[model.Q] *= 1.0 + 1e-6  # not quite unit: both plants renormalise at reset
+    x0[quadrotor.V] = (0.5, -0.2, 0.1)
+    x0[quadrotor.W] = (0.2, -0.1, 0.3)
+    x0[quadrotor.Q] *= 1.0 + 1e-6  # not quite unit: both plants renormalise at reset
     return x0
 
 
@@ -318,11 +318,11 @@ def test_step_function_is_the_builtin_model() -> None:
         p = [af.mass, *af.inertia, af.a, af.b, af.c]
         rng = np.random.default_rng(3)
         for _ in range(50):
-            x = x_start() + 0.1 * rng.standard_normal(model.NX)
+            x = x_start() + 0.1 * rng.standard_normal(quadrotor.NX)
             w = HOVER + 50 * rng.standard_normal(4)
             d = rng.standard_normal(3)
             xb = np.asarray(builtin._step_fn(x, w, d)).reshape(-1)
-            xb[model.Q] /= np.linalg.norm(xb[model.Q])
+            xb[quadrotor.Q] /= np.linalg.norm(xb[quadrotor.Q])
             xf = np.asarray(fn(x, w, d, p)).reshape(-1)
             assert np.max(np.abs(xb - xf)) < 1e-14
 
@@ -341,10 +341,10 @@ def test_open_loop_matches_builtin(fmus: Fmus, fmi: int, fmu_sets: Callable[[int
         assert fmu.stats.saturated_commands == builtin.stats.saturated_commands > 0
         if fmi == 3:
             assert fmu.get(["time"])[0] == pytest.approx(n * SIM.dt)
-    assert np.max(np.abs(xb[:, model.P] - xf[:, model.P])) < 1e-9
+    assert np.max(np.abs(xb[:, quadrotor.P] - xf[:, quadrotor.P])) < 1e-9
     assert np.max(np.abs(xb - xf)) < 1e-9
-    assert np.ptp(xb[:, model.P], axis=0).max() > 0.5  # it really moved
-    assert np.allclose(np.linalg.norm(xf[:, model.Q], axis=1), 1.0, atol=1e-15)
+    assert np.ptp(xb[:, quadrotor.P], axis=0).max() > 0.5  # it really moved
+    assert np.allclose(np.linalg.norm(xf[:, quadrotor.Q], axis=1), 1.0, atol=1e-15)
     with FmuPlant(fmu_sets(OTHER[fmi]).nominal, AF, SIM, sigma=SIGMA) as other:
         assert np.array_equal(run(other, n), xf)  # the same compiled step as the other version's FMU
 
@@ -365,8 +365,8 @@ def test_closed_loop_matches_builtin(fmus: Fmus, fmi: int, controller: str) -> N
                    plant=BuiltinPlant(cfg.airframe, cfg.sim, 2.0), **kw)
     with FmuPlant(fmus.nominal, cfg.airframe, cfg.sim, 2.0) as fmu:
         rf = cosim.run(cfg, scenario, controller, plant=fmu, plant_name=f"fmu{fmi}", **kw)  # type: ignore[arg-type]
-    assert np.ptp(rb.X[:, model.P], axis=0).max() > 0.5
-    assert np.max(np.abs(rb.X[:, model.P] - rf.X[:, model.P])) < 1e-9
+    assert np.ptp(rb.X[:, quadrotor.P], axis=0).max() > 0.5
+    assert np.max(np.abs(rb.X[:, quadrotor.P] - rf.X[:, quadrotor.P])) < 1e-9
     assert np.max(np.abs(rb.X - rf.X)) < 1e-9
 
 
@@ -467,7 +467,7 @@ def test_state_before_reset_and_bad_commands(fmus: Fmus, fmi: int) -> None:
         with pytest.raises(PlantError, match="not 4 finite motor speeds"):
             fmu.step(np.array([1.0, np.nan, 1.0, 1.0]))
         with pytest.raises(PlantError, match="quaternion"):
-            fmu.reset(np.zeros(model.NX), 0)
+            fmu.reset(np.zeros(quadrotor.NX), 0)
         with pytest.raises(PlantError, match="13"):
             fmu.reset(np.zeros(5), 0)
 
@@ -501,7 +501,7 @@ def test_mapping_table_other_names_and_units(fmus: Fmus, fmi: int, tmp_path: Pat
         q_fmu = fmu.get(["body.qw", "body.qx", "body.qy", "body.qz"])
     xb = run(builtin, 1500)
     assert np.max(np.abs(xb - xf)) < 1e-9
-    assert np.allclose(q_fmu, -xf[-1, model.Q])
+    assert np.allclose(q_fmu, -xf[-1, quadrotor.Q])
     report = check_fmu(third, mapping)
     assert "omega0 -> rotor0.n_rpm [rad/s] x9.5493" in report
 
@@ -697,8 +697,8 @@ def test_variant_runs_and_matches_its_model(fmus: Fmus, fmi: int) -> None:
         w = np.clip(command(k), 0.0, AF.omega_max)
         stats_cmds.append(w)
         x = np.asarray(fn(x, w, dist.sample(), p)).reshape(-1)
-    assert np.max(np.abs(x[: model.NX] - xf[-1])) < 1e-9
-    assert np.max(np.abs(x[model.NX:] - motors)) < 1e-9
+    assert np.max(np.abs(x[: quadrotor.NX] - xf[-1])) < 1e-9
+    assert np.max(np.abs(x[quadrotor.NX:] - motors)) < 1e-9
     # the motors lag the command, and the variant differs from the nominal plant
     assert np.max(np.abs(motors - stats_cmds[-1])) > 1.0
     assert np.max(np.abs(run(BuiltinPlant(AF, SIM, sigma=SIGMA), n) - xf)) > 1e-3
@@ -707,14 +707,14 @@ def test_variant_runs_and_matches_its_model(fmus: Fmus, fmi: int) -> None:
 def test_variant_gyroscopic_term() -> None:
     """With I = diag(1, 2, 3) the gyroscopic term -Omega x (I Omega) shows in the angular rates."""
     f = fmu_build.plant_ode("motors", "motorlag_gyro", AF.g)
-    x = np.zeros(model.NX + 4)
-    x[model.Q] = (1.0, 0.0, 0.0, 0.0)
-    x[model.W] = (1.0, 2.0, 3.0)
+    x = np.zeros(quadrotor.NX + 4)
+    x[quadrotor.Q] = (1.0, 0.0, 0.0, 0.0)
+    x[quadrotor.W] = (1.0, 2.0, 3.0)
     p = [1.0, 1.0, 2.0, 3.0, AF.a, AF.b, AF.c, 0.02]
     xdot = np.asarray(f(x, np.zeros(4), np.zeros(3), p)).reshape(-1)
     omega = np.array([1.0, 2.0, 3.0])
     expected = -np.cross(omega, np.array([1.0, 2.0, 3.0]) * omega) / np.array([1.0, 2.0, 3.0])
-    assert np.allclose(xdot[model.W], expected)
+    assert np.allclose(xdot[quadrotor.W], expected)
 
 
 # --- check_fmu and the CLI -----------------------------------------------------------------------

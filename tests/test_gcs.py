@@ -31,7 +31,7 @@ from bridge.mavlink_mapping import mavlink
 from bridge.messages import ActuatorMsg
 from foundation import errors, verdict
 from foundation.config import Config
-from plant import model
+from model import quadrotor
 from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant
 from quadcascade import recorder
@@ -151,7 +151,7 @@ def test_malformed_ground_station_input_is_counted_never_raised(cfg: Config) -> 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_the_plant_idles_the_motors_while_the_flight_controller_is_disarmed(cfg: Config, mode: str) -> None:
     h = PlantHandler(cfg, BuiltinPlant(cfg.airframe, cfg.sim), mode, n_ticks=40, seed=0)  # type: ignore[arg-type]
-    hover = model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
+    hover = quadrotor.motor_speeds(cfg.airframe, quadrotor.hover_control(cfg.airframe))
     a = cfg.ticks_a
     for k in range(0, 40, a):
         armed = not 10 <= k < 20

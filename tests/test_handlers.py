@@ -11,7 +11,7 @@ from bridge.messages import ActuatorMsg, StateMsg
 from foundation.config import Config
 from foundation.scenarios import get
 from foundation.state import Prediction, hover_state
-from plant import model
+from model import quadrotor
 from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant
 from position_ctrl.handler import PositionHandler
@@ -90,7 +90,7 @@ def test_monolithic_passes_the_first_control_through_and_holds_it(cfg: Config, r
     cmd = att.on_state(hover_state_msg(0))
     assert cmd is not None
     np.testing.assert_array_equal(att.rec.U[-1], ref0.U[0])
-    np.testing.assert_array_equal(cmd.omega, model.motor_speeds(cfg.airframe, ref0.U[0]))
+    np.testing.assert_array_equal(cmd.omega, quadrotor.motor_speeds(cfg.airframe, ref0.U[0]))
     for tick in range(cfg.ticks_a, cfg.ticks_a * 10, cfg.ticks_a):
         assert att.on_state(hover_state_msg(tick)) is not None
     later = att.on_state(hover_state_msg(cfg.ticks_a * 10))
@@ -124,7 +124,7 @@ def test_attitude_realtime_starts_with_a_reference_and_reports_its_loss(cfg: Con
 def test_plant_lockstep_steps_only_on_the_awaited_command(cfg: Config) -> None:
     plant = BuiltinPlant(cfg.airframe, cfg.sim)
     h = PlantHandler(cfg, plant, "lockstep", n_ticks=5, seed=0)
-    omega = model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
+    omega = quadrotor.motor_speeds(cfg.airframe, quadrotor.hover_control(cfg.airframe))
     assert h.on_actuator(ActuatorMsg(3, 0, 0, omega)) is None and h.counter["future"] == 1  # not published yet
     s = h.on_actuator(ActuatorMsg(0, 0, 0, omega))
     assert s is not None and s.tick == cfg.ticks_a  # the command is held for h_a
@@ -139,7 +139,7 @@ def test_plant_lockstep_steps_only_on_the_awaited_command(cfg: Config) -> None:
 def test_plant_realtime_counts_deadline_misses_and_holds(cfg: Config) -> None:
     plant = BuiltinPlant(cfg.airframe, cfg.sim)
     h = PlantHandler(cfg, plant, "realtime", n_ticks=100, seed=0)
-    omega = model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
+    omega = quadrotor.motor_speeds(cfg.airframe, quadrotor.hover_control(cfg.airframe))
     h.on_actuator(ActuatorMsg(0, 0, 0, omega))
     for _ in range(10):
         h.advance(0)

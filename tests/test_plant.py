@@ -7,12 +7,12 @@ import pytest
 
 from foundation.config import Config
 from foundation.state import hover_state
-from plant import model
+from model import quadrotor
 from plant.simulator import BuiltinPlant, Disturbance, PlantError
 
 
 def hover_omega(cfg: Config) -> np.ndarray:
-    return model.motor_speeds(cfg.airframe, model.hover_control(cfg.airframe))
+    return quadrotor.motor_speeds(cfg.airframe, quadrotor.hover_control(cfg.airframe))
 
 
 def test_hover_stays_put_and_ticks_count(cfg: Config) -> None:
@@ -27,12 +27,12 @@ def test_hover_stays_put_and_ticks_count(cfg: Config) -> None:
 def test_quaternion_stays_unit_while_spinning(cfg: Config) -> None:
     p = BuiltinPlant(cfg.airframe, cfg.sim, sigma=5.0)
     x0 = hover_state()
-    x0[model.W] = [3.0, -2.0, 5.0]
+    x0[quadrotor.W] = [3.0, -2.0, 5.0]
     p.reset(x0, seed=3)
     w = hover_omega(cfg) * np.array([1.01, 0.99, 1.0, 1.0])
     for _ in range(2000):
         x = p.step(w)
-    assert abs(np.linalg.norm(x[model.Q]) - 1) < 1e-14
+    assert abs(np.linalg.norm(x[quadrotor.Q]) - 1) < 1e-14
 
 
 def test_disturbance_is_seeded_and_has_sigma() -> None:
@@ -48,8 +48,8 @@ def test_disturbance_changes_only_the_angular_rates_first(cfg: Config) -> None:
     p = BuiltinPlant(cfg.airframe, cfg.sim, sigma=10.0)
     p.reset(hover_state(), seed=1)
     x = p.step(hover_omega(cfg))
-    assert np.linalg.norm(x[model.W]) > 0
-    np.testing.assert_allclose(x[model.P], 0, atol=1e-9)
+    assert np.linalg.norm(x[quadrotor.W]) > 0
+    np.testing.assert_allclose(x[quadrotor.P], 0, atol=1e-9)
 
 
 def test_bad_commands_and_states_are_rejected(cfg: Config) -> None:
@@ -60,7 +60,7 @@ def test_bad_commands_and_states_are_rejected(cfg: Config) -> None:
     with pytest.raises(PlantError, match="not 4 finite motor speeds"):
         p.step(np.ones(3))
     bad = hover_state()
-    bad[model.V][1] = np.inf
+    bad[quadrotor.V][1] = np.inf
     with pytest.raises(PlantError, match="initial state entry vy is inf"):
         p.reset(bad, seed=0)
     with pytest.raises(PlantError, match="sigma"):

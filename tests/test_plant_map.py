@@ -25,7 +25,7 @@ from foreign_fmu import FOREIGN_MAP, build_bouncing_ball, build_foreign
 from foundation import config as config_mod
 from foundation.config import Airframe, Config, ConfigError, Sim
 from foundation.state import hover_state
-from plant import model
+from model import quadrotor
 from plant.factory import make_plant
 from plant.fmu import FmuError, build_fmu, fmu_main
 from plant.fmu.mapping import load_mapping, mapping_from_config
@@ -71,10 +71,10 @@ def one_line(r: subprocess.CompletedProcess[str], code: int = 2) -> str:
 def open_loop(plant: FmuPlant | BuiltinPlant, n: int = 2000) -> np.ndarray:
     """A varying motor command from an excited initial state (rates, velocity, yaw)."""
     x0 = hover_state((1.0, -2.0, -3.0), yaw=0.4)
-    x0[model.V] = (0.5, -0.2, 0.1)
-    x0[model.W] = (0.2, -0.1, 0.3)
+    x0[quadrotor.V] = (0.5, -0.2, 0.1)
+    x0[quadrotor.W] = (0.2, -0.1, 0.3)
     plant.reset(x0, 11)
-    hover = model.hover_speeds(AF)
+    hover = quadrotor.hover_speeds(AF)
     xs = [plant.state]
     for k in range(n):
         xs.append(plant.step(hover + 40.0 * np.sin(0.013 * k + np.arange(4)) + 15.0 * np.cos(0.071 * k)))

@@ -8,7 +8,7 @@ import pytest
 from foundation.config import Config
 from foundation.scenarios import get
 from foundation.state import Prediction, hover_state
-from plant import model
+from model import quadrotor
 from position_ctrl.ocp import PositionOCP, SolverError
 from position_ctrl.reference import reference_trajectory
 from quadcascade import cosim, metrics
@@ -33,7 +33,7 @@ def test_hover_reference_from_hover_gives_hover(ocp: PositionOCP, cfg: Config) -
     sol = ocp.step(hover_state(), X_ref, U_ref)
     assert ocp.info is not None and ocp.info.success
     np.testing.assert_allclose(sol.U, U_ref, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(sol.X[:, model.P], 0.0, atol=1e-6)
+    np.testing.assert_allclose(sol.X[:, quadrotor.P], 0.0, atol=1e-6)
 
 
 def test_step_solution_is_dynamically_consistent_and_within_motor_limits(ocp: PositionOCP, cfg: Config) -> None:
@@ -41,11 +41,11 @@ def test_step_solution_is_dynamically_consistent_and_within_motor_limits(ocp: Po
     X_ref, U_ref = reference_trajectory(get("step").setpoint, 0.9, 30, 0.3, cfg.airframe)
     sol = ocp.step(hover_state(), X_ref, U_ref)
     assert ocp.info is not None and ocp.info.success, ocp.info
-    f = model.rk4(model.dynamics(cfg.airframe), 0.3)
+    f = quadrotor.rk4(quadrotor.dynamics(cfg.airframe), 0.3)
     for k in range(30):
         np.testing.assert_allclose(np.asarray(f(sol.X[k], sol.U[k], np.zeros(3))).ravel(), sol.X[k + 1],
                                    atol=1e-7)
-        assert model.motor_limit_excess(cfg.airframe, sol.U[k]) < 1e-6
+        assert quadrotor.motor_limit_excess(cfg.airframe, sol.U[k]) < 1e-6
     assert sol.X[-1, 1] == pytest.approx(1.0, abs=0.02)  # the prediction reaches the target
     assert sol.X[2, 1] > 0.05  # and moves towards it early (preview)
 
@@ -98,11 +98,11 @@ def test_fatrop_solves_the_same_ocp_as_ipopt(ocp: PositionOCP, fatrop_ocp: Posit
     """fatrop gets the NLP in its stage-wise layout; the solution, mapped back, is IPOPT's."""
     (ip_cold, ip_warm), (fa_cold, fa_warm) = _cold_then_warm(ocp, cfg), _cold_then_warm(fatrop_ocp, cfg)
     np.testing.assert_allclose(fa_cold.U[0], ip_cold.U[0], rtol=0, atol=1e-8)
-    np.testing.assert_allclose(fa_cold.X[:, model.P], ip_cold.X[:, model.P], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(fa_cold.X[:, quadrotor.P], ip_cold.X[:, quadrotor.P], rtol=0, atol=1e-6)
     np.testing.assert_allclose(fa_cold.U, ip_cold.U, rtol=0, atol=1e-5)
     # warm-started from each solver's own previous solution: equal to the solvers' tolerances
     np.testing.assert_allclose(fa_warm.U[0], ip_warm.U[0], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(fa_warm.X[:, model.P], ip_warm.X[:, model.P], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(fa_warm.X[:, quadrotor.P], ip_warm.X[:, quadrotor.P], rtol=0, atol=1e-5)
 
 
 @pytest.mark.slow
@@ -111,5 +111,5 @@ def test_fatrop_flies_the_step_like_ipopt(cfg: Config) -> None:
     runs = {s: cosim.run(cfg.replace(position={"solver": s}), step, "cascade") for s in ("ipopt", "fatrop")}
     mse = {s: metrics.mse_cm2(r.X[:, 0:3], r.P_ref) for s, r in runs.items()}
     assert mse["fatrop"] == pytest.approx(mse["ipopt"], rel=1e-4), mse
-    assert np.abs(runs["fatrop"].X[:, model.P] - runs["ipopt"].X[:, model.P]).max() < 1e-4
+    assert np.abs(runs["fatrop"].X[:, quadrotor.P] - runs["ipopt"].X[:, quadrotor.P]).max() < 1e-4
     assert runs["fatrop"].motor_limit_violations == 0 and runs["fatrop"].qp_failures == 0

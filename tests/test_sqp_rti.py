@@ -12,7 +12,7 @@ from foundation import scenarios
 from foundation.config import Config
 from foundation.scenarios import get
 from foundation.state import hover_state
-from plant import model
+from model import quadrotor
 from position_ctrl import sqp_rti
 from position_ctrl.ocp import PositionOCP
 from position_ctrl.reference import reference_trajectory
@@ -24,7 +24,7 @@ IPOPT_TIGHT = Config().replace(position={"solver": "ipopt", "tol": 1e-12})
 
 def moving_state() -> np.ndarray:
     x = hover_state() + np.r_[0.3, -0.2, 0.1, 0.5, 0.0, -0.3, 0.0, 0.05, -0.03, 0.1, 0.5, -0.4, 0.2]
-    x[model.Q] /= np.linalg.norm(x[model.Q])
+    x[quadrotor.Q] /= np.linalg.norm(x[quadrotor.Q])
     return x
 
 
@@ -38,8 +38,8 @@ def problems() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     X_ref, U_ref = reference_trajectory(get("rectangle").setpoint, 2.0, 30, 0.3, af)
     out.append(("rectangle", moving_state(), X_ref, U_ref))
     X_ref = np.tile(hover_state(), (31, 1))
-    X_ref[:, model.P] = [0.0, 1.0, -2.0]
-    out.append(("climb", hover_state(), X_ref, np.tile(model.hover_control(af), (30, 1))))
+    X_ref[:, quadrotor.P] = [0.0, 1.0, -2.0]
+    out.append(("climb", hover_state(), X_ref, np.tile(quadrotor.hover_control(af), (30, 1))))
     return out
 
 
@@ -75,7 +75,7 @@ def test_iterated_rti_converges_to_the_ipopt_solution(rti: PositionOCP, name: st
     np.testing.assert_allclose(X, full.X, rtol=0, atol=1e-8)
     np.testing.assert_allclose(U, full.U, rtol=0, atol=1e-8 * np.abs(full.U).max())
     if name == "climb":  # the motor box binds: the boxed QP was needed and IPOPT's solution is at both limits
-        s = (model.inverse_drive_map(RTI.airframe) @ full.U.T) / RTI.airframe.omega_max**2
+        s = (quadrotor.inverse_drive_map(RTI.airframe) @ full.U.T) / RTI.airframe.omega_max**2
         assert s.max() > 1 - 1e-6 and s.min() < 1e-6
         assert any(r.qp == "box" for r in reports)
     else:

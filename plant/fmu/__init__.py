@@ -1,7 +1,7 @@
 """The plant as an FMI co-simulation FMU: build it from the one model, check it, run it.
 
 * :func:`build_fmu` -- generate, compile (gcc, cached) and zip an FMI 2.0 or 3.0 co-simulation FMU of
-  eq. 3 (or a variant) from :mod:`plant.model`.
+  eq. 3 (or a variant) from :mod:`model.quadrotor`.
 * :func:`check_fmu` -- a report of what :class:`plant.fmu_plant.FmuPlant` would use, or an
   :class:`FmuError`.
 * :func:`fmu_main` -- the ``build`` / ``check`` subcommands for the CLI.

@@ -18,7 +18,7 @@ import numpy as np
 
 from foundation.config import Airframe, Sim
 from foundation.state import hover_state
-from plant import model
+from model import quadrotor
 from plant.fmu.build import build_fmu
 from plant.fmu_plant import FmuPlant
 from plant.simulator import BuiltinPlant, Plant
@@ -45,7 +45,7 @@ def bench_fmu(n_steps: int = 5000, fmu: Path | None = None, fmi_version: Literal
     of the medians (FMU / built-in). Builds (or takes from the cache) the nominal FMU of FMI
     version ``fmi_version`` if ``fmu`` is not given."""
     af, sim = Airframe(), Sim()
-    hover = model.hover_speeds(af)
+    hover = quadrotor.hover_speeds(af)
     k = np.arange(n_steps)[:, None]
     commands = hover + 5.0 * np.sin(0.01 * k + np.arange(4))
     with tempfile.TemporaryDirectory(prefix="qc_bench_") as tmp:

@@ -1,8 +1,8 @@
-"""Export the plant as an FMI 2.0 or 3.0 co-simulation FMU generated from the one model (plant.model).
+"""Export the plant as an FMI 2.0 or 3.0 co-simulation FMU generated from the one model (model.quadrotor).
 
 The FMU's model is a CasADi step function ``qc_step(x, u, d, p) -> x_next`` over one fixed
 internal step ``dt`` (``substeps`` RK4 sub-steps, quaternion renormalised at the end, exactly
-as :class:`plant.simulator.BuiltinPlant` does per tick) of :func:`plant.model.ode`, the model's
+as :class:`plant.simulator.BuiltinPlant` does per tick) of :func:`model.quadrotor.ode`, the model's
 own expressions with the airframe as the parameter vector ``p``. CasADi generates its C code; a hand
 written FMI wrapper (``fmi2_wrapper.c`` or ``fmi3_wrapper.c``, both including the shared,
 version-independent ``qc_core.h``) and a generated ``qc_config.h`` turn it into an FMU. The
@@ -30,7 +30,7 @@ mode, and ``sources/buildDescription.xml`` describing how to compile ``sources/`
 
 Builds are cached under ``~/.cache/quadcascade/fmu/<hash>/`` (``$XDG_CACHE_HOME`` honoured)
 by a hash of the generated sources and the compiler command, so an identical build does not
-run gcc again (the mechanism of :mod:`plant.codegen`, shared with the compiled plant step and
+run gcc again (the mechanism of :mod:`model.codegen`, shared with the compiled plant step and
 the stages' compiled solvers).
 """
 
@@ -51,13 +51,13 @@ import casadi as ca
 from foundation import __version__
 from foundation.config import Airframe
 from foundation.state import hover_state
-from plant import codegen, model
+from model import codegen, quadrotor
 from plant.fmu.mapping import DISTURBANCE_INPUTS, MOTOR_INPUTS, START_SUFFIX, WRENCH_INPUTS, FmuError
 
 Inputs = Literal["motors", "wrench"]
 
-#: The plant variants :func:`build_fmu` can export (those of :mod:`plant.model`).
-VARIANTS: dict[str, str] = model.VARIANTS
+#: The plant variants :func:`build_fmu` can export (those of :mod:`model.quadrotor`).
+VARIANTS: dict[str, str] = quadrotor.VARIANTS
 
 STEP_NAME = "qc_step"
 WRAPPER = Path(__file__).with_name("fmi2_wrapper.c")
@@ -82,7 +82,7 @@ _STATE_INFO: dict[str, tuple[str, str]] = {
     "wx": ("rad/s", "body angular rate, roll"),
     "wy": ("rad/s", "body angular rate, pitch"),
     "wz": ("rad/s", "body angular rate, yaw"),
-    **{m: ("rad/s", f"actual speed of motor {i} (first-order lag)") for i, m in enumerate(model.MOTOR_STATES)},
+    **{m: ("rad/s", f"actual speed of motor {i} (first-order lag)") for i, m in enumerate(quadrotor.MOTOR_STATES)},
 }
 
 _INPUT_INFO: dict[str, tuple[str, str]] = {
@@ -146,7 +146,7 @@ def layout(inputs: Inputs = "motors", variant: str = "nominal") -> PlantLayout:
     """The variables of the FMU for these ``inputs`` and ``variant``."""
     _check_kind(inputs, variant)
     controls = MOTOR_INPUTS if inputs == "motors" else WRENCH_INPUTS
-    return PlantLayout(model.state_names(variant), controls, DISTURBANCE_INPUTS, model.parameter_names(variant))
+    return PlantLayout(quadrotor.state_names(variant), controls, DISTURBANCE_INPUTS, quadrotor.parameter_names(variant))
 
 
 def _check_kind(inputs: str, variant: str) -> None:
@@ -159,30 +159,30 @@ def _check_kind(inputs: str, variant: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# The model: plant.model's parametrised expressions (model.ode), with the FMU's inputs
+# The model: model.quadrotor's parametrised expressions (quadrotor.ode), with the FMU's inputs
 
 
 def _symbols(inputs: Inputs, variant: str) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
     """The FMU's ``x, u, d, p`` as symbols."""
     lay = layout(inputs, variant)
-    return (ca.SX.sym("x", len(lay.states)), ca.SX.sym("u", len(lay.controls)), ca.SX.sym("d", model.ND),
+    return (ca.SX.sym("x", len(lay.states)), ca.SX.sym("u", len(lay.controls)), ca.SX.sym("d", quadrotor.ND),
             ca.SX.sym("p", len(lay.params)))
 
 
 def _model_input(inputs: Inputs, variant: str, u: ca.SX, p: ca.SX) -> ca.SX:
-    """The ``u`` of :func:`plant.model.ode` for the FMU's input ``u``: for the nominal motor plant
+    """The ``u`` of :func:`model.quadrotor.ode` for the FMU's input ``u``: for the nominal motor plant
     the wrench of the motor speeds (the drive map), otherwise ``u`` itself."""
-    return ca.mtimes(model.drive_map_p(p), u * u) if variant == "nominal" and inputs == "motors" else u
+    return ca.mtimes(quadrotor.drive_map_p(p), u * u) if variant == "nominal" and inputs == "motors" else u
 
 
 def plant_ode(inputs: Inputs = "motors", variant: str = "nominal", g: float = 9.81) -> ca.Function:
-    """The FMU's ODE ``(x, u, d, p) -> xdot``: :func:`plant.model.ode` of ``variant`` on the FMU's inputs.
+    """The FMU's ODE ``(x, u, d, p) -> xdot``: :func:`model.quadrotor.ode` of ``variant`` on the FMU's inputs.
 
     ``nominal``: eq. 3; ``u`` is the motor speeds (through the drive map) or the wrench.
-    ``motorlag_gyro``: ``x = (x13, omega_m)``, ``u`` the commanded motor speeds (see plant.model).
+    ``motorlag_gyro``: ``x = (x13, omega_m)``, ``u`` the commanded motor speeds (see model.quadrotor).
     """
     x, u, d, p = _symbols(inputs, variant)
-    xdot = model.ode(variant, g)(x, _model_input(inputs, variant, u, p), d, p)
+    xdot = quadrotor.ode(variant, g)(x, _model_input(inputs, variant, u, p), d, p)
     return ca.Function("plant_ode", [x, u, d, p], [xdot], ["x", "u", "d", "p"], ["xdot"])
 
 
@@ -194,10 +194,10 @@ def step_function(inputs: Inputs = "motors", variant: str = "nominal", dt: float
     :class:`plant.simulator.BuiltinPlant` does.
     """
     x, u, d, p = _symbols(inputs, variant)
-    rk = model.rk4(model.ode(variant, g), dt, substeps, name="plant_step")
+    rk = quadrotor.rk4(quadrotor.ode(variant, g), dt, substeps, name="plant_step")
     x_next = rk(x, _model_input(inputs, variant, u, p), d, p)
-    q = x_next[model.Q]
-    x_next = ca.vertcat(x_next[: model.Q.start], q / ca.norm_2(q), x_next[model.Q.stop:])
+    q = x_next[quadrotor.Q]
+    x_next = ca.vertcat(x_next[: quadrotor.Q.start], q / ca.norm_2(q), x_next[quadrotor.Q.stop:])
     return ca.Function(STEP_NAME, [x, u, d, p], [x_next], ["x", "u", "d", "p"], ["x_next"])
 
 
@@ -236,7 +236,7 @@ def _config_header(model_identifier: str, lay: PlantLayout, dt: float, starts: l
 #define QC_NU {len(lay.controls)}
 #define QC_ND {len(lay.disturbance)}
 #define QC_NP {len(lay.params)}
-#define QC_IQ {model.Q.start} /* first quaternion entry of the state */
+#define QC_IQ {quadrotor.Q.start} /* first quaternion entry of the state */
 #define QC_H {_c_double(dt)} /* internal step, s */
 
 static const char *const qc_names[] = {{
@@ -314,7 +314,7 @@ def _log_categories(root: ET.Element) -> None:
 def _initial_dependencies(i: int, n_states: int) -> list[int]:
     """Output ``i`` at initialisation is its ``*_start`` parameter; the quaternion rows depend on
     all four (|q| = 1). Zero-based positions in the value-reference order."""
-    quat = range(model.Q.start, model.Q.stop)
+    quat = range(quadrotor.Q.start, quadrotor.Q.stop)
     return [n_states + j for j in (quat if i in quat else (i,))]
 
 
@@ -530,7 +530,7 @@ def build_fmu(
     if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
         raise FmuError(f"FMU substeps = {substeps!r} must be a whole number in [1, 1000]")
     af = airframe or Airframe()
-    values = model.parameter_values(af, variant)
+    values = quadrotor.parameter_values(af, variant)
     for name, value in (params or {}).items():
         if name not in values:
             raise FmuError(f"unknown FMU parameter {name!r} for variant {variant!r}; known: "

@@ -11,7 +11,7 @@ from foundation import config as config_mod
 from foundation import runargs
 from foundation.config import Airframe, ConfigError, Sim
 from foundation.errors import QuadcascadeError
-from plant import model
+from model import quadrotor
 from plant.fmu.build import VARIANTS, build_fmu
 from plant.fmu.mapping import FmuError, FmuMapping, describe_interface, inspect_fmu, load_mapping, mapping_from_config
 
@@ -36,7 +36,7 @@ def check_fmu(path: str | Path, mapping: FmuMapping | None = None, *, load: bool
         af = Airframe()
         with FmuPlant(fi.path, af, sim, mapping=mapping, airframe_params=False) as plant:
             x0 = plant.state
-            plant.step(model.hover_speeds(af))
+            plant.step(quadrotor.hover_speeds(af))
         lines.append(f"  load test: instantiated, initialised (pz = {x0[2]:g} m, qw = {x0[6]:g}) and "
                      f"stepped once by {sim.dt:g} s: OK")
     return "\n".join(lines)
@@ -62,7 +62,7 @@ def _parser() -> _Parser:
                    help="model: " + "; ".join(f"{k}: {v}" for k, v in VARIANTS.items()))
     b.add_argument("--param", action="extend", nargs="+", default=[], metavar="NAME=VALUE",
                    help="parameter start value, e.g. mass=1.6 (names: "
-                        f"{' '.join(model.parameter_names('motorlag_gyro'))})")
+                        f"{' '.join(quadrotor.parameter_names('motorlag_gyro'))})")
     b.add_argument("--dt", type=float, default=0.001, help="fixed internal step, s (default 0.001)")
     b.add_argument("--substeps", type=int, default=1, help="RK4 sub-steps per internal step (default 1)")
     b.add_argument("-o", "--output", required=True, metavar="FILE.fmu", help="where to write the FMU")
@@ -80,7 +80,7 @@ def _parser() -> _Parser:
 
 
 def _parse_params(items: list[str], variant: str) -> dict[str, float]:
-    known = model.parameter_names(variant)
+    known = quadrotor.parameter_names(variant)
     out: dict[str, float] = {}
     for item in items:
         name, sep, text = item.partition("=")

@@ -30,7 +30,7 @@ from fmpy.model_description import ModelDescription, ModelVariable
 from foundation.config import PlantSection
 from foundation.errors import EXIT_USAGE, QuadcascadeError
 from foundation.state import STATE_NAMES
-from plant.model import MOTOR_STATES, parameter_names
+from model.quadrotor import MOTOR_STATES, parameter_names
 
 
 class FmuError(QuadcascadeError, RuntimeError):
@@ -45,7 +45,7 @@ WRENCH_INPUTS: tuple[str, ...] = ("F", "tau_x", "tau_y", "tau_z")
 DISTURBANCE_INPUTS: tuple[str, ...] = ("d_x", "d_y", "d_z")
 START_SUFFIX = "_start"
 MOTOR_STARTS: tuple[str, ...] = tuple(m + START_SUFFIX for m in MOTOR_STATES)
-#: The parameters the plant recognises: the airframe's (plant.model's parameter vector) and tau_motor.
+#: The parameters the plant recognises: the airframe's (model.quadrotor's parameter vector) and tau_motor.
 RECOGNISED_PARAMS: tuple[str, ...] = parameter_names("motorlag_gyro")
 SUPPORTED_FMI = ("2.0", "3.0")
 
