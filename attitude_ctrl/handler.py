@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from attitude_ctrl.controller import AttitudeController
-from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
+from bridge.messages import ActuatorMsg, ControlMsg, RejectCounter, StateMsg, control_fits
 from foundation.config import Config
 from foundation.record import Column
 from foundation.runargs import CONTROLLERS, Controller, RunMode
@@ -148,7 +148,32 @@ class AttitudeHandler:
             self.rec.position_solve_ms[msg.tick] = msg.solve_ms
         return self._try(now_ns)
 
+    def answerable(self, states: list[StateMsg]) -> list[StateMsg]:
+        """Of a batch of states, those to hand to :meth:`take`. Lockstep: all. Realtime: only the
+        newest acceptable state on this stage's grid matters: those on the grid beyond the
+        window (to be rejected and counted) and the newest within it; the older ones within it
+        are superseded, and those off the grid are dropped (the one grid check)."""
+        if self.mode == "lockstep":
+            return states
+        ta = self.cfg.ticks_a
+        hi = self.states.horizon()
+        on_grid = [st for st in states if st.tick % ta == 0]
+        newest = max((st for st in on_grid if st.tick <= hi), key=lambda st: st.tick, default=None)
+        return [st for st in on_grid if st.tick > hi or st is newest]
+
+    def end_fits(self, control: ControlMsg, planned: int) -> str | None:
+        """Why the plant's end-of-run message does not fit the run this stage flies (None: it fits)."""
+        horizon = None if self.mode == "lockstep" else self.states.horizon()
+        return control_fits(control, planned, self.newest_state_tick, self.states.slack_ticks, horizon)
+
     def on_state(self, msg: StateMsg, now_ns: int = 0, now: float | None = None) -> ActuatorMsg | None:
+        """A state as it comes (the in-process runner): realtime answers only states on the grid."""
+        if self.mode != "lockstep" and msg.tick % self.cfg.ticks_a:
+            return None  # off this stage's grid (the plant publishes on it)
+        return self.take(msg, now_ns, now)
+
+    def take(self, msg: StateMsg, now_ns: int = 0, now: float | None = None) -> ActuatorMsg | None:
+        """A state on this stage's grid (:meth:`answerable`): the command that answers it, if any."""
         last = self._last_cmd
         if self.mode == "lockstep":
             expected = self._expected_state()
@@ -161,8 +186,6 @@ class AttitudeHandler:
             if last is not None and msg.tick <= last.tick:
                 return last if msg.tick == last.tick else None  # a retransmission: the same answer
         else:
-            if msg.tick % self.cfg.ticks_a:
-                return None  # off this stage's grid (the plant publishes on it)
             decision = self.states.decide(msg.tick, now)
             if decision in ("future", "stale"):
                 self.counter.reject(decision, f"state for tick {msg.tick}, outside [sim] accept_window = "

@@ -80,13 +80,15 @@ class StopFlag:
 
 class PeerWatch:
     """A bounded wait for one peer: :meth:`check` raises :class:`PeerError` naming it once it
-    has been silent for ``timeout`` seconds (``never`` / ``silent`` say what was expected)."""
+    has been silent for ``timeout`` seconds (``never`` / ``silent`` say what was expected;
+    ``after_first``: wait for the peer's first word without a bound)."""
 
-    def __init__(self, timeout: float, never: str, silent: str, hint: str = "") -> None:
+    def __init__(self, timeout: float, never: str, silent: str, hint: str = "", *, after_first: bool = False) -> None:
         self.timeout = timeout
         self.never, self.silent, self.hint = never, silent, hint
         self.last = time.monotonic()
         self.heard = False
+        self.after_first = after_first
 
     def seen(self, now: float | None = None) -> None:
         self.last = time.monotonic() if now is None else now
@@ -94,7 +96,7 @@ class PeerWatch:
 
     def check(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
-        if now - self.last > self.timeout:
+        if now - self.last > self.timeout and (self.heard or not self.after_first):
             what = self.silent if self.heard else self.never
             hint = f" ({self.hint})" if self.hint else ""
             raise PeerError(f"{what} for {self.timeout:g} s{hint}")

@@ -23,7 +23,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from bridge.messages import RejectCounter, StateMsg
+from bridge.messages import ControlMsg, RejectCounter, StateMsg, control_fits
 from foundation.config import Config
 from foundation.runargs import RunMode
 from foundation.scenarios import Setpoint
@@ -56,6 +56,21 @@ class PositionHandler:
     @property
     def newest_state_tick(self) -> int | None:
         return None if self._newest < 0 else self._newest
+
+    def answerable(self, msgs: list[StateMsg]) -> list[StateMsg]:
+        """Of a batch of states, those to hand to :meth:`on_state`. Lockstep: all. Realtime: solve
+        from the newest acceptable state: those beyond the window (to be rejected and counted) and
+        the newest within it; the older ones within it are superseded."""
+        if self.mode == "lockstep":
+            return msgs
+        hi = self.window.horizon()
+        newest = max((m for m in msgs if m.tick <= hi), key=lambda m: m.tick, default=None)
+        return [m for m in msgs if m.tick > hi or m is newest]
+
+    def end_fits(self, msg: ControlMsg, planned: int) -> str | None:
+        """Why the plant's end-of-run message does not fit the run this stage flies (None: it fits)."""
+        horizon = self.window.horizon() if self.mode == "realtime" else None
+        return control_fits(msg, planned, self.newest_state_tick, self.window.slack_ticks, horizon)
 
     def on_state(self, msg: StateMsg, now: float | None = None) -> Prediction | None:
         """A reference when this state is one the stage solves for (or re-asks for), else None."""

@@ -20,7 +20,7 @@ from foundation.state import PREDICTION_SHIFTED, PREDICTION_UNCONVERGED, Predict
 from foundation.window import Impairment, TickWindow
 from model import quadrotor
 from plant.handler import PlantHandler
-from plant.node import Retransmit
+from plant.relay import Retransmit
 from plant.simulator import BuiltinPlant
 from position_ctrl.handler import PositionHandler
 from position_ctrl.ocp import SolveInfo

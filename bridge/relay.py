@@ -1,0 +1,211 @@
+"""The bridge's decisions: what the gateway's routes and timers call.
+
+* :class:`TelemetryRelay`: the plant's MAVLink telemetry -> Zenoh states within the acceptance
+  window (:class:`foundation.window.TickWindow`; the others dropped and counted), the plant's
+  end of the run -> the stages on ``.../control``, every service's events -> stderr and
+  ``events.log``, the stages' statistics as heard on Zenoh, and at the end ``bridge.json``.
+* :class:`GroundStation`: the vehicle's MAVLink router towards a ground station (docs/gcs.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from bridge import mavlink_mapping as mav
+from bridge import mavlink_vehicle as vehicle
+from bridge import security
+from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec
+from bridge.mavlink_udp import MavConnection
+from bridge.messages import RUN_FAILED, RejectCounter, StateMsg, control_fits, encode
+from foundation import service
+from foundation.errors import EXIT_OK, EXIT_RUNTIME
+from foundation.runtime import Outcome, Runtime, next_due
+from foundation.scenarios import Setpoint
+from foundation.window import TickWindow
+
+GCS_PERIOD_S = 1.0 / vehicle.TELEMETRY_HZ  #: ground-station telemetry period (20 Hz, wall clock)
+GCS_BEAT_S = 1.0 / vehicle.STATUS_HZ  #: the bridge's own heartbeat to the ground station (1 Hz)
+COLLECT_S = 5.0  #: how long to wait for the stages' statistics after the end of the run
+STAGES = ("attitude", "position")
+
+Put = Callable[[bytes], Any]
+
+
+class GroundStation:
+    """The ground station's link: the newest state as the vehicle's telemetry (component 1) at
+    :data:`GCS_PERIOD_S`, the bridge's heartbeat, the attitude stage's ``gcs/down`` frames out and
+    the accepted ground-station messages up (``put_up``). The bridge acts on none of them."""
+
+    def __init__(self, ns: argparse.Namespace, dt_us: int, setpoint: Setpoint) -> None:
+        sg = security.gcs_signing(ns)
+        self.signed = sg is not None
+        self.counter = RejectCounter()
+        # signed with its own key if given; never a vehicle-moving command unsigned
+        self.conn = MavConnection(ns.gcs, mav.BRIDGE, self.counter, refuse_unsigned=VEHICLE_MOVING,
+                                  signing=None if sg is None else dataclasses.replace(
+                                      sg, allow_unsigned=frozenset({mav.mavlink.MAVLINK_MSG_ID_HEARTBEAT})))
+        # the vehicle's messages towards the ground station: component 1, signed like the bridge's own
+        self.as_vehicle = MavCodec(mav.ATTITUDE_CTRL, signing=self.conn.codec.signing)
+        self.down_counter = RejectCounter()  # the attitude stage's gcs/down frames that do not parse
+        self.down_rx = MavCodec(mav.BRIDGE, self.down_counter, senders=security.ids(mav.ATTITUDE_CTRL))
+        self.dt_us, self.setpoint = dt_us, setpoint
+        self.put_up: Put | None = None
+        self.heard: dict[str, int] = {}
+        self.relayed = {"up": 0, "down": 0}
+        self._next = 0.0
+
+    def describe(self) -> str:
+        return "ground station " + ("signed" if self.signed else "UNSIGNED: commands that move the vehicle refused")
+
+    def telemetry(self, states: list[StateMsg]) -> None:
+        now = time.monotonic()
+        if now >= self._next:
+            self.conn.link.send(self.as_vehicle.pack(*vehicle.gcs_telemetry(states[-1], self.dt_us, self.setpoint)))
+            self._next = next_due(self._next, now, GCS_PERIOD_S)
+
+    def beat(self, now: float) -> None:
+        self.conn.send(mav.heartbeat(mav.BRIDGE))
+
+    def on_down(self, batch: Sequence[bytes]) -> None:
+        """The vehicle's heartbeat, status and replies, as component 1."""
+        for data in batch:
+            down = self.down_rx.parse(data)
+            if down:
+                self.conn.link.send(self.as_vehicle.pack(*down))
+                self.relayed["down"] += len(down)
+
+    def on_ground(self, msgs: Sequence[Any]) -> None:
+        """The accepted messages go to the vehicle (unsigned vehicle-moving commands are refused
+        and counted by the link)."""
+        assert self.put_up is not None
+        for m in msgs:
+            self.heard[m.get_type()] = self.heard.get(m.get_type(), 0) + 1
+            if m.get_type() != "HEARTBEAT":
+                self.put_up(vehicle.up_payload(m, self.signed and m.get_signed()))
+                self.relayed["up"] += 1
+
+
+class TelemetryRelay:
+    """See the module docstring. ``put_*``: Zenoh publishers; ``gcs``: the ground station, if any."""
+
+    def __init__(self, rt: Runtime, counter: RejectCounter, planned: int, put_state: Put, put_control: Put,
+                 put_events: Put, gcs: GroundStation | None) -> None:
+        spec = rt.spec
+        cfg = spec.config
+        self.rt, self.counter, self.planned, self.gcs = rt, counter, planned, gcs
+        self.put_state, self.put_control, self.put_events = put_state, put_control, put_events
+        # lockstep: the plant cannot pass the next position sample before this relay's state reached the stage
+        self.lockstep = spec.mode == "lockstep"
+        self.window = TickWindow(cfg.sim.dt, cfg.sim.accept_window, max_step=cfg.ticks_p if self.lockstep else None)
+        self.exact = spec.wire == "exact"  # standard: ODOMETRY only, the end of the run read from it (docs/wire.md)
+        self.run_control = mav.RunControl(self.exact, planned)
+        self.dt_us = cfg.sim.dt_us
+        self.relayed = 0
+        self.plant = service.PeerWatch(spec.peer_timeout + 5.0, "the plant never sent telemetry",
+                                       "no telemetry from the plant", after_first=True)
+        self.state_key = ""  #: named in the first telemetry's log line
+        self._lock = threading.Lock()
+        self.heard: dict[str, dict[str, Any]] = {}
+        self.event_log: Path | None = (spec.out / "events.log") if spec.out is not None else None
+        if self.event_log is not None:
+            self.event_log.parent.mkdir(parents=True, exist_ok=True)
+            self.event_log.write_text("")
+
+    def record_event(self, who: str, text: str) -> None:
+        if self.event_log is not None:
+            with self._lock, self.event_log.open("a") as f:
+                f.write(f"{time.strftime('%H:%M:%S')} [{who}] {text}\n")
+
+    def on_event(self, sample: Any) -> None:  # a Zenoh thread
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        if who == "bridge":
+            return  # the bridge's own lines are recorded as they are logged
+        text = sample.payload.to_bytes().decode(errors="replace")
+        print(f"[bridge] event from {who}: {text}", flush=True, file=sys.stderr)
+        self.record_event(who, text)
+
+    def on_metrics(self, sample: Any) -> None:  # a Zenoh thread
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        try:
+            data = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        if isinstance(data, dict):
+            with self._lock:
+                self.heard[who] = data
+
+    def on_telemetry(self, msgs: Sequence[Any]) -> None:
+        counter, window = self.counter, self.window
+        states = []
+        decoded = mav.states_from_messages(msgs, self.dt_us, counter, exact=self.exact)
+        for st in decoded:
+            if not self.exact and st.tick == self.planned and self.lockstep:
+                continue  # the end of the run (run_control), not a state the position stage flies from
+            decision = window.decide(st.tick)
+            if decision in ("future", "stale"):
+                counter.reject(decision, f"state for tick {st.tick}, outside [sim] accept_window of tick "
+                                         f"{window.newest}")
+                continue
+            window.accept(st.tick)
+            states.append(st)
+            self.put_state(encode(st))
+            self.relayed += 1
+        for control in self.run_control.controls(msgs, decoded, counter, newest=window.newest):
+            why = control_fits(control, self.planned, window.newest, window.slack_ticks, window.horizon())
+            if why is not None:
+                counter.reject("control", why)
+                continue
+            self.rt.end(control.text)
+            for _ in range(3):
+                self.put_control(encode(control))
+        if states:
+            if not self.plant.heard:
+                self.rt.log(f"telemetry from the plant: relaying to {self.state_key}")
+            self.plant.seen()
+            if self.gcs is not None:
+                self.gcs.telemetry(states)
+
+    def _collect(self, status: str) -> None:
+        """Tell every service the plant's word, then wait (at most :data:`COLLECT_S`) for the stages' statistics."""
+        self.rt.log(f"the plant reports: {status}")
+        for _ in range(3):
+            self.put_events(status.encode())
+            time.sleep(0.05)
+        deadline = time.monotonic() + COLLECT_S
+        while time.monotonic() < deadline:
+            with self._lock:
+                if set(STAGES) <= set(self.heard):
+                    break
+            time.sleep(0.05)
+
+    def finish(self, end: Outcome) -> int:
+        """``bridge.json``; the exit code: 0 if the plant completed the run, 4 if it failed or was cut short."""
+        status = None if end.failure is not None else end.status
+        if status is not None:
+            self._collect(status)
+        with self._lock:
+            stages = dict(self.heard)
+        gcs = self.gcs
+        out = self.rt.spec.out
+        if out is not None:
+            service.write_json(out / "bridge.json", {
+                "service": "bridge", "relayed": self.relayed, "status": status,
+                "rejected": {"mavlink": self.counter.counts(), **({"gcs": gcs.counter.counts(),
+                                                                    "gcs_down": gcs.down_counter.counts()}
+                                                                   if gcs is not None else {})},
+                "gcs_heard": {} if gcs is None else gcs.heard,
+                "gcs_relayed": {"up": 0, "down": 0} if gcs is None else gcs.relayed,
+                "stages_heard": sorted(stages), "stages": stages})
+        if status is None:
+            if end.failure is None:
+                self.rt.log("stopped before the run ended")
+            return EXIT_RUNTIME
+        return EXIT_RUNTIME if status == RUN_FAILED else EXIT_OK

@@ -1,0 +1,59 @@
+"""The position handler on the wires: what the position service's routes call.
+
+:class:`PositionRelay` decodes the states the bridge relays and its run-control messages, hands
+them to :class:`position_ctrl.handler.PositionHandler` (which decides), publishes its references,
+watches the bridge, and at the end publishes the record (``position.json``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from bridge.messages import ControlMsg, StateMsg, encode, try_decode
+from foundation import service
+from foundation.runtime import Outcome, Runtime
+from foundation.stats import summary
+from position_ctrl.handler import PositionHandler
+
+
+class PositionRelay:
+    """Between the links and the handler. ``put_*``: Zenoh publishers."""
+
+    def __init__(self, rt: Runtime, h: PositionHandler, planned: int, put_reference: Callable[[bytes], Any],
+                 put_metrics: Callable[[bytes], Any]) -> None:
+        self.rt, self.h, self.planned, self.counter = rt, h, planned, h.counter
+        self.put_reference, self.put_metrics = put_reference, put_metrics
+        self.bridge = service.PeerWatch(rt.spec.peer_timeout, "the bridge never relayed a state",
+                                        "no state from the bridge",
+                                        "is it running, and the plant sending it telemetry?")
+
+    def on_controls(self, batch: Sequence[bytes]) -> None:
+        """The run-control messages relayed by the bridge: the first that fits this run ends it (the others counted)."""
+        for data in batch:
+            msg = try_decode(data, self.counter, ControlMsg)
+            if msg is not None:
+                why = self.h.end_fits(msg, self.planned)
+                if why is None:
+                    self.rt.end(msg.text)
+                else:
+                    self.counter.reject("control", why)
+
+    def on_states(self, batch: Sequence[bytes]) -> None:
+        """Every state, in order (the acceptance window decides, not the newest arrival)."""
+        self.bridge.seen()
+        msgs = [m for m in (try_decode(d, self.counter, StateMsg) for d in batch) if m is not None]
+        for msg in self.h.answerable(msgs):
+            pred = self.h.on_state(msg)
+            if pred is not None:
+                self.put_reference(encode(pred.restamped(service.now_ns())))
+
+    def finish(self, end: Outcome) -> int:
+        h = self.h
+        stats = {"service": "position", "mode": h.mode, "solve_ms": summary(h.solve_ms),
+                 "solves": len(h.solve_ms), "solver_failures": h.solver_failures,
+                 "overruns": h.overruns, "events": h.events, "rejected": self.counter.counts()}
+        service.publish_summary(self.put_metrics, self.rt.spec, "position", stats)
+        self.rt.log(f"stopping ({end.reason}); {len(h.solve_ms)} solves, {h.solver_failures} not converged, "
+                    f"{h.overruns} overruns")
+        return 0
