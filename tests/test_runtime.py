@@ -4,17 +4,38 @@ exit code :func:`foundation.service.run_service` gives)."""
 
 from __future__ import annotations
 
+import json
 import os
+import socket
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from bridge import mavlink_mapping as mav
+from bridge.keys import keys
+from bridge.mavlink_codec import MavCodec
+from bridge.messages import (
+    CONTROL_COMPLETE,
+    RUN_COMPLETE,
+    ActuatorMsg,
+    ControlMsg,
+    Prediction,
+    StateMsg,
+    decode,
+    encode,
+)
 from foundation import runtime
+from foundation.config import Config
 from foundation.errors import EXIT_PEER, EXIT_RUNTIME, PeerError
 from foundation.runargs import RunSpec
 from foundation.runtime import Outcome, Runtime
 from foundation.service import PeerWatch, StopFlag, run_service
+from foundation.state import hover_state
+from foundation.ticks import ticks_for
+from model import quadrotor
 
 
 class FakeLink:
@@ -138,7 +159,7 @@ def test_a_lost_peer_ends_the_run_with_the_record_written_and_exit_code_peer() -
     assert end.status is None and end.reason == "error"
     assert end.failure == "the peer never spoke for 0.02 s (is it running?)"
     with pytest.raises(PeerError, match="never spoke"):
-        rt, svc = make()
+        rt, _ = make()
         rt.watch(PeerWatch(0.0, "the peer never spoke", "silent"))
         rt.run()
 
@@ -147,7 +168,7 @@ def test_a_watch_that_waits_for_the_first_word_is_unbounded_until_then() -> None
     watch = PeerWatch(0.01, "never", "silent", after_first=True)
     watch.check(watch.last + 1.0)  # not heard yet: no bound
     watch.seen(0.0)
-    with pytest.raises(PeerError, match="silent for 0.01 s"):
+    with pytest.raises(PeerError, match=r"silent for 0\.01 s"):
         watch.check(1.0)
 
 
@@ -195,3 +216,162 @@ def test_a_link_with_a_delay_line_bounds_the_wait() -> None:
     rt.route(link, svc.on_input)
     rt.every(0.0, lambda now: rt.end("run complete") if link.calls >= 3 else None)
     assert rt.serve(svc.finish) == 0  # would wait 10 s per pass without the delay line's bound
+
+
+# -- the four service modules, driven in process: fake Zenoh, fake input links -------------------
+DURATION = 0.02  #: s: a run of a few ticks
+K = keys()
+
+
+class FakeZenoh:
+    """Stands in for bridge.links' Zenoh side in a service module: inputs by key (batches handed
+    out one per pass, ``[]`` for a pass with nothing), publishers recording what is put."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch, module: Any, inputs: dict[str, list[list[Any]]]) -> None:
+        self.inputs = inputs
+        self.puts: dict[str, list[bytes]] = {}
+        self.listeners: dict[str, Any] = {}
+        for name, fake in (("ZenohLink", self.link), ("open_zenoh", lambda ns, rt: None),
+                           ("publisher", self.publisher), ("listen", self.listen)):
+            if hasattr(module, name):
+                monkeypatch.setattr(module, name, fake)
+
+    def link(self, session: Any, key: str, rt: Runtime, line: Any = None) -> FakeLink:
+        return FakeLink(rt, *self.inputs.get(key, []))
+
+    def publisher(self, session: Any, key: str) -> Any:
+        return self.puts.setdefault(key, []).append
+
+    def listen(self, session: Any, key: str, rt: Runtime, on_sample: Any) -> None:
+        self.listeners[key] = on_sample
+
+
+class Sample:
+    """A Zenoh sample as a subscriber's callback sees it."""
+
+    def __init__(self, key: str, data: bytes) -> None:
+        self.key_expr, self.data = key, data
+        self.payload = self
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+def mav_link(monkeypatch: pytest.MonkeyPatch, module: Any, batches: list[list[bytes]]) -> None:
+    """The module's MAVLink input link: the datagrams of ``batches``, parsed by its own connection."""
+    monkeypatch.setattr(module, "MavLink", lambda conn: FakeLink(
+        None, *[[m for d in batch for m in conn.codec.parse(d)] for batch in batches]))  # type: ignore[arg-type]
+
+
+def state_datagram(cfg: Config, tick: int = 0) -> bytes:
+    return MavCodec(mav.PLANT).pack(*mav.state_messages(StateMsg(tick, 0, hover_state()), cfg.sim.dt_us))
+
+
+def end_datagram(cfg: Config) -> bytes:
+    n = ticks_for(cfg, DURATION)
+    return MavCodec(mav.PLANT).pack(*mav.control_messages(ControlMsg(n, CONTROL_COMPLETE, n)))
+
+
+def udp_sink() -> tuple[socket.socket, str]:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(5.0)
+    return s, f"udpout:127.0.0.1:{s.getsockname()[1]}"
+
+
+def flags(out: Path, *more: str) -> list[str]:
+    return ["--insecure", "--run-mode", "lockstep", "--duration", repr(DURATION), "--out", str(out), *more]
+
+
+def test_the_position_service_answers_a_state_and_ends_on_the_plants_word(tmp_path: Path, cfg: Config,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    from position_ctrl import node
+    n = ticks_for(cfg, DURATION)
+    zen = FakeZenoh(monkeypatch, node, {K.state: [[encode(StateMsg(0, 0, hover_state()))]],
+                                        K.control: [[], [encode(ControlMsg(n, CONTROL_COMPLETE, n))]]})
+    assert node.main(flags(tmp_path)) == 0
+    (ref,) = [decode(d, Prediction) for d in zen.puts[K.reference]]
+    assert ref.tick == 0
+    record = json.loads((tmp_path / "position.json").read_text())
+    assert record["solves"] == 1 and json.loads(zen.puts[K.metric("position")][0]) == record
+
+
+def test_the_attitude_service_commands_the_plant_and_ends_on_its_word(tmp_path: Path, cfg: Config,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from attitude_ctrl import node
+    N = cfg.position.N
+    ref = Prediction(0, 0, cfg.position.h, hover_state(), np.tile(hover_state(), (N + 1, 1)),
+                     np.tile(quadrotor.hover_control(cfg.airframe), (N, 1)), 1.0)
+    zen = FakeZenoh(monkeypatch, node, {K.reference: [[encode(ref)]]})
+    mav_link(monkeypatch, node, [[state_datagram(cfg)], [], [end_datagram(cfg)]])
+    sink, plant = udp_sink()
+    with sink:
+        assert node.main(flags(tmp_path, "--mavlink-listen", "udpin:127.0.0.1:0", "--mavlink-plant", plant)) == 0
+        msgs = MavCodec(mav.ATTITUDE_CTRL).parse(sink.recv(65535))
+    (cmd,) = mav.actuators_from_messages(msgs, cfg.airframe.omega_max, cfg.sim.dt_us)
+    assert cmd.tick == 0
+    record = json.loads((tmp_path / "attitude.json").read_text())
+    assert record["commands"] == record["references"] == 1 and (tmp_path / "attitude.npz").exists()
+    assert zen.puts[K.metric("attitude")] and zen.puts[K.gcs_down]  # the summary; the vehicle's status
+
+
+def test_the_bridge_relays_telemetry_and_exits_0_once_the_plant_completed(tmp_path: Path, cfg: Config,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    from bridge import gateway
+    zen = FakeZenoh(monkeypatch, gateway, {})
+    mav_link(monkeypatch, gateway, [[state_datagram(cfg)], [end_datagram(cfg)]])
+    listen = zen.listen
+
+    def stages_report(session: Any, key: str, rt: Runtime, on_sample: Any) -> None:
+        listen(session, key, rt, on_sample)
+        if key == K.metrics_all:  # the stages' statistics are in before the end: no wait for them
+            for who in ("attitude", "position"):
+                on_sample(Sample(K.metric(who), json.dumps({"service": who}).encode()))
+    monkeypatch.setattr(gateway, "listen", stages_report)
+    assert gateway.main(flags(tmp_path, "--mavlink-listen", "udpin:127.0.0.1:0")) == 0
+    assert [decode(d, StateMsg).tick for d in zen.puts[K.state]] == [0]
+    assert len(zen.puts[K.control]) == 3  # the plant's word, relayed to the stages
+    record = json.loads((tmp_path / "bridge.json").read_text())
+    assert record["status"] == RUN_COMPLETE and record["relayed"] == 1
+    assert record["stages_heard"] == ["attitude", "position"]
+
+
+def test_the_plant_service_steps_on_each_command_to_the_end_of_the_run(tmp_path: Path, cfg: Config,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    from plant import node
+    sink, attitude = udp_sink()
+    sink.setblocking(False)
+    hover = quadrotor.hover_speeds(cfg.airframe)
+    reader = MavCodec(mav.ATTITUDE_CTRL)
+    writer = MavCodec(mav.ATTITUDE_CTRL)
+
+    class Attitude(FakeLink):
+        """Answers every state the plant sends with a hover command (the attitude stage's part)."""
+
+        def __init__(self, conn: Any) -> None:
+            super().__init__(None)  # type: ignore[arg-type]
+            self.conn = conn
+
+        def fileno(self) -> int:
+            return sink.fileno()
+
+        def recv(self) -> Sequence[Any]:
+            out: list[Any] = []
+            while True:
+                try:
+                    data = sink.recv(65535)
+                except BlockingIOError:
+                    return out
+                for st in mav.states_from_messages(reader.parse(data), cfg.sim.dt_us):
+                    cmd = ActuatorMsg(st.tick, 0, 0, hover)
+                    out += self.conn.codec.parse(writer.pack(*mav.actuator_messages(
+                        cmd, cfg.airframe.omega_max, cfg.sim.dt_us, lockstep=True)))
+    monkeypatch.setattr(node, "MavLink", Attitude)
+    with sink:
+        rc = node.main(flags(tmp_path, "--mavlink-listen", "udpin:127.0.0.1:0", "--mavlink-attitude", attitude,
+                             "--mavlink-telemetry", "none"))
+    assert rc == 0
+    record = json.loads((tmp_path / "plant.json").read_text())
+    assert record["complete"] and record["ticks"] == ticks_for(cfg, DURATION) and record["failure"] is None
+    assert record["commands"] == ticks_for(cfg, DURATION) // cfg.ticks_a
+    assert np.load(tmp_path / "plant.npz")["X"].shape[0] == record["ticks"] + 1
