@@ -68,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     rt.route(ZenohLink(session, keys.gcs_up, rt), relay.on_gcs)  # the ground station's, relayed by the bridge
     rt.route(MavLink(rx), relay.on_states)  # -> the plant: commands
     rt.every(1.0, relay.beat)
+    rt.every(runtime.MAX_WAIT_S, relay.watch_end)
     for watch in relay.watches:
         rt.watch(watch)
     rt.events(h.rec.events)

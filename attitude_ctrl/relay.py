@@ -21,7 +21,7 @@ from attitude_ctrl.handler import AttitudeHandler
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_udp import MavConnection
 from bridge.mavlink_vehicle import Vehicle
-from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, RejectCounter, try_decode
+from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, RejectCounter, StateMsg, try_decode
 from foundation import hops, service
 from foundation.errors import PeerError
 from foundation.hops import HopLog
@@ -115,12 +115,7 @@ class AttitudeRelay:
         perf_ns, now_ns, h = time.perf_counter_ns, service.now_ns(), self.h
         p0, rx_ns = perf_ns(), self.rx.rx_ns  # foundation.hops: the datagram was in hand at rx_ns
         states = mav.states_from_messages(msgs, self.dt_us, self.counter, exact=self.exact)
-        for control in self.run_control.controls(msgs, states, self.counter, newest=h.newest_state_tick):
-            why = h.end_fits(control, self.planned)
-            if why is None:
-                self.rt.end(control.text)
-            else:
-                self.counter.reject("control", why)
+        self._end_of_run(msgs, states)
         if not self.exact:  # the state of the last tick ends the run (run_control): the plant takes no answer
             states = [st for st in states if st.tick != self.planned]
         send, hop_add, seen, clock = self.tx.link.send, self.hop_log.add, self.plant.seen, self.rt.clock
@@ -137,6 +132,19 @@ class AttitudeRelay:
                     hop_add(st.tick, (rx_ns - st.stamp_ns) / 1e3, (now_ns - rx_ns + p_c - p0) / 1e3,
                             (p_e - p_c) / 1e3, (p_s - p_e) / 1e3, (perf_ns() - p_s) / 1e3)
                 h.prepare_next()  # the next step's resampling, while the plant steps
+
+    def _end_of_run(self, msgs: Sequence[Any], states: Sequence[StateMsg]) -> None:
+        h = self.h
+        for control in self.run_control.controls(msgs, states, self.counter, newest=h.newest_state_tick):
+            why = h.end_fits(control, self.planned)
+            if why is None:
+                self.rt.end(control.text)
+            else:
+                self.counter.reject("control", why)
+
+    def watch_end(self, now: float) -> None:
+        """The standard wire's end of the run: a POWEROFF heartbeat and then silence (RunControl's grace)."""
+        self._end_of_run((), ())
 
     def beat(self, now: float) -> None:
         """The vehicle's heartbeat to the plant and its status to the ground station (once a second)."""

@@ -9,7 +9,11 @@
   ODOMETRY, HIL_ACTUATOR_CONTROLS, the exact TUNNEL, GCS telemetry, run status STATUSTEXT.
 * :mod:`bridge.mavlink_codec` -- ``MavCodec``: packing, and parsing datagrams into validated messages.
 * :mod:`bridge.mavlink_udp` -- endpoint strings and thin non-blocking UDP links (``MavConnection``).
-* :mod:`bridge.gateway` -- the bridge service: Zenoh router and MAVLink -> Zenoh relay.
+* :mod:`bridge.links` -- the wires as links of the service loop (:mod:`foundation.runtime`): MAVLink UDP,
+  Zenoh subscriptions, the Zenoh start-up of a service.
+* :mod:`bridge.relay` -- the bridge's decisions: telemetry -> Zenoh states in the acceptance window, the end
+  of the run, events and the stages' statistics, ``bridge.json``; the ground-station link.
+* :mod:`bridge.gateway` -- the bridge service (routes and timers): Zenoh router and MAVLink -> Zenoh relay.
 
 It imports no component (plant, stages, top layer) and no casadi. Submodules are not imported
 here, so importing one does not pull in zenoh or pymavlink.

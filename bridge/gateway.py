@@ -63,12 +63,12 @@ def main(argv: list[str] | None = None) -> int:
     rx = MavConnection(ns.mavlink, mav.BRIDGE, counter, impairment=spec.impairment("bridge"), signing=sg,
                        senders=security.ids(mav.PLANT))
     session = open_zenoh(ns, rt)
-    relay = TelemetryRelay(rt, counter, ticks_for(cfg, spec.run_duration), publisher(session, keys.state),
+    relay = TelemetryRelay(rt, counter, ticks_for(cfg, spec.run_duration), keys.state, publisher(session, keys.state),
                            publisher(session, keys.control), publisher(session, keys.event("bridge")), gcs)
-    relay.state_key = keys.state
     listen(session, keys.events_all, rt, relay.on_event)
     listen(session, keys.metrics_all, rt, relay.on_metrics)
     rt.route(MavLink(rx), relay.on_telemetry)  # -> Zenoh states, run control
+    rt.every(runtime.MAX_WAIT_S, relay.watch_end)
     rt.watch(relay.plant)
     if gcs is not None:
         gcs.put_up = publisher(session, keys.gcs_up)

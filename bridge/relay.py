@@ -96,8 +96,8 @@ class GroundStation:
 class TelemetryRelay:
     """See the module docstring. ``put_*``: Zenoh publishers; ``gcs``: the ground station, if any."""
 
-    def __init__(self, rt: Runtime, counter: RejectCounter, planned: int, put_state: Put, put_control: Put,
-                 put_events: Put, gcs: GroundStation | None) -> None:
+    def __init__(self, rt: Runtime, counter: RejectCounter, planned: int, state_key: str, put_state: Put,
+                 put_control: Put, put_events: Put, gcs: GroundStation | None) -> None:
         spec = rt.spec
         cfg = spec.config
         self.rt, self.counter, self.planned, self.gcs = rt, counter, planned, gcs
@@ -111,7 +111,7 @@ class TelemetryRelay:
         self.relayed = 0
         self.plant = service.PeerWatch(spec.peer_timeout + 5.0, "the plant never sent telemetry",
                                        "no telemetry from the plant", after_first=True)
-        self.state_key = ""  #: named in the first telemetry's log line
+        self.state_key = state_key  #: named in the first telemetry's log line
         self._lock = threading.Lock()
         self.heard: dict[str, dict[str, Any]] = {}
         self.event_log: Path | None = (spec.out / "events.log") if spec.out is not None else None
@@ -158,20 +158,29 @@ class TelemetryRelay:
             states.append(st)
             self.put_state(encode(st))
             self.relayed += 1
-        for control in self.run_control.controls(msgs, decoded, counter, newest=window.newest):
-            why = control_fits(control, self.planned, window.newest, window.slack_ticks, window.horizon())
-            if why is not None:
-                counter.reject("control", why)
-                continue
-            self.rt.end(control.text)
-            for _ in range(3):
-                self.put_control(encode(control))
+        self._end_of_run(msgs, decoded)
         if states:
             if not self.plant.heard:
                 self.rt.log(f"telemetry from the plant: relaying to {self.state_key}")
             self.plant.seen()
             if self.gcs is not None:
                 self.gcs.telemetry(states)
+
+    def _end_of_run(self, msgs: Sequence[Any], decoded: Sequence[StateMsg]) -> None:
+        """The plant's word that fits the run ends it, relayed to the stages (three times)."""
+        window = self.window
+        for control in self.run_control.controls(msgs, decoded, self.counter, newest=window.newest):
+            why = control_fits(control, self.planned, window.newest, window.slack_ticks, window.horizon())
+            if why is not None:
+                self.counter.reject("control", why)
+                continue
+            self.rt.end(control.text)
+            for _ in range(3):
+                self.put_control(encode(control))
+
+    def watch_end(self, now: float) -> None:
+        """The standard wire's end of the run: a POWEROFF heartbeat and then silence (RunControl's grace)."""
+        self._end_of_run((), ())
 
     def _collect(self, status: str) -> None:
         """Tell every service the plant's word, then wait (at most :data:`COLLECT_S`) for the stages' statistics."""

@@ -7,7 +7,9 @@
 * :mod:`foundation.stats` -- the one quantile summary.
 * :mod:`foundation.errors` -- the base error type and the exit codes.
 * :mod:`foundation.runargs` -- the run's flags, one definition for the CLI, services and launcher.
-* :mod:`foundation.service` -- the service runtime: logging, signals, bounded waits, one-line errors.
+* :mod:`foundation.service` -- the services' parts: logging, signals, bounded waits, one-line errors.
+* :mod:`foundation.runtime` -- the one service loop: start-up, links, the select loop, timers, peer
+  watchdogs, shutdown and the end-of-run record (links behind a protocol; no transport here).
 
 It imports nothing of ours (``import-linter`` checks it); only the standard library and numpy.
 """
