@@ -34,7 +34,8 @@ class MavLink:
         self.conn = conn
         self.fileno = conn.link.fileno
         self.recv = functools.partial(conn.poll, 0.0)  # bound once: no layer of ours per datagram
-        self.due_in = conn.next_due_in
+        if conn.impairment is not None:  # a delay line (--inject): the loop also wakes when it is due
+            self.due_in = conn.next_due_in
         self.close = conn.close
 
 

@@ -155,7 +155,8 @@ class Runtime:
         """Pass after pass until :meth:`end`, the stop flag or an error."""
         clock, stop, waker, sel = self.clock, self.stop, self.waker, select.select
         routes = [(link.recv, handler) for link, handler in self._routes]
-        fds = [fd for fd in (link.fileno() for link, _ in self._routes) if fd >= 0] + [waker.r]
+        wake_fd = waker.r
+        fds = [fd for fd in (link.fileno() for link, _ in self._routes) if fd >= 0] + [wake_fd]
         delayed = [due_in for due_in in (getattr(link, "due_in", None) for link, _ in self._routes)
                    if due_in is not None]
         timers, watches = self._timers, self._watches
@@ -177,8 +178,8 @@ class Runtime:
                 d = due_in()
                 if d is not None and d < wait:
                     wait = d
-            sel(fds, (), (), wait if wait > 0.0 else 0.0)
-            waker.drain()
+            if wake_fd in sel(fds, (), (), wait if wait > 0.0 else 0.0)[0]:
+                waker.drain()
             for recv, handler in routes:
                 batch = recv()
                 if batch:
