@@ -8,10 +8,8 @@ With ``--wire standard`` (docs/wire.md) it reads ODOMETRY alone (TUNNEL copies r
 counted), sends HIL_ACTUATOR_CONTROLS alone, and reads the end of the run from the state of
 the last tick or the plant's POWEROFF heartbeat (:class:`bridge.mavlink_mapping.RunControl`).
 
-Routes and timers only (:mod:`foundation.runtime`); every decision is
-:class:`attitude_ctrl.handler.AttitudeHandler`'s, the wire work :class:`attitude_ctrl.relay.AttitudeRelay`'s.
-At the end (the plant's run-control message, checked against the run it flies, or SIGINT/SIGTERM)
-it publishes its statistics on ``<prefix>/<vehicle>/metrics/attitude`` and writes ``attitude.json``.
+Routes and timers only (:mod:`foundation.runtime`): the decisions are :class:`attitude_ctrl.handler.AttitudeHandler`'s,
+the wire work and the record (``attitude.json``, ``.../metrics/attitude``) :class:`attitude_ctrl.relay.AttitudeRelay`'s.
 """
 
 from __future__ import annotations
@@ -69,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     rt.route(MavLink(rx), relay.on_states)  # -> the plant: commands
     rt.every(1.0, relay.beat)
     rt.every(runtime.MAX_WAIT_S, relay.watch_end)
-    for watch in relay.watches:
-        rt.watch(watch)
+    rt.watch(*relay.watches)
     rt.events(h.rec.events)
     rt.log(f"{spec.controller} attitude stage, {spec.mode}, {spec.wire} wire; state on {ns.mav_listen}; commands "
            f"to {ns.plant}; references from Zenoh {keys.reference}")

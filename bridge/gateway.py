@@ -4,21 +4,13 @@
     bridge --the vehicle's telemetry, as system 1 component 1--> ground station (--gcs, off by default)
     ground station <--UDP--> bridge <--Zenoh .../gcs/up, .../gcs/down--> attitude stage (the vehicle)
 
-With ``--gcs`` it is the vehicle's MAVLink router towards the ground station (docs/gcs.md):
-it sends ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and POSITION_TARGET_LOCAL_NED (the
-scenario's set point) of the newest state at :data:`bridge.mavlink_vehicle.TELEMETRY_HZ` as
-component 1, its own HEARTBEAT (component 191, MAV_AUTOPILOT_INVALID) once a second, and
-relays the attitude stage's HEARTBEAT, SYS_STATUS and replies (``gcs/down``) as component 1;
-the ground station's accepted messages go to the attitude stage on ``gcs/up`` with their
-signed flag. The plant's heartbeat is not forwarded (the simulator is no part of the vehicle).
+With ``--gcs`` it is the vehicle's MAVLink router towards the ground station (docs/gcs.md,
+:class:`bridge.relay.GroundStation`): the newest state as the vehicle's telemetry, its own
+heartbeat, the attitude stage's messages out (``gcs/down``), the ground station's up (``gcs/up``).
 
-It opens the Zenoh session in router mode (there is no separate ``zenohd``), so the other
-services connect to it. Routes and timers only (:mod:`foundation.runtime`); the decisions are
-:mod:`bridge.relay`'s: it logs every service's events to stderr and ``events.log``, relays
-states within its acceptance window and drops others (counted); when the plant announces the
-end of the run (a run-control message that fits the run) it relays it to the stages on
-``.../control``, waits (at most :data:`bridge.relay.COLLECT_S`) for their statistics, writes
-``bridge.json`` and exits: 0 if the plant completed the run, 4 if it failed or was cut short.
+It opens the Zenoh session in router mode (no separate ``zenohd``). Routes and timers only
+(:mod:`foundation.runtime`); the decisions (acceptance window, end of the run, events,
+``bridge.json``, the exit code: 0 if the plant completed the run, 4 if not) are :mod:`bridge.relay`'s.
 Merging the record into ``metrics.json`` is the top layer's recorder's (``quadcascade.recorder``).
 """
 

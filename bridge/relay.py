@@ -40,9 +40,13 @@ Put = Callable[[bytes], Any]
 
 
 class GroundStation:
-    """The ground station's link: the newest state as the vehicle's telemetry (component 1) at
-    :data:`GCS_PERIOD_S`, the bridge's heartbeat, the attitude stage's ``gcs/down`` frames out and
-    the accepted ground-station messages up (``put_up``). The bridge acts on none of them."""
+    """The ground station's link (docs/gcs.md): ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED
+    and POSITION_TARGET_LOCAL_NED (the scenario's set point) of the newest state as component 1
+    at :data:`GCS_PERIOD_S`; the bridge's own HEARTBEAT (component 191, MAV_AUTOPILOT_INVALID)
+    once a second; the attitude stage's HEARTBEAT, SYS_STATUS and replies (``gcs/down``) out as
+    component 1; the ground station's accepted messages up to the attitude stage (``put_up``,
+    ``gcs/up``) with their signed flag. The bridge acts on none of them, and the plant's
+    heartbeat is not forwarded (the simulator is no part of the vehicle)."""
 
     def __init__(self, ns: argparse.Namespace, dt_us: int, setpoint: Setpoint) -> None:
         sg = security.gcs_signing(ns)

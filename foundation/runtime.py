@@ -132,9 +132,9 @@ class Runtime:
         t = self.timer(fire, 0.0 if first is None else first)
         return t
 
-    def watch(self, watch: Watch) -> None:
-        """Check ``watch`` on every pass (its PeerError ends the service)."""
-        self._watches.append(watch)
+    def watch(self, *watches: Watch) -> None:
+        """Check each of ``watches`` on every pass (a PeerError ends the service)."""
+        self._watches.extend(watches)
 
     def events(self, lines: list[str]) -> None:
         """Log each line a handler appends to ``lines`` (once, in order)."""

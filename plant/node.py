@@ -59,8 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     rt.route(MavLink(links.rx), clock.on_commands)  # the attitude stage's commands -> states out
     clock.timer = rt.timer(clock.on_due)  # lockstep: the first state, then re-sends; realtime: the steps
     rt.every(1.0, clock.beat, first=rt.clock() + 1.0)
-    for watch in clock.watches:
-        rt.watch(watch)
+    rt.watch(*clock.watches)
     rt.events(clock.events)
     rt.log(f"{plant_name} plant, {spec.mode}, {spec.wire} wire, {n} ticks of {cfg.sim.dt * 1e3:g} ms; actuator "
            f"commands on {ns.mav_listen}; state to {ns.attitude}; telemetry to {ns.telemetry}" + clock.note()
