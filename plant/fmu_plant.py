@@ -135,6 +135,16 @@ def _vr_array(vars_: Sequence[FmuVar]) -> ctypes.Array[ctypes.c_uint]:
     return (ctypes.c_uint * len(vars_))(*[v.vr for v in vars_])
 
 
+def _motor_start(fi: FmuInterface, airframe: Airframe, motor_start: Sequence[float] | None) -> np.ndarray | None:
+    """The initial motor speeds of an FMU with motor states (default: the hover speeds); None without."""
+    if not fi.motor_initial:
+        return None
+    ms = quadrotor.hover_speeds(airframe) if motor_start is None else np.asarray(motor_start, dtype=float).reshape(-1)
+    if ms.shape != (4,) or not np.all(np.isfinite(ms)):
+        raise FmuError(f"motor_start {motor_start!r} is not 4 finite motor speeds (rad/s)")
+    return ms
+
+
 class FmuPlant:
     """A plant that integrates the vehicle with an FMI 2.0 or 3.0 co-simulation FMU.
 
@@ -182,16 +192,14 @@ class FmuPlant:
         self._api = "fmi3" if self._fmi3 else "fmi2"  # prefix of the FMI function names in messages
         self._params = self._parameter_values(airframe, params, airframe_params)
         self._typed_params = self._typed_parameter_values()
-        if fi.motor_initial:
-            ms = (quadrotor.hover_speeds(airframe) if motor_start is None
-                  else np.asarray(motor_start, dtype=float).reshape(-1))
-            if ms.shape != (4,) or not np.all(np.isfinite(ms)):
-                raise FmuError(f"motor_start {motor_start!r} is not 4 finite motor speeds (rad/s)")
-            self._motor_start: np.ndarray | None = ms
-        else:
-            self._motor_start = None
+        self._motor_start = _motor_start(fi, airframe, motor_start)
+        self._bind_buffers(fi)
+        self._load(fi, instance_name, debug_logging)
+        self._x = hover_state()
+        self._initialise(self._x)
 
-        # value references and buffers of the per-step calls
+    def _bind_buffers(self, fi: FmuInterface) -> None:
+        """The value references and buffers of the per-step calls, allocated once."""
         self._in_vars = fi.controls + fi.disturbance
         self._n_in = len(self._in_vars)
         self._n_u = len(fi.controls)
@@ -212,6 +220,8 @@ class FmuPlant:
         self._step_out = (ctypes.byref(self._event), ctypes.byref(self._terminate), ctypes.byref(self._early),
                           ctypes.byref(self._last_time))
 
+    def _load(self, fi: FmuInterface, instance_name: str, debug_logging: bool) -> None:
+        """Unzip the FMU, load its binary and instantiate it, its log messages collected."""
         self._token = next(_TOKENS)
         self._log: deque[str] = deque(maxlen=_LOG_KEEP)
         _SINKS[self._token] = self._log
@@ -243,8 +253,6 @@ class FmuPlant:
             except Exception as exc:
                 self.close()
                 raise FmuError(self._message("fmi2Instantiate failed", exc)) from None
-        self._x = hover_state()
-        self._initialise(self._x)
 
     # --- the Plant interface -------------------------------------------------------------------
 

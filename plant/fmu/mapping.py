@@ -467,92 +467,98 @@ def read_checked(path: str | Path) -> tuple[Path, ModelDescription]:
     return p, md
 
 
+class _Resolver:
+    """Finds the FMU variables for our names through the mapping, each checked (causality, type, shape)."""
+
+    def __init__(self, where: str, md: Any, mp: FmuMapping) -> None:
+        self.where, self.mp, self.fmi3 = where, mp, is_fmi3(md)
+        self.by_name: dict[str, ModelVariable] = {v.name: v for v in md.modelVariables}
+
+    def bad(self, msg: str) -> FmuError:
+        src = f" (mapping {self.mp.source})" if self.mp.source else ""
+        return FmuError(f"{self.where}: not a quadrotor plant: {msg}{src}")
+
+    @staticmethod
+    def label(ours: str, name: str) -> str:
+        return f"'{name}'" if name == ours else f"'{name}' (for '{ours}')"
+
+    def find(self, ours: str, role: str, causality: str, *, required: bool = True) -> FmuVar | None:
+        """The FMU variable of ``ours`` (None for an optional one the FMU does not have)."""
+        name = self.mp.fmu_name(ours)
+        if name is None:
+            if required:
+                raise self.bad(f"{role} '{ours}' is required but the mapping gives it no FMU variable")
+            return None
+        v = self.by_name.get(name)
+        if v is None:
+            if required or ours in self.mp.names:  # a name the mapping gives must exist
+                raise self.bad(f"missing {role} {self.label(ours, name)}")
+            return None
+        what = f"{role} {self.label(ours, name)}"
+        if v.causality != causality:
+            raise self.bad(f"{what} has causality '{v.causality}', expected '{causality}'")
+        if self.fmi3 and v.type != "Float64":
+            raise self.bad(f"{what} is of type {v.type}, expected Float64")
+        if v.type not in _REAL_TYPES:
+            raise self.bad(f"{what} is of type {v.type}, expected Real")
+        if self.fmi3 and v.dimensions:
+            raise self.bad(f"{what} is an array, expected a scalar")
+        return FmuVar(ours, name, int(v.valueReference), self.mp.factor(ours), _unit(v), str(v.causality),
+                      _start(v))
+
+    def required(self, ours: str, role: str, causality: str) -> FmuVar:
+        var = self.find(ours, role, causality)
+        assert var is not None
+        return var
+
+    def has_input(self, ours: str) -> bool:
+        name = self.mp.fmu_name(ours)
+        v = self.by_name.get(name) if name is not None else None
+        return v is not None and v.causality == "input"
+
+    def input_kind(self) -> Literal["motors", "wrench"]:
+        """The mapping's ``inputs``; ``auto``: motor inputs if the FMU has them all, else wrench inputs."""
+        if self.mp.inputs != "auto":
+            return self.mp.inputs
+        if all(self.has_input(n) for n in MOTOR_INPUTS):
+            return "motors"
+        if all(self.has_input(n) for n in WRENCH_INPUTS):
+            return "wrench"
+        missing = next(n for n in MOTOR_INPUTS if not self.has_input(n))
+        raise self.bad(f"missing input {self.label(missing, self.mp.fmu_name(missing) or missing)} (needs motor "
+                       f"inputs {', '.join(MOTOR_INPUTS)} or wrench inputs {', '.join(WRENCH_INPUTS)})")
+
+    def initial_state(self, outputs: tuple[FmuVar, ...]) -> tuple[FmuVar, ...]:
+        """The variables that set the initial state: parameters, or the outputs' start values."""
+        if self.mp.initial_state == "parameters":
+            return tuple(self.required(n + START_SUFFIX, "initial-state parameter", "parameter")
+                         for n in STATE_NAMES)
+        for var in outputs:
+            if self.by_name[var.name].initial not in ("exact", "approx"):
+                raise self.bad(f"output {self.label(var.ours, var.name)} has initial="
+                               f"'{self.by_name[var.name].initial}', so its start value cannot set the initial "
+                               "state (use initial-state parameters)")
+        return outputs
+
+
 def inspect_fmu(path: str | Path, mapping: FmuMapping | None = None) -> FmuInterface:
     """Check that ``path`` is an FMU the plant can run and resolve the variables it uses."""
     mp = mapping or FmuMapping()
     p, md = read_checked(path)
-    where = p.name
-    fmi3 = is_fmi3(md)
-    by_name: dict[str, ModelVariable] = {v.name: v for v in md.modelVariables}
-
-    def bad(msg: str) -> FmuError:
-        src = f" (mapping {mp.source})" if mp.source else ""
-        return FmuError(f"{where}: not a quadrotor plant: {msg}{src}")
-
-    def label(ours: str, name: str) -> str:
-        return f"'{name}'" if name == ours else f"'{name}' (for '{ours}')"
-
-    def resolve(ours: str, role: str, causality: str, *, required: bool = True) -> FmuVar | None:
-        name = mp.fmu_name(ours)
-        if name is None:
-            if required:
-                raise bad(f"{role} '{ours}' is required but the mapping gives it no FMU variable")
-            return None
-        v = by_name.get(name)
-        if v is None:
-            if required or ours in mp.names:  # a name the mapping gives must exist
-                raise bad(f"missing {role} {label(ours, name)}")
-            return None
-        if v.causality != causality:
-            raise bad(f"{role} {label(ours, name)} has causality '{v.causality}', expected '{causality}'")
-        if fmi3 and v.type != "Float64":
-            raise bad(f"{role} {label(ours, name)} is of type {v.type}, expected Float64")
-        if v.type not in _REAL_TYPES:
-            raise bad(f"{role} {label(ours, name)} is of type {v.type}, expected Real")
-        if fmi3 and v.dimensions:
-            raise bad(f"{role} {label(ours, name)} is an array, expected a scalar")
-        return FmuVar(ours, name, int(v.valueReference), mp.factor(ours), _unit(v), str(v.causality),
-                      _start(v))
-
-    def has_input(ours: str) -> bool:
-        name = mp.fmu_name(ours)
-        v = by_name.get(name) if name is not None else None
-        return v is not None and v.causality == "input"
-
-    kind: Literal["motors", "wrench"]
-    if mp.inputs == "auto":
-        if all(has_input(n) for n in MOTOR_INPUTS):
-            kind = "motors"
-        elif all(has_input(n) for n in WRENCH_INPUTS):
-            kind = "wrench"
-        else:
-            missing = next(n for n in MOTOR_INPUTS if not has_input(n))
-            raise bad(f"missing input {label(missing, mp.fmu_name(missing) or missing)} (needs motor inputs "
-                      f"{', '.join(MOTOR_INPUTS)} or wrench inputs {', '.join(WRENCH_INPUTS)})")
-    else:
-        kind = mp.inputs
+    r = _Resolver(p.name, md, mp)
+    kind = r.input_kind()
     names = MOTOR_INPUTS if kind == "motors" else WRENCH_INPUTS
-
-    def required(ours: str, role: str, causality: str) -> FmuVar:
-        var = resolve(ours, role, causality)
-        assert var is not None
-        return var
-
-    controls = tuple(required(n, "input", "input") for n in names)
-    disturbance = tuple(required(n, "input", "input") for n in DISTURBANCE_INPUTS) if mp.disturbance else ()
-    outputs = tuple(required(n, "output", "output") for n in STATE_NAMES)
-    if mp.initial_state == "parameters":
-        initial = tuple(required(n + START_SUFFIX, "initial-state parameter", "parameter")
-                        for n in STATE_NAMES)
-    else:
-        for var in outputs:
-            if by_name[var.name].initial not in ("exact", "approx"):
-                raise bad(f"output {label(var.ours, var.name)} has initial="
-                          f"'{by_name[var.name].initial}', so its start value cannot set the initial "
-                          "state (use initial-state parameters)")
-        initial = outputs
-    motor_initial: tuple[FmuVar, ...] = ()
-    found_motor = [resolve(n, "motor initial-speed parameter", "parameter", required=False)
-                   for n in MOTOR_STARTS]
-    if all(v is not None for v in found_motor):
-        motor_initial = tuple(v for v in found_motor if v is not None)
-    params: dict[str, FmuVar] = {}
-    for n in RECOGNISED_PARAMS:
-        found = resolve(n, "parameter", "parameter", required=False)
-        if found is not None:
-            params[n] = found
+    controls = tuple(r.required(n, "input", "input") for n in names)
+    disturbance = tuple(r.required(n, "input", "input") for n in DISTURBANCE_INPUTS) if mp.disturbance else ()
+    outputs = tuple(r.required(n, "output", "output") for n in STATE_NAMES)
+    initial = r.initial_state(outputs)
+    found_motor = [r.find(n, "motor initial-speed parameter", "parameter", required=False) for n in MOTOR_STARTS]
+    motor_initial = tuple(v for v in found_motor if v is not None)
+    motor_initial = motor_initial if len(motor_initial) == len(MOTOR_STARTS) else ()
+    params = {n: v for n in RECOGNISED_PARAMS
+              if (v := r.find(n, "parameter", "parameter", required=False)) is not None}
     return FmuInterface(p, md, kind, controls, disturbance, outputs, initial, motor_initial, params, mp,
-                        _fmu_params(mp, by_name, where))
+                        _fmu_params(mp, r.by_name, p.name))
 
 
 def _fmu_params(mp: FmuMapping, by_name: Mapping[str, ModelVariable], where: str) -> tuple[FmuParam, ...]:
