@@ -8,6 +8,9 @@ from typing import Any
 
 import pytest
 
+#: the repository's root (tests live in folders below tests/)
+ROOT = Path(__file__).resolve().parents[1]
+
 
 def wait_for_line(path: Path, text: str, timeout: float = 30.0, poll: float = 0.05) -> None:
     """Wait until the file at ``path`` contains ``text``; fail the test after ``timeout`` s."""
