@@ -76,11 +76,18 @@ def test_the_key_covers_every_part_of_the_specification(cfg: Config) -> None:
 
 def test_the_code_version_is_the_code_that_flies_a_run_not_the_figures() -> None:
     names = [name for name, _ in spec._sources()]
-    for must in ("position_ctrl/ocp.py", "attitude_ctrl/rti.py", "plant/model.py", "bridge/messages.py",
+    for must in ("position_ctrl/ocp.py", "attitude_ctrl/rti.py", "model/quadrotor.py", "bridge/messages.py",
                  "foundation/config.py", "quadcascade/cosim.py", "quadcascade/metrics.py", "quadcascade/paper/task.py"):
         assert must in names
     assert not any(n.startswith(("quadcascade/paper/figures", "quadcascade/paper/report", "tests/")) for n in names)
     assert len(spec.code_version()) == 16 and spec.code_version() == _paper_run().code
+
+
+def test_every_package_below_the_top_layer_is_in_the_code_version() -> None:
+    from helpers import ROOT
+
+    below_top = {p.parent.name for p in ROOT.glob("*/__init__.py")} - {"quadcascade"}
+    assert set(spec.CODE_PACKAGES) == below_top
 
 
 @pytest.mark.parametrize(("kw", "message"), [
