@@ -23,7 +23,7 @@ from plant.handler import PlantHandler
 from plant.node import Retransmit
 from plant.simulator import BuiltinPlant
 from position_ctrl.handler import PositionHandler
-from position_ctrl.ocp import SolveInfo
+from position_ctrl.problem import SolveInfo
 
 FAR = 10_000_000
 

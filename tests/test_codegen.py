@@ -164,7 +164,7 @@ def test_hpipm_patch_fills_the_unset_options_and_drops_absent_bounds() -> None:
 def _clear_memos() -> None:
     from attitude_ctrl import rti
     from plant import simulator
-    from position_ctrl import sqp_rti
+    from position_ctrl.solvers import sqp_rti
 
     for memo in (simulator._compiled_step, rti._compiled_rti, sqp_rti._libraries):
         memo.cache_clear()

@@ -9,7 +9,8 @@ from foundation.config import Config
 from foundation.scenarios import get
 from foundation.state import Prediction, hover_state
 from model import quadrotor
-from position_ctrl.ocp import PositionOCP, SolverError
+from position_ctrl.ocp import PositionOCP
+from position_ctrl.problem import SolverError
 from position_ctrl.reference import reference_trajectory
 from quadcascade import cosim, metrics
 

@@ -13,12 +13,14 @@ from foundation.config import Config
 from foundation.scenarios import get
 from foundation.state import hover_state
 from model import quadrotor
-from position_ctrl import sqp_rti
 from position_ctrl.ocp import PositionOCP
+from position_ctrl.problem import PositionProblem
+from position_ctrl.solvers import sqp_rti
 from position_ctrl.reference import reference_trajectory
 from quadcascade import cosim, metrics
 
 RTI = Config().replace(position={"solver": "sqp_rti"})
+PROBLEM = PositionProblem(RTI.airframe, RTI.position)
 IPOPT_TIGHT = Config().replace(position={"solver": "ipopt", "tol": 1e-12})
 
 
@@ -53,12 +55,12 @@ def rti() -> PositionOCP:
 
 def iterate(ocp: PositionOCP, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray,
             n: int) -> tuple[np.ndarray, np.ndarray, list[sqp_rti.IterationReport]]:
-    assert ocp.rti is not None
+    assert isinstance(ocp.solver, sqp_rti.Solver)
     X, U = X_ref.copy(), U_ref.copy()
     X[0] = x0
     reports = []
     for _ in range(n):
-        X, U, rep = ocp.rti.iterate(x0, X_ref, U_ref, X, U)
+        X, U, rep = ocp.solver.iterate(x0, X_ref, U_ref, X, U)
         reports.append(rep)
     return X, U, reports
 
@@ -95,8 +97,8 @@ def test_compiled_step_equals_casadi_evaluating_the_same_function(which: str) ->
     CasADi's own HPIPM call declares every variable bounded and uses the square-root Riccati
     recursion, the generated one only the real bounds and the classical recursion (sqp_rti.HPIPM_FIELDS),
     so the two interior point methods stop at different points within their tolerance (1e-8)."""
-    fns = sqp_rti.build_functions(RTI.airframe, RTI.position)
-    compiled = getattr(sqp_rti.compile_functions(RTI.airframe, RTI.position), which)
+    fns = sqp_rti.build_functions(PROBLEM)
+    compiled = getattr(sqp_rti.compile_functions(PROBLEM), which)
     fn = getattr(fns, which)
     for _, x0, X_ref, U_ref in PROBLEMS:
         Xh, Uh = X_ref.copy(), U_ref.copy()
@@ -110,7 +112,7 @@ def test_compiled_step_equals_casadi_evaluating_the_same_function(which: str) ->
 
 def test_free_qp_shortcut_is_the_boxed_qps_solution(rti: PositionOCP) -> None:
     """Where the QP without the motor box stays inside it, the boxed QP (HPIPM with the bounds) agrees."""
-    c = sqp_rti.compile_functions(RTI.airframe, RTI.position)
+    c = sqp_rti.compile_functions(PROBLEM)
     _, x0, X_ref, U_ref = PROBLEMS[0]
     Xh, Uh = X_ref.copy(), U_ref.copy()
     Xh[0] = x0
@@ -127,8 +129,8 @@ def test_cold_start_converges_then_one_iteration_per_sample() -> None:
     _, x0, X_ref, U_ref = PROBLEMS[1]
     first = ocp.step(x0, X_ref, U_ref)
     assert ocp.info is not None and ocp.info.success and ocp.info.iterations > 3
-    assert ocp.rti is not None and ocp.rti.last_report is not None
-    assert ocp.rti.last_report.step <= RTI.position.tol
+    assert isinstance(ocp.solver, sqp_rti.Solver) and ocp.solver.last_report is not None
+    assert ocp.solver.last_report.step <= RTI.position.tol
     ocp.step(first.X[1], X_ref, U_ref)
     assert ocp.info.success and ocp.info.iterations == 1
     several = PositionOCP(RTI.airframe, RTI.replace(position={"sqp_iter": 3, "tol": 1e-300}).position)
@@ -154,7 +156,7 @@ def test_a_refused_iteration_publishes_the_shifted_previous_solution(monkeypatch
 
 
 def test_rejects_bad_input(rti: PositionOCP) -> None:
-    from position_ctrl.ocp import SolverError
+    from position_ctrl.problem import SolverError
 
     _, x0, X_ref, U_ref = PROBLEMS[0]
     bad = x0.copy()

@@ -1,8 +1,8 @@
-"""The position stage's real-time iteration: eq. 5-7 by one Gauss-Newton SQP step per sample (HPIPM).
+"""``sqp_rti``: eq. 5-7 by the real-time iteration, one Gauss-Newton SQP step per sample (HPIPM).
 
-The same multiple-shooting OCP as the NLP of :class:`position_ctrl.ocp.PositionOCP` (RK4 of
-:func:`model.quadrotor.dynamics` at h_p, stage cost eq. 7 with the 10-entry ``Q_p``, terminal weight
-on ``Omega_N``, motor box eq. 5d), solved by the real-time iteration (Diehl et al. 2005; Gros et
+The problem of :class:`position_ctrl.problem.PositionProblem` (RK4 of :func:`model.quadrotor.dynamics`
+at h_p, the residuals of eq. 7's cost, motor box eq. 5d), transcribed by multiple shooting as the NLP
+strategies' (:mod:`position_ctrl.shooting`), solved by the real-time iteration (Diehl et al. 2005; Gros et
 al. 2016): around the previous solution shifted by one sample the dynamics are linearised, the
 cost's residuals give the Gauss-Newton Hessian ``J' J`` and the gradient ``J' r``, and the QP is
 solved by HPIPM, whose Riccati-based interior point method exploits the stage structure (its cost
@@ -34,7 +34,7 @@ previous solution shifted by one sample (before the first solution: the referenc
 ``info.success = False`` and uses it as the next linearisation point. ``[position] sqp_iter`` > 1
 runs further SQP iterations on the same sample, stopping early when the largest step is below
 ``[position] tol``; a refused later iteration keeps the last accepted one. A cold start (the
-first sample, or after :meth:`SqpRti.reset`) iterates up to ``[position] max_iter`` times to that
+first sample, or after :meth:`Solver.reset`) iterates up to ``[position] max_iter`` times to that
 tolerance, as IPOPT's first solve converges: its prediction is consistent with the dynamics.
 """
 
@@ -50,9 +50,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from foundation.config import Airframe, PositionStage
 from foundation.state import Prediction
 from model import codegen, quadrotor
+from position_ctrl.problem import PositionProblem, SolveInfo
 
 #: largest residual of the QP solution's linearised dynamics accepted
 QP_RESIDUAL_TOL = 1e-6
@@ -81,7 +81,7 @@ class SqpFunctions:
     shift: ca.Function  #: (X, U) -> (Xs, Us)
 
 
-def build_functions(af: Airframe, cfg: PositionStage) -> SqpFunctions:
+def build_functions(problem: PositionProblem) -> SqpFunctions:
     """One SQP iteration of eq. 5-7 and the shift by one sample, as CasADi functions.
 
     ``step(x0, Xh, Uh, Xr, Ur) -> (X, U, Xs, Us, info)``: from the linearisation point
@@ -92,35 +92,31 @@ def build_functions(af: Airframe, cfg: PositionStage) -> SqpFunctions:
     the box it is the boxed QP's solution too (a convex QP), at the cost of one Riccati recursion.
     ``shift(X, U) -> (Xs, Us)``: the shift alone.
     """
-    step, shift = _step_function(af, cfg, bounded=True)
-    step_free, _ = _step_function(af, cfg, bounded=False)
+    step, shift = _step_function(problem, bounded=True)
+    step_free, _ = _step_function(problem, bounded=False)
     return SqpFunctions(step, step_free, shift)
 
 
-def _step_function(af: Airframe, cfg: PositionStage, bounded: bool) -> tuple[ca.Function, ca.Function]:
+def _step_function(problem: PositionProblem, bounded: bool) -> tuple[ca.Function, ca.Function]:
     """The SQP step (boxed or not) and the shift. Per-stage work is mapped over the stages and the QP's
     matrices are filled from stacked nonzeros in one operation each, so the generated code stays the
     same size whatever N (the sparsity patterns aside)."""
-    N, nx, nu = cfg.N, quadrotor.NX, quadrotor.NU
-    fd = quadrotor.rk4(quadrotor.dynamics(af), cfg.h, 1, name="position_rk4")
+    N, nx, nu = problem.N, quadrotor.NX, quadrotor.NU
     xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
     xr, ur = ca.SX.sym("xr", nx), ca.SX.sym("ur", nu)
-    x_next = fd(xs, us, ca.SX.zeros(quadrotor.ND))
-    w2 = af.omega_max**2
-    T = ca.DM(np.asarray(quadrotor.drive_map(af)) * w2)  # u = T s
-    Tinv = ca.DM(np.asarray(quadrotor.inverse_drive_map(af)) / w2)  # s = Tinv u
-    sim = ca.Function("position_sim", [xs, us], [x_next])
+    sim = problem.sim
+    x_next = sim(xs, us)
+    T = ca.DM(problem.drive)  # u = T s
+    Tinv = ca.DM(problem.motor_map)  # s = Tinv u
     # one stage k: the linearised dynamics (B w.r.t. s) and the Gauss-Newton blocks of eq. 7's cost
-    e = ca.DM(np.sqrt(cfg.Q)) * ca.vertcat(xs[quadrotor.P] - xr[quadrotor.P],
-                                           quadrotor.quat_error(xs[quadrotor.Q], xr[quadrotor.Q]),
-                                           xs[quadrotor.W] - xr[quadrotor.W])
+    e = problem.state_residual(xs, xr)
     Je = ca.jacobian(e, xs)
-    sr = np.sqrt(np.asarray(cfg.R))
-    Rs = ca.DM(np.diag(sr)) @ T  # the control residual sr * (T s - u_ref) in s
+    Rs = ca.DM(np.diag(problem.control_weights)) @ T  # the control residual's Jacobian in s
     stage = ca.Function("position_stage", [xs, us, xr, ur],
                         [x_next, ca.densify(ca.jacobian(x_next, xs)), ca.densify(ca.mtimes(ca.jacobian(x_next, us), T)),
-                         ca.densify(ca.mtimes(Je.T, Je)), ca.mtimes(Je.T, e), ca.mtimes(Rs.T, sr * (us - ur))])
-    eN = ca.DM(np.sqrt(cfg.Q_N)) * xs[quadrotor.W]
+                         ca.densify(ca.mtimes(Je.T, Je)), ca.mtimes(Je.T, e),
+                         ca.mtimes(Rs.T, problem.control_residual(us, ur))])
+    eN = problem.terminal_residual(xs)
     JN = ca.jacobian(eN, xs)
     terminal = ca.Function("position_terminal", [xs], [ca.densify(ca.mtimes(JN.T, JN)), ca.mtimes(JN.T, eN)])
 
@@ -192,8 +188,8 @@ def _step_function(af: Airframe, cfg: PositionStage, bounded: bool) -> tuple[ca.
 
 
 @functools.lru_cache(maxsize=8)
-def _libraries(af: Airframe, cfg: PositionStage) -> tuple[Path | None, Path | None, SqpFunctions]:
-    fns = build_functions(af, cfg)
+def _libraries(problem: PositionProblem) -> tuple[Path | None, Path | None, SqpFunctions]:
+    fns = build_functions(problem)
     so = codegen.compile_functions("qc_position_sqp", [fns.step, fns.shift], solvers=["hpipm"],
                                    hpipm_bounds="controls", hpipm_fields=HPIPM_FIELDS)
     so_free = codegen.compile_functions("qc_position_sqp_free", [fns.step_free], solvers=["hpipm"],
@@ -210,11 +206,11 @@ class CompiledSqp:
     shift: codegen.GeneratedFunction
 
 
-def compile_functions(af: Airframe, cfg: PositionStage) -> CompiledSqp:
+def compile_functions(problem: PositionProblem) -> CompiledSqp:
     """:func:`build_functions` compiled (by gcc at first use, cached on disk; generated once per process and
     configuration). In the generated HPIPM calls only the bounds that exist are declared: the motor
     box in ``step``, none in ``step_free`` (:func:`model.codegen.generate`)."""
-    so, so_free, fns = _libraries(af, cfg)
+    so, so_free, fns = _libraries(problem)
     lib = codegen.load(so, [fns.step, fns.shift])
     free = codegen.load(so_free, [fns.step_free])
     return CompiledSqp(lib[fns.step.name()], free[fns.step_free.name()], lib[fns.shift.name()])
@@ -233,8 +229,8 @@ class IterationReport:
     box_excess: float
 
 
-class SqpRti:
-    """Eq. 5-7 by the real-time iteration; ``step(x0, X_ref, U_ref, tick)`` like :class:`PositionOCP`'s.
+class Solver:
+    """Eq. 5-7 by the real-time iteration (a :class:`position_ctrl.problem.PositionSolver`).
 
     Each SQP iteration first solves the QP without the motor box (one Riccati recursion); if that
     solution keeps every motor inside the box it is the boxed QP's solution, otherwise the boxed QP
@@ -242,11 +238,11 @@ class SqpRti:
     tells how the checks judged the last iteration.
     """
 
-    def __init__(self, airframe: Airframe, cfg: PositionStage) -> None:
-        self.airframe = airframe
-        self.cfg = cfg
+    def __init__(self, problem: PositionProblem) -> None:
+        self.problem = problem
+        self.cfg = cfg = problem.cfg
         self.N = cfg.N
-        self._c = compile_functions(airframe, cfg)
+        self._c = compile_functions(problem)
         self._c.step_free.share_inputs(self._c.step)
         N, nx, nu = cfg.N, quadrotor.NX, quadrotor.NU
         ins = self._c.step.inputs
@@ -282,9 +278,9 @@ class SqpRti:
         self._Xh[:], self._Uh[:] = warm
         return _states(out[0], self.N), _controls(out[1], self.N), report
 
-    def step(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray, tick: int = 0
-             ) -> tuple[Prediction, str, int, bool]:
-        """The prediction from ``x0`` (validated by the caller) and ``(status, iterations, success)``."""
+    def solve(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray, tick: int
+              ) -> tuple[Prediction, SolveInfo]:
+        """The prediction from the checked ``x0`` and how the iterations went."""
         t0 = time.perf_counter()
         N = self.N
         self._x0[:] = x0
@@ -328,7 +324,7 @@ class SqpRti:
             status = f"fallback to the shifted previous solution: {status}"
         self._warm = True
         solve_ms = (time.perf_counter() - t0) * 1e3
-        return Prediction(tick, 0, self.cfg.h, x0, X, U, solve_ms), status, accepted, accepted > 0
+        return Prediction(tick, 0, self.cfg.h, x0, X, U, solve_ms), SolveInfo(status, accepted, accepted > 0)
 
 
 def _states(buf: np.ndarray, N: int) -> np.ndarray:

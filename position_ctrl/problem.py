@@ -1,0 +1,124 @@
+"""The position stage's optimal control problem, eq. 5-7, declared once; the solvers consume it.
+
+The declaration says *what* is solved, never *how* (as acados separates model, OCP and solver, or
+rockit problem, transcription and solver):
+
+* the horizon ``N`` and the grid ``h = h_p`` (``[position]``);
+* the dynamics eq. 5b-c: RK4 (step h_p) of :func:`model.quadrotor.dynamics`, no disturbance
+  (:attr:`PositionProblem.sim`);
+* the cost eq. 7 as a sum of squared weighted residuals (the form a Gauss-Newton method uses as it
+  is): per stage ``sqrt(Q_p) * [p - p_ref, q_ref^-1 q (w, x, y, z), Omega - Omega_ref]`` and
+  ``sqrt(R_p) * (u - u_ref)``, at the end ``sqrt(Q_pN) * Omega_N`` (:meth:`state_residual`,
+  :meth:`control_residual`, :meth:`terminal_residual`; the 10-entry ``Q_p`` is explained in
+  :class:`foundation.config.PositionStage`);
+* the motor box eq. 5d, scaled: ``0 <= s <= 1`` with ``s = M^-1 u / omega_max^2``
+  (:attr:`motor_map`; :attr:`drive` is its inverse, ``u = T s``);
+* what an admissible input is (:meth:`checked`).
+
+A solver is a strategy (:class:`PositionSolver`) built from this declaration by name
+(:mod:`position_ctrl.solvers`); :class:`position_ctrl.ocp.PositionOCP` puts the two together.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+from foundation.config import Airframe, PositionStage
+from foundation.errors import RunError
+from foundation.state import Prediction
+from model import quadrotor
+
+
+class SolverError(RunError):
+    """A stage could not produce a control (non-finite input, solver breakdown)."""
+
+
+@dataclass(frozen=True)
+class SolveInfo:
+    """How the last solve went (the solver's own report)."""
+
+    status: str  #: solver return status
+    iterations: int
+    success: bool
+
+
+@dataclass(frozen=True)
+class PositionProblem:
+    """Eq. 5-7 for one airframe and one ``[position]`` configuration (hashable: a cache key)."""
+
+    airframe: Airframe
+    cfg: PositionStage
+
+    @property
+    def N(self) -> int:
+        return self.cfg.N
+
+    @property
+    def h(self) -> float:
+        return self.cfg.h
+
+    @functools.cached_property
+    def sim(self) -> ca.Function:
+        """``position_sim(x, u) -> x+``: one RK4 step of h_p of the full model, no disturbance."""
+        fd = quadrotor.rk4(quadrotor.dynamics(self.airframe), self.cfg.h, 1, name="position_rk4")
+        x, u = ca.SX.sym("x", quadrotor.NX), ca.SX.sym("u", quadrotor.NU)
+        return ca.Function("position_sim", [x, u], [fd(x, u, ca.SX.zeros(quadrotor.ND))])
+
+    @functools.cached_property
+    def drive(self) -> np.ndarray:
+        """``T = omega_max^2 M``: the controls ``u = T s`` of the scaled squared motor speeds ``s``."""
+        return np.asarray(quadrotor.drive_map(self.airframe)) * self.airframe.omega_max**2
+
+    @functools.cached_property
+    def motor_map(self) -> np.ndarray:
+        """``T^-1 = M^-1 / omega_max^2``: the motor box eq. 5d is ``0 <= T^-1 u <= 1``."""
+        return np.asarray(quadrotor.inverse_drive_map(self.airframe)) / self.airframe.omega_max**2
+
+    def state_residual(self, x: ca.SX, xr: ca.SX) -> ca.SX:
+        """Stage k's weighted state residual: eq. 7's state term is its squared norm."""
+        return ca.DM(np.sqrt(self.cfg.Q)) * ca.vertcat(x[quadrotor.P] - xr[quadrotor.P],
+                                                       quadrotor.quat_error(x[quadrotor.Q], xr[quadrotor.Q]),
+                                                       x[quadrotor.W] - xr[quadrotor.W])
+
+    @functools.cached_property
+    def control_weights(self) -> np.ndarray:
+        """``sqrt(R_p)``: the control residual is linear, ``diag(sqrt(R_p)) (u - u_ref)``."""
+        return np.sqrt(np.asarray(self.cfg.R))
+
+    def control_residual(self, u: ca.SX, ur: ca.SX) -> ca.SX:
+        """Stage k's weighted control residual ``sqrt(R_p) * (u - u_ref)``."""
+        return ca.DM(self.control_weights) * (u - ur)
+
+    def terminal_residual(self, x: ca.SX) -> ca.SX:
+        """The terminal residual ``sqrt(Q_pN) * Omega_N``."""
+        return ca.DM(np.sqrt(self.cfg.Q_N)) * x[quadrotor.W]
+
+    def checked(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
+        """``x0`` as 13 floats, or :class:`SolverError` if it or the reference ``(X_ref (N+1, 13),
+        U_ref (N, 4))`` is not finite or not of the horizon's shape."""
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if x0.shape != (quadrotor.NX,) or not np.all(np.isfinite(x0)):
+            raise SolverError(f"position stage: state {x0!r} is not 13 finite numbers")
+        if X_ref.shape != (self.N + 1, quadrotor.NX) or U_ref.shape != (self.N, quadrotor.NU):
+            raise SolverError(f"position stage: reference shapes {X_ref.shape}, {U_ref.shape} do not match "
+                              f"N = {self.N}")
+        if not (np.all(np.isfinite(X_ref)) and np.all(np.isfinite(U_ref))):
+            raise SolverError("position stage: reference is not finite")
+        return x0
+
+
+class PositionSolver(Protocol):
+    """A strategy that solves a :class:`PositionProblem`: built as ``Solver(problem)``, warm-started
+    from its own previous solution."""
+
+    def solve(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray, tick: int
+              ) -> tuple[Prediction, SolveInfo]:
+        """The prediction from the checked state ``x0`` (measured at ``tick``) for the reference."""
+
+    def reset(self) -> None:
+        """Forget the warm start."""
