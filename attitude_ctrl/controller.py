@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from attitude_ctrl.problem import AttitudeSolution
 from attitude_ctrl.resample import Resampler
-from attitude_ctrl.rti import AttitudeRTI, AttitudeSolution
+from attitude_ctrl.rti import AttitudeRTI
 from foundation.config import Config
 from foundation.state import ATT, Prediction
 

@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from foundation import strategies
 from foundation.config import Airframe, PositionStage
 from foundation.state import Prediction
-from position_ctrl import solvers
-from position_ctrl.problem import PositionProblem, SolveInfo
+from position_ctrl.problem import PositionProblem, PositionSolver, SolveInfo
+
+#: the package of the strategies, one module each (:mod:`position_ctrl.solvers`)
+SOLVERS = "position_ctrl.solvers"
 
 
 class PositionOCP:
@@ -34,7 +37,7 @@ class PositionOCP:
         self.problem = PositionProblem(airframe, cfg)
         self.N = cfg.N
         #: the strategy (:class:`position_ctrl.problem.PositionSolver`)
-        self.solver = solvers.create(cfg.solver, self.problem)
+        self.solver: PositionSolver = strategies.solver(SOLVERS, cfg.solver)(self.problem)
         self.info: SolveInfo | None = None
 
     def reset(self) -> None:

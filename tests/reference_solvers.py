@@ -14,7 +14,8 @@ import time
 import casadi as ca
 import numpy as np
 
-from attitude_ctrl.rti import AttitudeRTI, AttitudeSolution
+from attitude_ctrl.problem import AttitudeSolution
+from attitude_ctrl.rti import AttitudeRTI, evaluate
 from foundation.config import Airframe, AttitudeStage
 from model import quadrotor
 
@@ -72,5 +73,5 @@ def rti_iterations(rti: AttitudeRTI, xa0: np.ndarray, X_ref: np.ndarray, U_ref: 
     X, U = X_ref.copy(), U_ref.copy()
     X[0] = xa0
     for _ in range(n):
-        X, U, _, _ = rti._iterate(xa0, X_ref, U_ref, X, U)
+        X, U, _, _ = evaluate(rti.solver.function, xa0, X_ref, U_ref, X, U)
     return X, U

@@ -136,13 +136,14 @@ def test_closed_loop_compiled_flies_as_interpreted(scenario: str, sigma: float) 
 
 def test_folded_condensing_beyond_fold_above_agrees_with_qpoases() -> None:
     """Above FOLD_ABOVE the compiled RTI condenses stage by stage: still the interpreted RTI's steps to 1e-12."""
-    from attitude_ctrl import rti as rti_mod
+    from attitude_ctrl.problem import AttitudeProblem
+    from attitude_ctrl.solvers import daqp
 
-    N = rti_mod.FOLD_ABOVE + 2
+    N = daqp.FOLD_ABOVE + 2
     cfg_c, cfg_i = (CFG.replace(attitude={"N": N, "solver": s}) for s in ("daqp", "qpoases"))
     compiled, interpreted = AttitudeRTI(cfg_c.airframe, cfg_c.attitude), AttitudeRTI(cfg_i.airframe, cfg_i.attitude)
-    assert compiled.function.name() == "qc_attitude_rti_daqp" and rti_mod._compiled_rti(
-        cfg_c.airframe, cfg_c.attitude)[1] is compiled.function
+    assert compiled.solver.function.name() == "qc_attitude_rti_daqp" and daqp._compiled_rti(
+        AttitudeProblem(cfg_c.airframe, cfg_c.attitude))[1] is compiled.solver.function
     X_ref = np.zeros((N + 1, 7))
     X_ref[:, 0:4] = [np.cos(0.5), np.sin(0.5) * 0.6, np.sin(0.5) * 0.8, 0]
     U_ref = np.tile(quadrotor.hover_control(CFG.airframe), (N, 1))

@@ -162,11 +162,11 @@ def test_hpipm_patch_fills_the_unset_options_and_drops_absent_bounds() -> None:
 
 
 def _clear_memos() -> None:
-    from attitude_ctrl import rti
+    from attitude_ctrl.solvers import daqp
     from plant import simulator
     from position_ctrl.solvers import sqp_rti
 
-    for memo in (simulator._compiled_step, rti._compiled_rti, sqp_rti._libraries):
+    for memo in (simulator._compiled_step, daqp._compiled_rti, sqp_rti._libraries):
         memo.cache_clear()
 
 
@@ -196,7 +196,7 @@ def test_without_a_compiler_the_same_functions_run_in_casadi(tmp_path: Path, mon
         sols = [att.step(xa0, Xa, Ua)]
         for _ in range(5):
             sols.append(att.step(sols[-1].X[1], Xa, Ua))
-        return (type(att._compiled), fly(plant, 300), pred.X, np.array([s.U for s in sols]),
+        return (type(att.solver.compiled), fly(plant, 300), pred.X, np.array([s.U for s in sols]),
                 np.array([s.X for s in sols]))
 
     try:

@@ -15,8 +15,8 @@ from foundation.state import hover_state
 from model import quadrotor
 from position_ctrl.ocp import PositionOCP
 from position_ctrl.problem import PositionProblem
-from position_ctrl.solvers import sqp_rti
 from position_ctrl.reference import reference_trajectory
+from position_ctrl.solvers import sqp_rti
 from quadcascade import cosim, metrics
 
 RTI = Config().replace(position={"solver": "sqp_rti"})
