@@ -45,14 +45,14 @@ class AttitudeProblem:
     airframe: Airframe
     cfg: AttitudeStage
 
-    @property
-    def N(self) -> int:
-        return self.cfg.N
-
     @functools.cached_property
     def sim(self) -> ca.Function:
         """``attitude_rk4(x, u) -> x+``: one RK4 step of h_a of the rotational dynamics."""
         return quadrotor.rk4(quadrotor.attitude_dynamics(self.airframe), self.cfg.h, 1, name="attitude_rk4")
+
+    @property
+    def N(self) -> int:
+        return self.cfg.N
 
     @functools.cached_property
     def attitude_weights(self) -> ca.DM:

@@ -44,11 +44,8 @@ class Nlp:
 def transcribe(problem: PositionProblem) -> Nlp:
     """The multiple-shooting NLP of ``problem`` (the order of the module docstring)."""
     N, nx, nu = problem.N, quadrotor.NX, quadrotor.NU
-    X = ca.SX.sym("X", nx, N + 1)
-    U = ca.SX.sym("U", nu, N)
-    x0 = ca.SX.sym("x0", nx)
-    Xr = ca.SX.sym("Xr", nx, N + 1)
-    Ur = ca.SX.sym("Ur", nu, N)
+    X, U = ca.SX.sym("X", nx, N + 1), ca.SX.sym("U", nu, N)  # the decision variables
+    x0, Xr, Ur = ca.SX.sym("x0", nx), ca.SX.sym("Xr", nx, N + 1), ca.SX.sym("Ur", nu, N)  # the parameters
     cost: ca.SX = ca.SX(0)
     g = [X[:, 0] - x0]
     for k in range(N):

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from attitude_ctrl.rti import AttitudeRTI
+from attitude_ctrl.rti import AttitudeRTI, evaluate
 from foundation import scenarios
 from foundation.config import Config
 from model import quadrotor
@@ -67,7 +67,7 @@ def test_compiled_step_is_casadi_evaluating_the_same_function_bit_for_bit(
         X, U = X_ref.copy(), U_ref.copy()
         X[0] = xa0
         got = compiled.iterate(xa0, X_ref, U_ref, X, U)
-        want = compiled._iterate(xa0, X_ref, U_ref, X, U)  # CasADi's virtual machine, DAQP through CasADi
+        want = evaluate(compiled.solver.function, xa0, X_ref, U_ref, X, U)  # CasADi's VM, DAQP through CasADi
         for g, v in zip(got, want, strict=True):
             np.testing.assert_array_equal(g, v)
 
