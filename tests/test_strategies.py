@@ -18,6 +18,6 @@ def test_every_solver_module_is_a_config_choice_and_back(package: str, stage: ty
 
 def test_an_unknown_solver_names_those_there_are() -> None:
     there_are = ", ".join(strategies.names(ocp.SOLVERS))
-    assert "fatrop, ipopt, sqp_rti" in there_are
+    assert {"fatrop", "ipopt", "sqp_rti"} <= set(strategies.names(ocp.SOLVERS))
     with pytest.raises(ValueError, match=f"no solver 'osqp'; there are {there_are}$"):
         strategies.solver(ocp.SOLVERS, "osqp")
