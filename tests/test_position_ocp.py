@@ -90,7 +90,7 @@ def _cold_then_warm(ocp: PositionOCP, cfg: Config) -> list[Prediction]:
     for t in (0.9, 1.2):
         X_ref, U_ref = reference_trajectory(sp, t, 30, 0.3, cfg.airframe)
         out.append(ocp.step(x, X_ref, U_ref))
-        assert ocp.info is not None and ocp.info.success, (ocp.cfg.solver, ocp.info)
+        assert ocp.info is not None and ocp.info.success, (ocp.problem.cfg.solver, ocp.info)
         x = out[-1].X[1]
     return out
 

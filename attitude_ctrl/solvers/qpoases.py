@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import time
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -14,12 +15,17 @@ from model import quadrotor
 
 
 class Solver:
-    """The RTI step of :func:`attitude_ctrl.rti.rti_function` with qpOASES (dense), one CasADi call per step."""
+    """The RTI step of :func:`attitude_ctrl.rti.rti_function` with the ``conic`` plugin :attr:`PLUGIN`
+    (qpOASES, dense), one CasADi call per step. Another QP solver that CasADi evaluates is a subclass
+    with another :attr:`PLUGIN` and :attr:`OPTIONS`."""
+
+    PLUGIN = "qpoases"
+    OPTIONS: ClassVar[dict[str, Any]] = {"printLevel": "none", "sparse": False}
 
     def __init__(self, problem: AttitudeProblem) -> None:
         self.problem = problem
         N, nx, nu = problem.N, quadrotor.NXA, quadrotor.NU
-        self.function = rti.rti_function(problem, "qpoases", options={"printLevel": "none", "sparse": False})
+        self.function = rti.rti_function(problem, self.PLUGIN, options=self.OPTIONS)
         with contextlib.redirect_stdout(io.StringIO()):  # qpOASES' banner again when its memory is made
             self.function(np.r_[1.0, np.zeros(nx - 1)], np.zeros((nx, N + 1)), np.zeros((nu, N)),
                           np.zeros((nx, N + 1)), np.zeros((nu, N)))
