@@ -8,6 +8,7 @@
 * :mod:`foundation.errors` -- the base error type and the exit codes.
 * :mod:`foundation.runargs` -- the run's flags, one definition for the CLI, services and launcher.
 * :mod:`foundation.service` -- the service runtime: logging, signals, bounded waits, one-line errors.
+* :mod:`foundation.strategies` -- interchangeable implementations (the stages' solvers) found by module name.
 
 It imports nothing of ours (``import-linter`` checks it); only the standard library and numpy.
 """
