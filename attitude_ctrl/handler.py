@@ -36,9 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from attitude_ctrl.controller import AttitudeController
-from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
+from bridge.messages import ActuatorMsg, StateMsg
 from foundation.config import Config
 from foundation.record import Column
+from foundation.rejects import RejectCounter
 from foundation.runargs import CONTROLLERS, Controller, RunMode
 from foundation.state import PREDICTION_SHIFTED, Prediction
 from foundation.window import TickWindow

@@ -32,7 +32,7 @@ from bridge import security
 from bridge.keys import Keys
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_PLANT_LISTEN, MavConnection, udpout
 from bridge.mavlink_vehicle import Vehicle
-from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, RejectCounter, control_fits, try_decode
+from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, try_decode
 from bridge.session import (
     add_zenoh_args,
     check_security,
@@ -44,6 +44,8 @@ from bridge.session import (
 from foundation import hops, realtime, runargs, service
 from foundation.errors import PeerError
 from foundation.hops import HopLog
+from foundation.rejects import RejectCounter
+from foundation.runend import control_fits
 from foundation.stats import summary
 from foundation.ticks import ticks_for
 

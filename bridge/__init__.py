@@ -1,7 +1,9 @@
 """The wires of the co-simulation: bytes in, bytes out (see bridge/README.md).
 
-* :mod:`bridge.messages` -- StateMsg, ActuatorMsg and the exact float64 encoding of them and of
-  :class:`foundation.state.Prediction` (``encode`` / ``decode`` / ``try_decode``, ``RejectCounter``).
+* :mod:`bridge.messages` -- the four messages (StateMsg, Prediction, ActuatorMsg, ControlMsg), each
+  declared once as data, and their exact float64 encoding (``encode`` / ``decode`` / ``try_decode``).
+* :mod:`bridge.schema` -- how a message is declared (``Field``, ``Schema``) and the one codec
+  compiled from the declarations (``Wire``: encoding, decoding, validation, the docs' tables).
 * :mod:`bridge.keys` -- the Zenoh key expressions of a vehicle (``keys(vehicle)``).
 * :mod:`bridge.session` -- the one Zenoh config builder, the shared CLI flags, ``open_session``
   and ``open_retrying``.

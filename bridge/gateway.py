@@ -42,7 +42,7 @@ from bridge import mavlink_vehicle as vehicle
 from bridge import security
 from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
-from bridge.messages import RUN_FAILED, RejectCounter, control_fits, encode
+from bridge.messages import RUN_FAILED, encode
 from bridge.session import (
     add_zenoh_args,
     check_security,
@@ -53,6 +53,8 @@ from bridge.session import (
 )
 from foundation import runargs, scenarios, service
 from foundation.errors import EXIT_OK, EXIT_RUNTIME, PeerError
+from foundation.rejects import RejectCounter
+from foundation.runend import control_fits
 from foundation.ticks import ticks_for
 from foundation.window import TickWindow
 

@@ -3,7 +3,7 @@
 :meth:`MavCodec.parse` takes one raw datagram and returns only valid messages; garbage bytes,
 truncated frames, bad CRCs, unknown message ids, NaN/Inf in any float field (except
 ODOMETRY's covariances, where NaN means "unknown") and quaternions with ``|norm - 1| > 1e-3``
-are dropped and counted in a :class:`bridge.messages.RejectCounter` (reasons
+are dropped and counted in a :class:`foundation.rejects.RejectCounter` (reasons
 :data:`MAVLINK_REJECT_REASONS`). It never raises on bad input.
 
 With a :class:`Signing` (a 32-byte secret key and this sender's link id) the codec signs what
@@ -45,7 +45,9 @@ from typing import Any
 from fastcrc.crc16 import mcrf4xx  # MAVLink's CRC-16/MCRF4XX in native code (as pymavlink uses it)
 
 from bridge.mavlink_mapping import TUNNEL_PAYLOAD_TYPE, Component, MAVLinkMessage, from_tunnel, mavlink
-from bridge.messages import QUAT_NORM_TOL, MessageError, RejectCounter
+from bridge.messages import QUAT_NORM_TOL
+from bridge.schema import MessageError
+from foundation.rejects import RejectCounter
 
 #: Reasons a :class:`MavCodec` counts for rejected input.
 MAVLINK_REJECT_REASONS: tuple[str, ...] = (

@@ -51,13 +51,13 @@ from bridge.messages import (
     QUAT_NORM_TOL,
     ActuatorMsg,
     ControlMsg,
-    MessageError,
-    RejectCounter,
     StateMsg,
     decode,
     encode,
     validate,
 )
+from bridge.schema import MessageError
+from foundation.rejects import RejectCounter
 from foundation.state import NMOTORS, NX, P, Q, V, W
 from foundation.ticks import time_us
 

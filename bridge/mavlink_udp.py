@@ -17,8 +17,8 @@ from typing import Any, NamedTuple
 
 from bridge.mavlink_codec import MavCodec, Signing
 from bridge.mavlink_mapping import Component, MAVLinkMessage
-from bridge.messages import RejectCounter
 from foundation.errors import UsageError
+from foundation.rejects import RejectCounter
 from foundation.window import Impairment
 
 #: defaults of the loopback layout; the launcher picks free ports instead

@@ -47,8 +47,9 @@ import numpy as np
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_codec import MavCodec
 from bridge.mavlink_mapping import MAVLinkMessage, mavlink
-from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
+from bridge.messages import ActuatorMsg, StateMsg
 from foundation.config import Config
+from foundation.rejects import RejectCounter
 from foundation.state import NMOTORS, Q, W
 
 PARAM_ID_LEN = 16  #: characters of a MAVLink parameter id

@@ -1,8 +1,13 @@
-"""The three messages of the co-simulation and their exact binary wire encoding.
+"""The four messages of the co-simulation, each declared once, and their exact binary wire encoding.
 
-:class:`StateMsg` and :class:`ActuatorMsg` are defined here; the position stage's prediction
-is :class:`foundation.state.Prediction` (the one type from the OCP to the attitude stage),
-encoded here like the others. Decoding needs numpy only.
+:class:`StateMsg`, :class:`ActuatorMsg` and :class:`ControlMsg` are defined here; the position
+stage's prediction is :class:`foundation.state.Prediction` (the one type from the OCP to the
+attitude stage). Each message's wire form is declared once, as data, below: a
+:class:`bridge.schema.Schema` (type byte, fields in wire order with dtype, shape, unit, valid
+range and meaning). :data:`WIRE` compiles the four at import; encoding, decoding, validation
+and the message tables of bridge/README.md all come from the declarations
+(``python -m bridge.messages --write bridge/README.md`` regenerates the tables, and
+tests/test_bridge_messages.py fails when they differ). A new field is one line here.
 
 Conventions (those of :mod:`foundation.state`):
 
@@ -16,57 +21,47 @@ Conventions (those of :mod:`foundation.state`):
 * A control ``u`` is ``(F, tau_roll, tau_pitch, tau_yaw)``: ``F`` the thrust magnitude in N
   (>= 0, acting along body -z) and ``tau`` in N m about the body FRD axes.
 
-Wire format (little-endian, no padding, every float is an IEEE-754 float64, so encoding is
-exact: ``decode(encode(m))`` is bit-identical to ``m``)::
-
-    offset size  field
-    0      2     magic  b"QC"
-    2      1     type   1 = StateMsg, 2 = Prediction, 3 = ActuatorMsg, 4 = ControlMsg
-    3      1     version (3)
-    4      4     n      uint32: N (prediction steps) for a Prediction, 0 otherwise
-    8      ...   body: StateMsg     int64 tick, stamp_ns; float64 x (13)
-                       ActuatorMsg  int64 tick, stamp_ns, state_stamp_ns; float64 omega (4)
-                       Prediction   int64 tick, stamp_ns; float64 h, solve_ms; int64 flags;
-                                    float64 x0 (13), X (N+1, 13), U (N, 4)
-                       ControlMsg   int64 tick, kind, planned
-
+Wire format: an 8-byte preamble (magic ``b"QC"``, type byte, version 3, uint32 ``n`` = N of a
+Prediction, else 0), then the fields as declared, little-endian, no padding; every float is an
+IEEE-754 float64, so encoding is exact: ``decode(encode(m))`` is bit-identical to ``m``.
 Sizes: StateMsg 128 bytes (it fits a MAVLink TUNNEL payload), ActuatorMsg 64 bytes,
 Prediction ``48 + 8 * (26 + 17 N)`` bytes, ControlMsg 32 bytes. Version 2 dropped the
 controller's wrench from ActuatorMsg (the plant needs only motor speeds); version 3 added the
 Prediction's ``flags`` (a shifted fallback, unconverged, late) and the run-control message,
 which replaced free-form STATUSTEXT / text events that any sender could forge.
 
-:func:`decode` validates everything and raises :class:`MessageError` (a ``ValueError``) with a
-short machine-readable :attr:`MessageError.reason` (one of :data:`REJECT_REASONS`) and a
+:func:`decode` validates everything and raises :class:`bridge.schema.MessageError` (a
+``ValueError``) with a short machine-readable ``reason`` (one of :data:`REJECT_REASONS`) and a
 one-line human-readable text. :func:`try_decode` never raises on bad input; it counts the
-rejection in a :class:`RejectCounter` and returns ``None``. :func:`encode` does not check
-values (use :func:`validate` on the sending side if wanted), only shapes.
+rejection in a :class:`foundation.rejects.RejectCounter` and returns ``None``. :func:`encode`
+does not check values (use :func:`validate` on the sending side if wanted), only shapes.
 """
 
 from __future__ import annotations
 
-import math
-import struct
-import threading
+import argparse
+import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, SupportsIndex, TypeVar, overload
+from pathlib import Path
+from typing import Any, TypeVar, overload
 
 import numpy as np
 
-from foundation.errors import UsageError
+from bridge.schema import AtLeast, Bits, Dim, Field, MessageError, OneOf, Schema, UnitQuaternion, Wire, splice
+from foundation.rejects import RejectCounter
 from foundation.state import (
     NMOTORS,
     NU,
     NX,
-    PREDICTION_FLAGS_ALL,
-    ArrayLike,
+    PREDICTION_LATE,
+    PREDICTION_SHIFTED,
+    PREDICTION_UNCONVERGED,
     P,
     Prediction,
     Q,
     V,
     W,
-    frozen_array,
-    int64,
 )
 
 MAGIC = b"QC"  #: first two bytes of every encoded message
@@ -103,32 +98,18 @@ REJECT_REASONS: tuple[str, ...] = (
     "solve_time",  # solve_ms < 0
     "motor_speed",  # a negative motor speed
     "flags",  # unknown Prediction flag bits
-    "control",  # a ControlMsg of unknown kind, or one that does not fit the run (see ControlMsg)
+    "control",  # a ControlMsg of unknown kind, or one that does not fit the run (foundation.runend)
     "future",  # a tick beyond the receiver's acceptance window (foundation.window)
     "stale",  # a tick older than the receiver's acceptance window
     "malformed",  # not bytes at all, or an unforeseen decoding failure (try_decode only)
 )
 
-_PREAMBLE = struct.Struct("<2sBBI")
-_STATE_HEAD = struct.Struct("<qq")  # tick, stamp_ns
-_REF_HEAD = struct.Struct("<qqddq")  # tick, stamp_ns, h, solve_ms, flags
-_ACT_HEAD = struct.Struct("<qqq")  # tick, stamp_ns, state_stamp_ns
-_CTL_HEAD = struct.Struct("<qqq")  # tick, kind, planned
-_F8 = np.dtype("<f8")
-
-
-
-class MessageError(UsageError):
-    """An encoded message is invalid. ``reason`` is one of :data:`REJECT_REASONS`."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
-        self.detail = detail
-
 
 class _Msg:
-    """Common behaviour: equality and hash are bitwise on the exact encoding."""
+    """Common behaviour: fields made exact by the declaration; equality and hash bitwise on the encoding."""
+
+    def __post_init__(self) -> None:
+        _COERCE[type(self)](self)
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
@@ -143,14 +124,9 @@ class _Msg:
 class StateMsg(_Msg):
     """The plant state at one tick (plant -> controllers, and bridge -> position stage)."""
 
-    tick: int  # tick the state belongs to (sim time = tick * dt_us us), >= 0
-    stamp_ns: int  # wall-clock send time, ns since the Unix epoch (time.time_ns()); 0 in lockstep
-    x: np.ndarray  # (13,) [p m world NED, v m/s world NED, q (w,x,y,z) body->world, Omega rad/s body FRD]
-
-    def __init__(self, tick: SupportsIndex, stamp_ns: SupportsIndex, x: ArrayLike) -> None:
-        object.__setattr__(self, "tick", int64("tick", tick))
-        object.__setattr__(self, "stamp_ns", int64("stamp_ns", stamp_ns))
-        object.__setattr__(self, "x", frozen_array("x", x, (NX,)))
+    tick: int
+    stamp_ns: int
+    x: np.ndarray
 
     @property
     def p(self) -> np.ndarray:
@@ -177,17 +153,10 @@ class StateMsg(_Msg):
 class ActuatorMsg(_Msg):
     """Motor commands of the attitude stage (attitude controller -> plant)."""
 
-    tick: int  # tick of the state the command answers (it is applied from the next plant step), >= 0
-    stamp_ns: int  # wall-clock send time, ns since the Unix epoch; 0 in lockstep
-    state_stamp_ns: int  # stamp_ns of the StateMsg it answers, ns (latency = stamp_ns - this); 0 in lockstep
-    omega: np.ndarray  # (4,) motor speeds, rad/s, in [0, omega_max], motors 0..3 (the order of eq. 1)
-
-    def __init__(self, tick: SupportsIndex, stamp_ns: SupportsIndex, state_stamp_ns: SupportsIndex,
-                 omega: ArrayLike) -> None:
-        object.__setattr__(self, "tick", int64("tick", tick))
-        object.__setattr__(self, "stamp_ns", int64("stamp_ns", stamp_ns))
-        object.__setattr__(self, "state_stamp_ns", int64("state_stamp_ns", state_stamp_ns))
-        object.__setattr__(self, "omega", frozen_array("omega", omega, (NMOTORS,)))
+    tick: int
+    stamp_ns: int
+    state_stamp_ns: int
+    omega: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,18 +165,18 @@ class ControlMsg(_Msg):
 
     ``kind`` is :data:`CONTROL_COMPLETE` or :data:`CONTROL_FAILED`, ``tick`` the plant's tick
     when it was sent and ``planned`` the run's planned number of ticks. A receiver takes it
-    only if it fits the run as the receiver knows it (:func:`control_fits`): a completion must
-    be at the planned end of the run and near the states the receiver has seen.
+    only if it fits the run as the receiver knows it (:func:`foundation.runend.control_fits`):
+    a completion must be at the planned end of the run and near the states the receiver has seen.
     """
 
     tick: int
     kind: int
     planned: int
 
-    def __init__(self, tick: SupportsIndex, kind: SupportsIndex, planned: SupportsIndex) -> None:
-        object.__setattr__(self, "tick", int64("tick", tick))
-        object.__setattr__(self, "kind", int64("kind", kind))
-        object.__setattr__(self, "planned", int64("planned", planned))
+    @property
+    def complete(self) -> bool:
+        """Whether it says the run is complete (else: failed, or an unknown kind)."""
+        return self.kind == CONTROL_COMPLETE
 
     @property
     def text(self) -> str:
@@ -215,162 +184,79 @@ class ControlMsg(_Msg):
         return CONTROL_KINDS.get(self.kind, f"unknown control kind {self.kind}")
 
 
-def control_fits(msg: ControlMsg, planned: int, newest_tick: int | None, slack_ticks: int,
-                 horizon: int | None = None) -> str | None:
-    """Why a run-control message does not fit the run the receiver is flying (None if it does).
+N = Dim("N", 1, MAX_HORIZON, "horizon")  #: a Prediction's steps, carried in the preamble's n
+TICK = Field("tick", "int64", (), "tick", AtLeast(0, "tick"), "tick of the state (sim time = tick * dt)")
+STAMP = Field("stamp_ns", "int64", (), "ns", AtLeast(0, "stamp"),
+              "wall-clock send time since the Unix epoch (`time.time_ns()`); 0 in lockstep")
+_STATE = "p (m, world NED), v (m/s, world NED), q (w, x, y, z, body->world), Omega (rad/s, body FRD)"
 
-    ``planned`` is the run's planned number of ticks, ``newest_tick`` the newest input tick the
-    receiver has accepted (None if none yet), ``slack_ticks`` its acceptance window and
-    ``horizon`` the latest tick its clock allows now (default ``newest_tick + slack_ticks``).
-    """
-    if msg.planned != planned:
-        return f"{msg.text}: planned {msg.planned} ticks, this run has {planned}"
-    if msg.kind == CONTROL_COMPLETE and msg.tick != planned:
-        return f"{msg.text} at tick {msg.tick}, but the run ends at tick {planned}"
-    seen = -1 if newest_tick is None else newest_tick
-    hi = seen + slack_ticks if horizon is None else max(horizon, seen + slack_ticks)
-    if not seen - slack_ticks <= msg.tick <= hi:
-        return f"{msg.text} at tick {msg.tick}, but the newest state here is tick {seen}"
-    return None
+STATE = Schema(TYPE_STATE, StateMsg, (
+    TICK, STAMP,
+    Field("x", "float64", (NX,), "m, m/s, 1, rad/s", UnitQuaternion(Q, QUAT_NORM_TOL), f"the state: {_STATE}"),
+), "the plant state at one tick (plant -> controllers, bridge -> position stage); it fits a MAVLink TUNNEL")
 
+PREDICTION = Schema(TYPE_REFERENCE, Prediction, (
+    Field("tick", "int64", (), "tick", AtLeast(0, "tick"), "tick of the state the solution was computed from"),
+    STAMP,
+    Field("h", "float64", (), "s", AtLeast(0.0, "sample_time", strict=True), "sample time h_p of the prediction"),
+    Field("solve_ms", "float64", (), "ms", AtLeast(0.0, "solve_time"), "wall-clock solver time of this solution"),
+    Field("flags", "int64", (), "", Bits({PREDICTION_SHIFTED: "shifted", PREDICTION_UNCONVERGED: "unconverged",
+                                          PREDICTION_LATE: "late"}, "flags"),
+          "how the stage came by it (0: a converged solve, in time)"),
+    Field("x0", "float64", (NX,), "as `x`", UnitQuaternion(Q, QUAT_NORM_TOL), "the state it was computed from"),
+    Field("X", "float64", (N + 1, NX), "as `x`", UnitQuaternion(Q, PREDICTION_QUAT_NORM_TOL),
+          "predicted states at t = tick dt + k h, k = 0..N (RK4 at h_p lets the quaternion norm drift)"),
+    Field("U", "float64", (N, NU), "N, N m", None, "predicted controls (F >= 0 along body -z, tau body FRD), "
+                                                  "U[k] held over [k h, (k+1) h)"),
+), "the position stage's solution, the trajectory the attitude stage tracks (position -> attitude stage)")
+
+ACTUATOR = Schema(TYPE_ACTUATOR, ActuatorMsg, (
+    Field("tick", "int64", (), "tick", AtLeast(0, "tick"),
+          "tick of the state the command answers (applied from the next plant step)"),
+    STAMP,
+    Field("state_stamp_ns", "int64", (), "ns", AtLeast(0, "stamp"),
+          "`stamp_ns` of the StateMsg it answers (latency = `stamp_ns` - this); 0 in lockstep"),
+    Field("omega", "float64", (NMOTORS,), "rad/s", AtLeast(0.0, "motor_speed"),
+          "motor speeds, motors 0..3 (the order of eq. 1), at most `[airframe] omega_max`"),
+), "motor commands of the attitude stage (attitude stage -> plant)")
+
+CONTROL = Schema(TYPE_CONTROL, ControlMsg, (
+    Field("tick", "int64", (), "tick", AtLeast(0, "tick"), "the plant's tick when it was sent"),
+    Field("kind", "int64", (), "", OneOf({CONTROL_COMPLETE: "complete", CONTROL_FAILED: "failed"}, "control"),
+          "how the run ended"),
+    Field("planned", "int64", (), "tick", AtLeast(0, "control"), "the run's planned number of ticks"),
+), "run control, the end of a run (plant -> attitude stage, bridge; bridge -> stages)")
+
+WIRE = Wire(MAGIC, VERSION, (STATE, PREDICTION, ACTUATOR, CONTROL))  #: the one wire format, compiled
+_COERCE = {c.schema.cls: c.coerce for c in WIRE.codecs}
 
 Message = StateMsg | Prediction | ActuatorMsg | ControlMsg  #: any bridge message
 M = TypeVar("M", StateMsg, Prediction, ActuatorMsg, ControlMsg)
+Buffer = bytes | bytearray | memoryview
 
-_TYPE_OF: dict[type, int] = {StateMsg: TYPE_STATE, Prediction: TYPE_REFERENCE, ActuatorMsg: TYPE_ACTUATOR,
-                             ControlMsg: TYPE_CONTROL}
-_NAME_OF: dict[int, str] = {v: k.__name__ for k, v in _TYPE_OF.items()}
-
-STATE_SIZE = _PREAMBLE.size + _STATE_HEAD.size + 8 * NX  #: encoded StateMsg size, bytes (128)
-ACTUATOR_SIZE = _PREAMBLE.size + _ACT_HEAD.size + 8 * NMOTORS  #: encoded ActuatorMsg size (64)
-CONTROL_SIZE = _PREAMBLE.size + _CTL_HEAD.size  #: encoded ControlMsg size (32)
+STATE_SIZE = WIRE.codec(StateMsg).layout(0).size  #: encoded StateMsg size, bytes (128)
+ACTUATOR_SIZE = WIRE.codec(ActuatorMsg).layout(0).size  #: encoded ActuatorMsg size (64)
+CONTROL_SIZE = WIRE.codec(ControlMsg).layout(0).size  #: encoded ControlMsg size (32)
 
 
 def reference_size(n: int) -> int:
     """Encoded size in bytes of a Prediction with ``n`` prediction steps."""
-    return _PREAMBLE.size + _REF_HEAD.size + 8 * (NX + (n + 1) * NX + n * NU)
-
-
-def _f8(a: np.ndarray) -> bytes:
-    return np.ascontiguousarray(a, dtype=_F8).tobytes()
+    return WIRE.codec(Prediction).layout(n).size
 
 
 def encode(msg: Message) -> bytes:
-    """The exact binary encoding of ``msg`` (see the module docstring for the layout)."""
-    if isinstance(msg, StateMsg):
-        return b"".join((_PREAMBLE.pack(MAGIC, TYPE_STATE, VERSION, 0),
-                         _STATE_HEAD.pack(msg.tick, msg.stamp_ns), _f8(msg.x)))
-    if isinstance(msg, Prediction):
-        return b"".join((_PREAMBLE.pack(MAGIC, TYPE_REFERENCE, VERSION, msg.N),
-                         _REF_HEAD.pack(msg.tick, msg.stamp_ns, msg.h, msg.solve_ms, msg.flags),
-                         _f8(msg.x0), _f8(msg.X), _f8(msg.U)))
-    if isinstance(msg, ActuatorMsg):
-        return b"".join((_PREAMBLE.pack(MAGIC, TYPE_ACTUATOR, VERSION, 0),
-                         _ACT_HEAD.pack(msg.tick, msg.stamp_ns, msg.state_stamp_ns),
-                         _f8(msg.omega)))
-    if isinstance(msg, ControlMsg):
-        return _PREAMBLE.pack(MAGIC, TYPE_CONTROL, VERSION, 0) + _CTL_HEAD.pack(msg.tick, msg.kind, msg.planned)
-    raise TypeError(f"cannot encode {type(msg).__name__}: not a bridge message")
-
-
-def _floats(data: bytes, offset: int, count: int) -> np.ndarray:
-    return np.frombuffer(data, dtype=_F8, count=count, offset=offset)
-
-
-def _check_quaternions(name: str, xs: np.ndarray, tol: float = QUAT_NORM_TOL) -> None:
-    """``xs`` is (13,) or (n, 13); check the quaternion of every state."""
-    if xs.ndim == 1:
-        qa = xs[Q]
-        n = math.sqrt(float(qa.dot(qa)))
-        if abs(n - 1.0) > tol:
-            raise MessageError("quaternion", f"{name} quaternion norm {n:.6g} is not within "
-                                             f"{tol:g} of 1")
-        return
-    qs = xs[:, Q]
-    norms = np.sqrt(np.einsum("ij,ij->i", qs, qs))
-    err = np.abs(norms - 1.0)
-    if err.size and float(err.max()) > tol:
-        i = int(err.argmax())
-        raise MessageError("quaternion", f"{name}[{i}] quaternion norm {float(norms[i]):.6g} is not "
-                                         f"within {tol:g} of 1")
-
-
-_SMALL = 32  #: up to this many numbers, Python's isfinite over a list beats numpy's isfinite().all()
-
-
-def _check_finite(name: str, *arrays: np.ndarray | float) -> None:
-    for a in arrays:
-        if isinstance(a, float):
-            ok = math.isfinite(a)
-        elif a.ndim == 1 and a.size <= _SMALL:
-            ok = all(map(math.isfinite, a.tolist()))
-        else:
-            ok = bool(np.isfinite(a).all())
-        if not ok:
-            raise MessageError("nonfinite", f"{name} contains NaN or Inf")
-
-
-def _check_time(tick: int, **stamps: int) -> None:
-    if tick < 0:
-        raise MessageError("tick", f"negative tick {tick}")
-    for name, s in stamps.items():
-        if s < 0:
-            raise MessageError("stamp", f"negative {name} {s}")
+    """The exact binary encoding of ``msg`` (the layout: the declarations above)."""
+    return WIRE.encode(msg)
 
 
 def validate(msg: Message) -> None:
     """Raise :class:`MessageError` unless ``msg`` passes every check :func:`decode` makes."""
-    if isinstance(msg, StateMsg):
-        _check_time(msg.tick, stamp_ns=msg.stamp_ns)
-        _check_finite("StateMsg.x", msg.x)
-        _check_quaternions("x", msg.x)
-    elif isinstance(msg, Prediction):
-        _check_time(msg.tick, stamp_ns=msg.stamp_ns)
-        if not 1 <= msg.N <= MAX_HORIZON:
-            raise MessageError("horizon", f"N = {msg.N} outside [1, {MAX_HORIZON}]")
-        _check_finite("Prediction", msg.h, msg.solve_ms, msg.x0, msg.X, msg.U)
-        if msg.h <= 0.0:
-            raise MessageError("sample_time", f"h = {msg.h!r} s must be > 0")
-        if msg.solve_ms < 0.0:
-            raise MessageError("solve_time", f"solve_ms = {msg.solve_ms!r} must be >= 0")
-        if msg.flags & ~PREDICTION_FLAGS_ALL:
-            raise MessageError("flags", f"unknown Prediction flags {msg.flags:#x}")
-        _check_quaternions("x0", msg.x0)
-        _check_quaternions("X", msg.X, PREDICTION_QUAT_NORM_TOL)
-    elif isinstance(msg, ActuatorMsg):
-        _check_time(msg.tick, stamp_ns=msg.stamp_ns, state_stamp_ns=msg.state_stamp_ns)
-        _check_finite("ActuatorMsg", msg.omega)
-        if float(msg.omega.min()) < 0.0:
-            raise MessageError("motor_speed", f"negative motor speed in omega = {msg.omega.tolist()}")
-    elif isinstance(msg, ControlMsg):
-        _check_time(msg.tick)
-        if msg.kind not in CONTROL_KINDS:
-            raise MessageError("control", f"unknown control kind {msg.kind}")
-        if msg.planned < 0:
-            raise MessageError("control", f"negative planned ticks {msg.planned}")
-    else:
-        raise TypeError(f"cannot validate {type(msg).__name__}: not a bridge message")
+    WIRE.validate(msg)
 
 
-def peek_type(data: bytes | bytearray | memoryview) -> int | None:
+def peek_type(data: Buffer) -> int | None:
     """The type byte of an encoded message, or ``None`` if it does not even have a preamble."""
-    if len(data) < _PREAMBLE.size or bytes(data[:2]) != MAGIC:
-        return None
-    return int(data[2])
-
-
-Buffer = bytes | bytearray | memoryview
-
-
-def _as_bytes(data: Any) -> bytes:
-    if isinstance(data, bytes):
-        return data
-    if isinstance(data, (bytearray, memoryview)):
-        return bytes(data)
-    to_bytes = getattr(data, "to_bytes", None)  # zenoh.ZBytes (a sample's payload)
-    if to_bytes is None or isinstance(data, int):
-        raise TypeError(f"cannot decode a {type(data).__name__}: expected bytes")
-    return bytes(to_bytes())
+    return WIRE.peek_type(data)
 
 
 @overload
@@ -386,112 +272,8 @@ def decode(data: Buffer | Any, expect: type[M] | None = None) -> Message:
     class) additionally rejects any other message type with reason ``"type"``. The arrays of
     the result are read-only float64 copies.
     """
-    buf = _as_bytes(data)
-    if len(buf) < _PREAMBLE.size:
-        raise MessageError("size", f"{len(buf)} bytes is shorter than the {_PREAMBLE.size}-byte preamble")
-    magic, typ, version, n = _PREAMBLE.unpack_from(buf, 0)
-    if magic != MAGIC:
-        raise MessageError("magic", f"bad magic {magic!r}, expected {MAGIC!r}")
-    if typ not in _NAME_OF:
-        raise MessageError("type", f"unknown message type {typ}")
-    if expect is not None and typ != _TYPE_OF[expect]:
-        raise MessageError("type", f"got {_NAME_OF[typ]}, expected {expect.__name__}")
-    if version != VERSION:
-        raise MessageError("version", f"unknown {_NAME_OF[typ]} version {version}, this build reads "
-                                      f"{VERSION}")
-    off = _PREAMBLE.size
-    msg: Message
-    if typ == TYPE_REFERENCE:
-        if not 1 <= n <= MAX_HORIZON:
-            raise MessageError("horizon", f"N = {n} outside [1, {MAX_HORIZON}]")
-        size = reference_size(n)
-        if len(buf) != size:
-            raise MessageError("size", f"Prediction with N = {n} must be {size} bytes, got {len(buf)}")
-        tick, stamp, h, solve_ms, flags = _REF_HEAD.unpack_from(buf, off)
-        off += _REF_HEAD.size
-        x0 = _floats(buf, off, NX)
-        off += 8 * NX
-        X = _floats(buf, off, (n + 1) * NX).reshape(n + 1, NX)
-        off += 8 * (n + 1) * NX
-        U = _floats(buf, off, n * NU).reshape(n, NU)
-        if flags & ~PREDICTION_FLAGS_ALL:
-            raise MessageError("flags", f"unknown Prediction flags {flags:#x}")
-        msg = Prediction(tick, stamp, h, x0, X, U, solve_ms, flags)
-    else:
-        if n != 0:
-            raise MessageError("header", f"{_NAME_OF[typ]} must have n = 0 in its preamble, got {n}")
-        size = {TYPE_STATE: STATE_SIZE, TYPE_ACTUATOR: ACTUATOR_SIZE, TYPE_CONTROL: CONTROL_SIZE}[typ]
-        if len(buf) != size:
-            raise MessageError("size", f"{_NAME_OF[typ]} must be {size} bytes, got {len(buf)}")
-        if typ == TYPE_CONTROL:
-            msg = ControlMsg(*_CTL_HEAD.unpack_from(buf, off))
-        elif typ == TYPE_STATE:
-            tick, stamp = _STATE_HEAD.unpack_from(buf, off)
-            msg = StateMsg(tick, stamp, _floats(buf, off + _STATE_HEAD.size, NX))
-        else:
-            tick, stamp, sstamp = _ACT_HEAD.unpack_from(buf, off)
-            off += _ACT_HEAD.size
-            msg = ActuatorMsg(tick, stamp, sstamp, _floats(buf, off, NMOTORS))
-    validate(msg)
+    msg: Message = WIRE.decode(data, expect)
     return msg
-
-
-class RejectCounter:
-    """Counts accepted and rejected inputs, rejections by reason. Safe to share between threads."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._counts: dict[str, int] = {}
-        self._accepted = 0
-        self._last = ""
-
-    def reject(self, reason: str, detail: str = "") -> None:
-        """Count one rejection for ``reason``; ``detail`` is kept as :attr:`last`."""
-        with self._lock:
-            self._counts[reason] = self._counts.get(reason, 0) + 1
-            self._last = f"{reason}: {detail}" if detail else reason
-
-    def accept(self) -> None:
-        """Count one accepted input."""
-        with self._lock:
-            self._accepted += 1
-
-    def __getitem__(self, reason: str) -> int:
-        with self._lock:
-            return self._counts.get(reason, 0)
-
-    @property
-    def accepted(self) -> int:
-        """Number of accepted inputs."""
-        with self._lock:
-            return self._accepted
-
-    @property
-    def total(self) -> int:
-        """Number of rejected inputs, all reasons."""
-        with self._lock:
-            return sum(self._counts.values())
-
-    @property
-    def last(self) -> str:
-        """The latest rejection as ``"reason: detail"`` (empty if none)."""
-        with self._lock:
-            return self._last
-
-    def counts(self) -> dict[str, int]:
-        """A snapshot of the rejections by reason."""
-        with self._lock:
-            return dict(self._counts)
-
-    def reset(self) -> None:
-        """Forget everything."""
-        with self._lock:
-            self._counts.clear()
-            self._accepted = 0
-            self._last = ""
-
-    def __repr__(self) -> str:
-        return f"RejectCounter(accepted={self.accepted}, rejected={self.counts()})"
 
 
 @overload
@@ -517,3 +299,21 @@ def try_decode(data: Buffer | Any, counter: RejectCounter | None = None,
     if counter is not None:
         counter.accept()
     return msg
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m bridge.messages [--write FILE ...]``: print the message tables, or rewrite them in FILE."""
+    ap = argparse.ArgumentParser(prog="python -m bridge.messages", description=main.__doc__)
+    ap.add_argument("--write", type=Path, nargs="*", default=[], metavar="FILE",
+                    help="rewrite the generated tables in these documents (e.g. bridge/README.md)")
+    ns = ap.parse_args(argv)
+    tables = WIRE.markdown()
+    for path in ns.write:
+        path.write_text(splice(path.read_text(), tables))
+    if not ns.write:
+        sys.stdout.write(tables)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

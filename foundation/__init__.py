@@ -5,6 +5,8 @@
 * :mod:`foundation.state` -- the state / control layout (eq. 3) and the prediction type.
 * :mod:`foundation.ticks` -- integer simulation time.
 * :mod:`foundation.stats` -- the one quantile summary.
+* :mod:`foundation.rejects` -- ``RejectCounter``: a receiver's accepted and refused inputs, by reason.
+* :mod:`foundation.runend` -- ``control_fits``: whether a run-control word fits the run a receiver flies.
 * :mod:`foundation.errors` -- the base error type and the exit codes.
 * :mod:`foundation.runargs` -- the run's flags, one definition for the CLI, services and launcher.
 * :mod:`foundation.service` -- the service runtime: logging, signals, bounded waits, one-line errors.

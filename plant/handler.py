@@ -38,9 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
+from bridge.messages import ActuatorMsg, StateMsg
 from foundation.config import Config
 from foundation.record import TrajectoryLog
+from foundation.rejects import RejectCounter
 from foundation.runargs import RunMode
 from foundation.state import NMOTORS, NX, hover_state
 from model import quadrotor

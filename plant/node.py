@@ -38,10 +38,11 @@ from bridge.mavlink_udp import (
     udpout,
 )
 from bridge.mavlink_vehicle import armed_by_tick
-from bridge.messages import CONTROL_COMPLETE, CONTROL_FAILED, ControlMsg, RejectCounter, StateMsg
+from bridge.messages import CONTROL_COMPLETE, CONTROL_FAILED, ControlMsg, StateMsg
 from foundation import hops, realtime, runargs, service
 from foundation.errors import PeerError, QuadcascadeError
 from foundation.hops import HopLog
+from foundation.rejects import RejectCounter
 from foundation.runargs import RunSpec
 from foundation.stats import summary
 from foundation.ticks import ticks_for

@@ -23,8 +23,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from bridge.messages import RejectCounter, StateMsg
+from bridge.messages import StateMsg
 from foundation.config import Config
+from foundation.rejects import RejectCounter
 from foundation.runargs import RunMode
 from foundation.scenarios import Setpoint
 from foundation.state import PREDICTION_LATE, PREDICTION_UNCONVERGED, Prediction

@@ -17,7 +17,7 @@ from typing import Any
 import zenoh
 
 from bridge import security
-from bridge.messages import ControlMsg, RejectCounter, StateMsg, control_fits, encode, try_decode
+from bridge.messages import ControlMsg, StateMsg, encode, try_decode
 from bridge.session import (
     add_zenoh_args,
     check_security,
@@ -27,6 +27,8 @@ from bridge.session import (
     zenoh_default,
 )
 from foundation import runargs, scenarios, service
+from foundation.rejects import RejectCounter
+from foundation.runend import control_fits
 from foundation.stats import summary
 from foundation.ticks import ticks_for
 from position_ctrl.handler import PositionHandler

@@ -26,8 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from attitude_ctrl.handler import AttitudeHandler
-from bridge.messages import ActuatorMsg, M, RejectCounter, StateMsg, decode, encode, try_decode
+from bridge.messages import ActuatorMsg, M, StateMsg, decode, encode, try_decode
 from foundation.config import Config
+from foundation.rejects import RejectCounter
 from foundation.runargs import CONTROLLERS, Controller
 from foundation.scenarios import Scenario
 from foundation.state import Prediction

@@ -21,13 +21,13 @@ from bridge.messages import (
     RUN_FAILED,
     ActuatorMsg,
     ControlMsg,
-    MessageError,
-    RejectCounter,
     StateMsg,
-    control_fits,
     encode,
 )
+from bridge.schema import MessageError
 from foundation.config import Airframe
+from foundation.rejects import RejectCounter
+from foundation.runend import control_fits
 
 OMEGA_MAX = Airframe().omega_max
 DT_US = 1000

@@ -1,10 +1,12 @@
-"""bridge.messages: exact encoding, every rejection reason, RejectCounter, try_decode, keys."""
+"""bridge.messages and bridge.schema: the declarations, exact encoding, every rejection reason, the
+generated docs tables, RejectCounter, try_decode, keys."""
 
 from __future__ import annotations
 
 import dataclasses
 import struct
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,10 +20,9 @@ from bridge.messages import (
     REJECT_REASONS,
     STATE_SIZE,
     VERSION,
+    WIRE,
     ActuatorMsg,
     ControlMsg,
-    MessageError,
-    RejectCounter,
     StateMsg,
     decode,
     encode,
@@ -29,6 +30,8 @@ from bridge.messages import (
     try_decode,
     validate,
 )
+from bridge.schema import AtLeast, Dim, Field, MessageError, Schema, Wire, generated
+from foundation.rejects import RejectCounter
 from foundation.state import Prediction
 
 RNG = np.random.default_rng(1234)
@@ -283,6 +286,57 @@ def test_validate_matches_decode() -> None:
         validate(bad)
     assert e.value.reason == "nonfinite"
     encode(bad)  # encode does not check values
+
+
+# ---------------------------------------------------------------------------- the declarations
+
+README = Path(__file__).resolve().parents[1] / "bridge" / "README.md"
+
+
+def test_the_readme_tables_are_the_declarations() -> None:
+    assert generated(README.read_text()) == WIRE.markdown(), \
+        "bridge/README.md differs from bridge/messages.py: python -m bridge.messages --write bridge/README.md"
+
+
+@pytest.mark.parametrize("codec", WIRE.codecs, ids=lambda c: c.name)
+def test_each_class_has_exactly_the_declared_fields(codec: object) -> None:
+    schema = codec.schema  # type: ignore[attr-defined]
+    assert {f.name for f in dataclasses.fields(schema.cls)} == {f.name for f in schema.fields}
+    assert {f.valid.reason for f in schema.fields if f.valid} <= set(REJECT_REASONS)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Toy:
+    a: np.ndarray
+    k: int
+    spare: int
+    b: np.ndarray
+
+
+def test_the_codec_is_generic() -> None:
+    """Scalars after an array, a uint8, a length from the preamble: the layouts our messages do not use."""
+    m = Dim("M", 0, 3, "horizon")
+    toy = Wire(b"TT", 9, [Schema(7, _Toy, (
+        Field("a", "float64", (2,), "m", None, "first"),
+        Field("k", "int64", (), "", AtLeast(0, "tick"), "a count"),
+        Field("spare", "uint8", (), "", None, "spare"),
+        Field("b", "float64", (m + 1, 2), "", None, "rows"),
+    ), "a toy")])
+    msg = _Toy(np.array([1.0, -2.0]), 5, 255, np.arange(6.0).reshape(3, 2))
+    data = toy.encode(msg)
+    assert data == struct.pack("<2sBBI2dqB6d", b"TT", 7, 9, 2, 1.0, -2.0, 5, 255, *range(6))
+    back = toy.decode(data, _Toy)
+    assert fields_bitwise_equal(msg, back) and back.b.shape == (3, 2)
+    with pytest.raises(MessageError) as e:
+        toy.decode(data[:-8])
+    assert e.value.reason == "size"
+    with pytest.raises(MessageError) as e:
+        toy.decode(_patch(data, 4, "<I", 4))
+    assert e.value.reason == "horizon"
+    with pytest.raises(MessageError) as e:
+        toy.decode(_patch(data, 24, "<q", -1))
+    assert e.value.reason == "tick"
+    assert "| 33 | `b` | float64 | M+1, 2 |" in toy.markdown()
 
 
 # ---------------------------------------------------------------------------- counter / try_decode

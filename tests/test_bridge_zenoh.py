@@ -16,7 +16,7 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from bridge.keys import keys  # noqa: E402
-from bridge.messages import RejectCounter, StateMsg, encode, try_decode  # noqa: E402
+from bridge.messages import StateMsg, encode, try_decode  # noqa: E402
 from bridge.session import (  # noqa: E402
     DEFAULT_ZENOH,
     SessionConfigError,
@@ -33,6 +33,7 @@ from bridge.session import (  # noqa: E402
     zenoh_default,
 )
 from foundation.errors import PeerError  # noqa: E402
+from foundation.rejects import RejectCounter  # noqa: E402
 from foundation.state import Prediction  # noqa: E402
 
 

@@ -28,12 +28,12 @@ from bridge.messages import (
     RUN_FAILED,
     ActuatorMsg,
     ControlMsg,
-    RejectCounter,
     StateMsg,
-    control_fits,
 )
 from foundation.config import Config
+from foundation.rejects import RejectCounter
 from foundation.runargs import RunSpec
+from foundation.runend import control_fits
 from foundation.scenarios import get
 from foundation.state import hover_state
 from plant.handler import PlantHandler
