@@ -21,6 +21,7 @@ every float64 (implied by the dtype), the ranges of the float fields. A refusal 
 
 from __future__ import annotations
 
+import abc
 import functools
 import math
 import operator
@@ -75,18 +76,18 @@ Values = Sequence[Any]  #: a message's field values, in wire order
 Check = Callable[[Values], None]
 
 
-class Valid:
+class Valid(abc.ABC):
     """A field's valid range: the check (``compile``) and its text for the docs (``text``)."""
 
     reason: str
 
+    @abc.abstractmethod
     def compile(self, msg: str, f: Field, i: int) -> Check:
         """The check of field ``f``, the ``i``-th of message ``msg``."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def text(self, f: Field) -> str:
         """The range as the docs' table says it."""
-        raise NotImplementedError
 
 
 @dataclass(frozen=True)
