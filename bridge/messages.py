@@ -7,7 +7,8 @@ attitude stage). Each message's wire form is declared once, as data, below: a
 range and meaning). :data:`WIRE` compiles the four at import; encoding, decoding, validation
 and the message tables of bridge/README.md all come from the declarations
 (``python -m bridge.messages --write bridge/README.md`` regenerates the tables, and
-tests/test_bridge_messages.py fails when they differ). A new field is one line here.
+tests/test_bridge_messages.py fails when they differ). A new field is a Field line below, its
+attribute in the class, and a :data:`VERSION` bump: this file only.
 
 Conventions (those of :mod:`foundation.state`):
 
@@ -21,14 +22,14 @@ Conventions (those of :mod:`foundation.state`):
 * A control ``u`` is ``(F, tau_roll, tau_pitch, tau_yaw)``: ``F`` the thrust magnitude in N
   (>= 0, acting along body -z) and ``tau`` in N m about the body FRD axes.
 
-Wire format: an 8-byte preamble (magic ``b"QC"``, type byte, version 3, uint32 ``n`` = N of a
-Prediction, else 0), then the fields as declared, little-endian, no padding; every float is an
-IEEE-754 float64, so encoding is exact: ``decode(encode(m))`` is bit-identical to ``m``.
-Sizes: StateMsg 128 bytes (it fits a MAVLink TUNNEL payload), ActuatorMsg 64 bytes,
-Prediction ``48 + 8 * (26 + 17 N)`` bytes, ControlMsg 32 bytes. Version 2 dropped the
-controller's wrench from ActuatorMsg (the plant needs only motor speeds); version 3 added the
-Prediction's ``flags`` (a shifted fallback, unconverged, late) and the run-control message,
-which replaced free-form STATUSTEXT / text events that any sender could forge.
+Wire format: an 8-byte preamble (magic ``b"QC"``, type byte, :data:`VERSION`, uint32 ``n`` =
+N of a Prediction, else 0), then the fields as declared, little-endian, no padding; every
+float is an IEEE-754 float64, so encoding is exact: ``decode(encode(m))`` is bit-identical to
+``m``. The offsets and sizes are in the generated tables (``python -m bridge.messages``); a
+StateMsg fits a MAVLink TUNNEL payload. Version 2 dropped the controller's wrench from
+ActuatorMsg (the plant needs only motor speeds); version 3 added the Prediction's ``flags`` (a
+shifted fallback, unconverged, late) and the run-control message, which replaced free-form
+STATUSTEXT / text events that any sender could forge. A change of layout bumps :data:`VERSION`.
 
 :func:`decode` validates everything and raises :class:`bridge.schema.MessageError` (a
 ``ValueError``) with a short machine-readable ``reason`` (one of :data:`REJECT_REASONS`) and a
