@@ -16,7 +16,7 @@
 * **HEARTBEAT** per component (:data:`PLANT`, :data:`ATTITUDE_CTRL`, :data:`BRIDGE`).
 * **Run control** (the end of a run, complete or failed): a :class:`bridge.messages.ControlMsg`
   in an exact TUNNEL, validated by each receiver against the run it flies
-  (:func:`bridge.messages.control_fits`), not a STATUSTEXT.
+  (:func:`foundation.runend.control_fits`), not a STATUSTEXT.
 * **Standard wire** (``--wire standard``, docs/wire.md): ODOMETRY and HIL_ACTUATOR_CONTROLS
   alone. Senders leave the TUNNEL out (``exact=False``); receivers refuse an exact TUNNEL copy
   (counted ``"tunnel"``) and, given their mode, a command whose LOCKSTEP flag says otherwise
@@ -24,7 +24,7 @@
   the state of the planned last tick completes it; a plant HEARTBEAT in ``MAV_STATE_POWEROFF``
   followed by silence fails it.
 
-The conversions raise :class:`bridge.messages.MessageError` (reasons of
+The conversions raise :class:`bridge.schema.MessageError` (reasons of
 :data:`bridge.messages.REJECT_REASONS` plus ``"frame"``, and on a standard wire ``"tunnel"``,
 ``"lockstep"``); the batch readers
 (:func:`states_from_messages`, :func:`actuators_from_messages`, :func:`controls_from_messages`)
@@ -456,7 +456,7 @@ def controls_from_messages(msgs: Iterable[Any], counter: RejectCounter | None = 
                            exact: bool = True) -> list[ControlMsg]:
     """The run-control messages of a batch (malformed ones counted and skipped).
 
-    A receiver then checks each with :func:`bridge.messages.control_fits`; the run's status
+    A receiver then checks each with :func:`foundation.runend.control_fits`; the run's status
     no longer travels as free-form STATUSTEXT, which any sender could forge. On a standard
     wire (``exact=False``) a run-control TUNNEL is refused and counted (``"tunnel"``); the end
     of the run is then :class:`RunControl`'s reading of the standard messages.
@@ -501,7 +501,7 @@ class RunControl:
       (``"control"``).
 
     Either way the receiver then checks each ControlMsg with
-    :func:`bridge.messages.control_fits` against the run it flies, so a completion is taken
+    :func:`foundation.runend.control_fits` against the run it flies, so a completion is taken
     only at the planned last tick and within the acceptance window of the states it has seen:
     forging one means forging the state stream itself (which the acceptance windows and, with
     a key, MAVLink signing refuse).
