@@ -20,15 +20,10 @@ from foundation.state import ATT, Prediction
 class AttitudeController:
     """Resampling (eq. 8) + RTI (eq. 9-11)."""
 
-    def __init__(self, cfg: Config, resample_ahead: int | None = None) -> None:
-        """``resample_ahead``: :class:`Resampler`'s ``ahead`` (the result does not depend on it)."""
+    def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
         self.rti = AttitudeRTI(cfg.airframe, cfg.attitude)
-        ratio, rem = divmod(cfg.ticks_p, cfg.ticks_a)
-        if rem:
-            raise ValueError(f"[position] h = {cfg.position.h} s must be a whole multiple of "
-                             f"[attitude] h = {cfg.attitude.h} s")
-        self.resampler = Resampler(cfg.airframe, cfg.attitude.h, ratio, cfg.attitude.N + 1, resample_ahead)
+        self.resampler = Resampler(cfg.airframe, cfg.attitude.h, cfg.ratio, cfg.attitude.N + 1)
         self.ref_tick: int | None = None
         self.last: AttitudeSolution | None = None
 

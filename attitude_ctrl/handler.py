@@ -89,7 +89,7 @@ class AttitudeRecord:
 class AttitudeHandler:
     def __init__(self, cfg: Config, controller: Controller, mode: RunMode, *,
                  counter: RejectCounter | None = None, clock: Callable[[], float] = time.monotonic,
-                 record_dir: Path | None = None, resample_ahead: int | None = None) -> None:
+                 record_dir: Path | None = None) -> None:
         if controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {controller!r}; use cascade or monolithic")
         self.cfg = cfg
@@ -99,8 +99,7 @@ class AttitudeHandler:
         self._window_ticks = self.states.slack_ticks
         self.controller = controller
         self.mode = mode
-        #: resample_ahead: how eq. 8's simulation is spread over the steps (the service's latency), not what it gives
-        self.ctrl = AttitudeController(cfg, resample_ahead) if controller == "cascade" else None
+        self.ctrl = AttitudeController(cfg) if controller == "cascade" else None
         self.rec = AttitudeRecord()
         if record_dir is not None:  # a service: spill the commands to the results folder as it flies
             record_dir.mkdir(parents=True, exist_ok=True)

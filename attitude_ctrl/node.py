@@ -26,12 +26,11 @@ from typing import Any
 import numpy as np
 
 from attitude_ctrl.handler import AttitudeHandler
-from attitude_ctrl.resample import AHEAD
+from attitude_ctrl.vehicle import Vehicle
 from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.keys import Keys
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_PLANT_LISTEN, MavConnection, udpout
-from bridge.mavlink_vehicle import Vehicle
 from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, RejectCounter, control_fits, try_decode
 from bridge.session import (
     add_zenoh_args,
@@ -96,8 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = spec.config
     log = service.Logger("attitude")
     stop = service.StopFlag().install()
-    # eq. 8's simulation a few samples at a time, ahead of need (prepare_next below): not 150 in one step
-    handler = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out, resample_ahead=AHEAD)
+    handler = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out)
     planned = ticks_for(cfg, spec.run_duration)
     keys: Keys = keys_from_args(ns)
     counter, ref_counter = RejectCounter(), RejectCounter()

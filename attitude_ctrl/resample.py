@@ -11,14 +11,15 @@ simulate the whole position horizon from every node. Only ``h_p / h_a`` steps of
 ever used, plus the attitude horizon ``N_a`` beyond the last sample before the next position
 solution arrives. Nodes are therefore simulated lazily, only those a query touches; in the
 cascade that is nodes 0 and 1 (``h_p/h_a + N_a`` samples). By default a node is simulated
-whole when a query first reaches it (one call: the least work in all, what the in-process runner
-wants). With ``ahead`` the simulation runs only that many samples beyond what a query needs (the
-attitude service: one position sample holds ``h_p / h_a = 150`` attitude samples (Table 1), and
-simulating them all in the step that first needed the node took about 0.7 ms, the longest part
-of the stage's step whenever a new reference arrived). Simulated in pieces the states are the
-same bit for bit (the same RK4 step, applied in the same order).
+piece by piece: :data:`AHEAD` samples beyond what a query needs (one position sample holds
+``h_p / h_a = 150`` attitude samples (Table 1), and simulating them all in the step that first
+needed the node took about 0.7 ms, the longest part of the attitude service's step whenever a
+new reference arrived). Simulated in pieces the states are the same bit for bit (the same RK4
+step, applied in the same order) as a node simulated whole (``ahead=None``, the fewest calls),
+so every run, in process or as a service, resamples the same way.
 
-``h_p`` must be a whole multiple of ``h_a`` (the two stages then sample synchronously).
+``h_p`` is a whole multiple of ``h_a`` (``ratio``, :attr:`foundation.config.Config.ratio`,
+checked by the config; the two stages then sample synchronously).
 Beyond the end of the prediction (a reference that stopped coming) the last predicted state
 is held, with the last predicted control.
 """
@@ -31,8 +32,7 @@ import numpy as np
 from foundation.config import Airframe
 from model import quadrotor
 
-#: the attitude service's ``ahead``: states simulated per call beyond the ones a query needs
-#: (fewer calls against a shorter longest step)
+#: states simulated per call beyond the ones a query needs (fewer calls against a shorter longest step)
 AHEAD = 8
 
 
@@ -40,12 +40,10 @@ class Resampler:
     """Resample one position-stage solution ``(X (N+1, 13), U (N, 4))`` onto the h_a grid."""
 
     def __init__(self, airframe: Airframe, h_a: float, ratio: int, window: int = 0,
-                 ahead: int | None = None) -> None:
+                 ahead: int | None = AHEAD) -> None:
         """``window``: the number of samples the stage's queries take (its horizon + 1), if known:
         the pieces its first query of a node simulates are then made here, not in flight.
         ``ahead``: simulate a node only this many samples beyond a query's need (None: whole)."""
-        if ratio < 1:
-            raise ValueError(f"h_p / h_a = {ratio} must be a whole number >= 1")
         if ahead is not None and ahead < 0:
             raise ValueError(f"resampling ahead = {ahead} must be >= 0")
         self.ratio = ratio

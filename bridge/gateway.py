@@ -6,7 +6,7 @@
 
 With ``--gcs`` it is the vehicle's MAVLink router towards the ground station (docs/gcs.md):
 it sends ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and POSITION_TARGET_LOCAL_NED (the
-scenario's set point) of the newest state at :data:`bridge.mavlink_vehicle.TELEMETRY_HZ` as
+scenario's set point) of the newest state at :data:`bridge.mavlink_mapping.TELEMETRY_HZ` as
 component 1, its own HEARTBEAT (component 191, MAV_AUTOPILOT_INVALID) once a second, and
 relays the attitude stage's HEARTBEAT, SYS_STATUS and replies (``gcs/down``) as component 1;
 the ground station's accepted messages go to the attitude stage on ``gcs/up`` with their
@@ -38,7 +38,6 @@ import time
 from typing import Any
 
 from bridge import mavlink_mapping as mav
-from bridge import mavlink_vehicle as vehicle
 from bridge import security
 from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
@@ -56,8 +55,8 @@ from foundation.errors import EXIT_OK, EXIT_RUNTIME, PeerError
 from foundation.ticks import ticks_for
 from foundation.window import TickWindow
 
-GCS_PERIOD_S = 1.0 / vehicle.TELEMETRY_HZ  #: ground-station telemetry period (20 Hz, wall clock)
-GCS_BEAT_S = 1.0 / vehicle.STATUS_HZ  #: the bridge's own heartbeat to the ground station (1 Hz)
+GCS_PERIOD_S = 1.0 / mav.TELEMETRY_HZ  #: ground-station telemetry period (20 Hz, wall clock)
+GCS_BEAT_S = 1.0 / mav.STATUS_HZ  #: the bridge's own heartbeat to the ground station (1 Hz)
 COLLECT_S = 5.0  #: how long to wait for the stages' statistics after the end of the run
 STAGES = ("attitude", "position")
 
@@ -200,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             if gcs is not None and as_vehicle is not None and pub_gcs_up is not None:
                 now = time.monotonic()
                 if states and now >= next_gcs:
-                    gcs.link.send(as_vehicle.pack(*vehicle.gcs_telemetry(states[-1], dt_us, setpoint)))
+                    gcs.link.send(as_vehicle.pack(*mav.gcs_telemetry(states[-1], dt_us, setpoint)))
                     next_gcs = _next(next_gcs, now, GCS_PERIOD_S)
                 if now >= next_gcs_beat:
                     gcs.send(mav.heartbeat(mav.BRIDGE))
@@ -215,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
                 for m in gcs.poll(0.0):
                     gcs_heard[m.get_type()] = gcs_heard.get(m.get_type(), 0) + 1
                     if m.get_type() != "HEARTBEAT":
-                        pub_gcs_up.put(vehicle.up_payload(m, gcs_sg is not None and m.get_signed()))
+                        pub_gcs_up.put(mav.up_payload(m, gcs_sg is not None and m.get_signed()))
                         gcs_relayed["up"] += 1
             if status is None and plant.heard:
                 plant.check()

@@ -12,7 +12,11 @@
   ``controls[i] = omega_i / omega_max`` in [0, 1] for motors 0..3; ``mode`` has
   ``MAV_MODE_FLAG_SAFETY_ARMED`` and ``MAV_MODE_FLAG_HIL_ENABLED``; ``flags`` has
   ``HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP`` in lockstep; ``time_usec`` = the answered state's time.
-* **Ground-station telemetry**: ``ATTITUDE_QUATERNION`` (#31), ``LOCAL_POSITION_NED`` (#32).
+* **Ground-station telemetry** (the bridge, as the vehicle, docs/gcs.md): ``ATTITUDE`` (#30),
+  ``ATTITUDE_QUATERNION`` (#31), ``LOCAL_POSITION_NED`` (#32) and ``POSITION_TARGET_LOCAL_NED``
+  (#85, the scenario's set point); the ``gcs/up`` envelope (a flags byte + the ground
+  station's frame) and PARAM_VALUE. What the vehicle answers (arming, its parameter table) is
+  the flight controller's behaviour: :mod:`attitude_ctrl.vehicle`.
 * **HEARTBEAT** per component (:data:`PLANT`, :data:`ATTITUDE_CTRL`, :data:`BRIDGE`).
 * **Run control** (the end of a run, complete or failed): a :class:`bridge.messages.ControlMsg`
   in an exact TUNNEL, validated by each receiver against the run it flies
@@ -58,6 +62,7 @@ from bridge.messages import (
     encode,
     validate,
 )
+from foundation.scenarios import Setpoint
 from foundation.state import NMOTORS, NX, P, Q, V, W
 from foundation.ticks import time_us
 
@@ -269,6 +274,16 @@ def hil_armed(m: Any) -> bool:
     return bool(m.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
+def armed_by_tick(msgs: Iterable[Any], dt_us: int) -> dict[int, bool]:
+    """The ``MAV_MODE_FLAG_SAFETY_ARMED`` of every HIL_ACTUATOR_CONTROLS of a batch, by the tick it
+    answers (the plant idles the motors for a command whose HIL says disarmed)."""
+    out: dict[int, bool] = {}
+    for m in msgs:
+        if m.get_type() == "HIL_ACTUATOR_CONTROLS" and dt_us > 0 and m.time_usec % dt_us == 0:
+            out[int(m.time_usec) // dt_us] = hil_armed(m)
+    return out
+
+
 def hil_lockstep(m: Any) -> bool:
     """``HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP`` of a HIL_ACTUATOR_CONTROLS."""
     return bool(m.flags & mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP)
@@ -293,7 +308,12 @@ def hil_to_actuator(m: Any, omega_max: float, dt_us: int) -> ActuatorMsg:
 
 
 # --------------------------------------------------------------------------------------------
-# Ground-station telemetry
+# Ground-station telemetry (sent by the bridge as the vehicle)
+
+#: the GCS telemetry the bridge sends as the vehicle (each at :data:`TELEMETRY_HZ`)
+TELEMETRY = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED")
+TELEMETRY_HZ = 20.0  #: wall-clock rate of the bridge's GCS telemetry
+STATUS_HZ = 1.0  #: HEARTBEAT and SYS_STATUS of the vehicle (and the bridge's own HEARTBEAT)
 
 
 def _boot_ms(tick: int, dt_us: int) -> int:
@@ -319,6 +339,69 @@ def state_to_local_position_ned(state: StateMsg, dt_us: int) -> mavlink.MAVLink_
 def telemetry(state: StateMsg, dt_us: int) -> list[MAVLinkMessage]:
     """The ground-station telemetry of ``state``: [ATTITUDE_QUATERNION, LOCAL_POSITION_NED]."""
     return [state_to_attitude_quaternion(state, dt_us), state_to_local_position_ned(state, dt_us)]
+
+
+def euler(q: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) rad of a body->NED unit quaternion (w, x, y, z), ZYX (aerospace) order."""
+    w, x, y, z = (float(c) for c in q)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def state_to_attitude(state: StateMsg, dt_us: int) -> mavlink.MAVLink_attitude_message:
+    """ATTITUDE: roll, pitch, yaw (rad, body FRD w.r.t. NED) and the body rates (rad/s)."""
+    roll, pitch, yaw = euler(state.x[Q])
+    om = state.x[W]
+    return mavlink.MAVLink_attitude_message(_boot_ms(state.tick, dt_us), roll, pitch, yaw,
+                                            float(om[0]), float(om[1]), float(om[2]))
+
+
+#: POSITION_TARGET_LOCAL_NED.type_mask: position and yaw given, velocity, acceleration, yaw rate not
+TARGET_POSITION_YAW = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+
+
+def position_target(tick: int, dt_us: int, p: Sequence[float], yaw: float
+                    ) -> mavlink.MAVLink_position_target_local_ned_message:
+    """POSITION_TARGET_LOCAL_NED of the set point ``p`` (m, world NED) and ``yaw`` (rad) at ``tick``."""
+    return mavlink.MAVLink_position_target_local_ned_message(
+        _boot_ms(tick, dt_us), mavlink.MAV_FRAME_LOCAL_NED, TARGET_POSITION_YAW, float(p[0]), float(p[1]),
+        float(p[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw), 0.0)
+
+
+def gcs_telemetry(state: StateMsg, dt_us: int, setpoint: Setpoint) -> list[MAVLinkMessage]:
+    """The telemetry of :data:`TELEMETRY` for ``state``; ``setpoint`` is the scenario's set-point
+    function (foundation.scenarios), evaluated at the state's time."""
+    p, yaw = setpoint(np.array([sim_time_us(state.tick, dt_us) * 1e-6]))
+    return [state_to_attitude(state, dt_us), *telemetry(state, dt_us),
+            position_target(state.tick, dt_us, p[0], float(yaw[0]))]
+
+
+# --------------------------------------------------------------------------------------------
+# The ground-station path over Zenoh: the gcs/up envelope, parameters
+
+UP_SIGNED = 0x01  #: gcs/up flags: the frame came over a signed ground-station link
+PARAM_ID_LEN = 16  #: characters of a MAVLink parameter id
+
+
+def up_payload(m: MAVLinkMessage, signed: bool) -> bytes:
+    """The gcs/up payload of a message the bridge accepted from the ground station: flags + its frame."""
+    return bytes([UP_SIGNED if signed else 0]) + bytes(m.get_msgbuf())
+
+
+def param_value(param_id: str, value: float, index: int, count: int) -> mavlink.MAVLink_param_value_message:
+    """PARAM_VALUE of the parameter ``param_id`` (``value`` as float32) at ``index`` of ``count``."""
+    return mavlink.MAVLink_param_value_message(param_id.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, count, index)
+
+
+def param_id_text(raw: bytes | str) -> str:
+    """A PARAM_* message's ``param_id`` as text (pymavlink gives bytes or str, NUL-terminated or not)."""
+    text = raw.decode("ascii", errors="replace") if isinstance(raw, bytes) else str(raw)
+    return text.split("\x00", 1)[0]
 
 
 # --------------------------------------------------------------------------------------------

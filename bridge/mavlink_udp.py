@@ -19,7 +19,7 @@ from bridge.mavlink_codec import MavCodec, Signing
 from bridge.mavlink_mapping import Component, MAVLinkMessage
 from bridge.messages import RejectCounter
 from foundation.errors import UsageError
-from foundation.window import Impairment
+from foundation.impairment import Impairment
 
 #: defaults of the loopback layout; the launcher picks free ports instead
 DEFAULT_PLANT_LISTEN = "udpin:127.0.0.1:14560"  #: plant <- actuator commands

@@ -15,8 +15,8 @@ A TOML file may override any subset of fields::
     h = 0.2              # s, must be a multiple of [sim] dt
 
 Time in the simulation is counted in integer ticks of ``sim.dt``; ``h_a`` and ``h_p`` must be
-integer multiples of it and ``h_p`` a whole multiple of ``h_a`` (checked here), and
-:meth:`Config.ticks_a` / :meth:`Config.ticks_p` give those multiples.
+integer multiples of it and ``h_p`` a whole multiple of ``h_a`` (checked here, and only here), and
+:meth:`Config.ticks_a` / :meth:`Config.ticks_p` / :meth:`Config.ratio` give those multiples.
 
 The ranges keep the model finite and sane, not just positive: masses, inertias and the motor
 coefficients have lower bounds so that ``1 / I``, the hover speed and ``M^-1`` stay finite
@@ -397,6 +397,11 @@ class Config:
     def ticks_p(self) -> int:
         """Plant ticks per position sample."""
         return round(self.position.h / self.sim.dt)
+
+    @property
+    def ratio(self) -> int:
+        """``h_p / h_a``: attitude samples per position sample (a whole number >= 1, checked here)."""
+        return self.ticks_p // self.ticks_a
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain-data form (for metadata in result files)."""

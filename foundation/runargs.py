@@ -18,8 +18,8 @@ from typing import Any, Literal, cast, get_args
 
 from foundation import config as config_mod
 from foundation.errors import UsageError
+from foundation.impairment import Impairment
 from foundation.scenarios import SCENARIOS
-from foundation.window import Impairment
 
 RunMode = Literal["lockstep", "realtime"]
 Controller = Literal["cascade", "monolithic"]

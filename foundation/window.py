@@ -1,4 +1,4 @@
-"""Acceptance windows: which ticks a receiver takes, and the seeded impairments of the fault harness.
+"""Acceptance windows: which ticks a receiver takes.
 
 Time is integer ticks, and a receiver accepts an input only if its tick is one it can expect
 (docs/conventions.md, "Acceptance windows"); nothing is "newest wins":
@@ -13,19 +13,15 @@ Time is integer ticks, and a receiver accepts an input only if its tick is one i
   (a restarted stage) takes its first anchor only from two consecutive inputs that agree
   with each other, so one forged far-future stamp cannot capture it.
 
-:class:`Impairment` is the ``loss:P`` / ``delay:MS`` fault of ``quadcascade run --inject``,
-applied at every receiver: a seeded drop decision per input and a fixed delay line.
+The faults a receiver is put through (seeded loss, a delay line) are :mod:`foundation.impairment`.
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 import time
 from collections.abc import Callable
-from typing import Generic, Literal, TypeVar
-
-import numpy as np
+from typing import Literal
 
 Decision = Literal["accept", "duplicate", "future", "stale"]
 #: reasons a window rejects an input (counted with the receiver's other rejections)
@@ -107,66 +103,3 @@ class TickWindow:
             self.newest = tick
             self._at = now
             self._candidate = None
-
-
-T = TypeVar("T")
-
-
-class Impairment(Generic[T]):
-    """Seeded loss and a fixed delay at one receiver (``--inject loss:P``, ``delay:MS``).
-
-    :meth:`admit` says whether an arriving input survives (a generator of its own, seeded by
-    the run's seed and the receiver's name, so every run with the same seed drops the same
-    inputs); :meth:`push` / :meth:`due` are a delay line (inputs come out ``delay`` s later, in
-    order). With ``loss = 0`` and ``delay = 0`` it is transparent and draws nothing.
-    """
-
-    def __init__(self, loss: float = 0.0, delay: float = 0.0, seed: int = 0, name: str = "",
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        if not (0.0 <= loss < 1.0):
-            raise ValueError(f"loss = {loss!r} must be a probability in [0, 1)")
-        if not (math.isfinite(delay) and delay >= 0.0):
-            raise ValueError(f"delay = {delay!r} s must be >= 0")
-        self.loss, self.delay = loss, delay
-        self._rng = np.random.default_rng([seed, *name.encode()]) if loss > 0 else None
-        self._clock = clock
-        self._line: list[tuple[float, int, T]] = []
-        self._ready: list[T] = []  #: admitted inputs with no delay to wait
-        self._n = 0
-        self.dropped = 0
-
-    @property
-    def active(self) -> bool:
-        return self.loss > 0 or self.delay > 0
-
-    def admit(self) -> bool:
-        """False if the next input is lost."""
-        if self._rng is not None and self._rng.random() < self.loss:
-            self.dropped += 1
-            return False
-        return True
-
-    def push(self, item: T) -> None:
-        """Delay ``item`` (dropped here already if the loss says so)."""
-        if not self.admit():
-            return
-        if not self.delay:  # no delay line: due at once, in order
-            self._ready.append(item)
-            return
-        heapq.heappush(self._line, (self._clock() + self.delay, self._n, item))
-        self._n += 1
-
-    def due(self) -> list[T]:
-        """The delayed inputs whose time has come, oldest first."""
-        out, self._ready = self._ready, []
-        if self._line:
-            now = self._clock()
-            while self._line and self._line[0][0] <= now:
-                out.append(heapq.heappop(self._line)[2])
-        return out
-
-    def next_due_in(self) -> float | None:
-        """Seconds until the next delayed input comes out (None if none waits)."""
-        if not self._line:
-            return None
-        return max(0.0, self._line[0][0] - self._clock())

@@ -30,6 +30,7 @@ from typing import Any
 
 from bridge import mavlink_mapping as mav
 from bridge import security
+from bridge.mavlink_mapping import armed_by_tick
 from bridge.mavlink_udp import (
     DEFAULT_ATTITUDE_LISTEN,
     DEFAULT_BRIDGE_LISTEN,
@@ -37,7 +38,6 @@ from bridge.mavlink_udp import (
     MavConnection,
     udpout,
 )
-from bridge.mavlink_vehicle import armed_by_tick
 from bridge.messages import CONTROL_COMPLETE, CONTROL_FAILED, ControlMsg, RejectCounter, StateMsg
 from foundation import hops, realtime, runargs, service
 from foundation.errors import PeerError, QuadcascadeError

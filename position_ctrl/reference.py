@@ -8,15 +8,11 @@ Without preview every ``x_ref,k`` is the set point at ``t``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from foundation.config import Airframe
+from foundation.scenarios import Setpoint
 from model import quadrotor
-
-#: set point function: times (n,) s -> positions (n, 3) m (world NED) and yaws (n,) rad
-Setpoint = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def reference_trajectory(setpoint: Setpoint, t: float, N: int, h: float, airframe: Airframe,

@@ -88,7 +88,7 @@ def table2(cfg: Config, runs: int, progress: bool = False, solvers: tuple[str, .
     rtf: dict[Case, list[float]] = {c: [] for c in cases}
     mse: dict[Case, list[float]] = {c: [] for c in cases}
     failures: dict[Case, int] = dict.fromkeys(cases, 0)
-    skip_att = warmup * (cfg.ticks_p // cfg.ticks_a)
+    skip_att = warmup * cfg.ratio
     for i in range(runs + 1):
         k = i % len(cases)
         for case in cases[k:] + cases[:k]:

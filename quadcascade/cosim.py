@@ -19,15 +19,14 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from attitude_ctrl.handler import AttitudeHandler
 from bridge.messages import ActuatorMsg, M, RejectCounter, StateMsg, decode, encode, try_decode
 from foundation.config import Config
+from foundation.impairment import Impairment
 from foundation.runargs import CONTROLLERS, Controller
 from foundation.scenarios import Scenario
 from foundation.state import Prediction
@@ -36,34 +35,7 @@ from model import quadrotor
 from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant, Plant
 from position_ctrl.handler import PositionHandler
-
-
-@dataclass
-class RunResult:
-    """Everything a run produced, sampled at every tick."""
-
-    scenario: str
-    controller: str
-    config: Config
-    seed: int
-    sigma: float
-    preview: bool
-    ticks: np.ndarray  #: (n+1,) tick numbers 0..n
-    t: np.ndarray  #: (n+1,) s, = ticks * dt
-    X: np.ndarray  #: (n+1, 13) plant state at each tick
-    P_ref: np.ndarray  #: (n+1, 3) position set point at each tick, m
-    U: np.ndarray  #: (n, 4) control computed by the controller (before the mixer's saturation), held per tick
-    omega: np.ndarray  #: (n, 4) motor speeds sent to the plant, rad/s
-    solve_ms: dict[str, list[float]] = field(default_factory=dict)
-    qp_failures: int = 0
-    motor_limit_violations: int = 0  #: commands outside eq. 5d's motor box (counted by the attitude stage)
-    wall_s: float = 0.0
-    plant_name: str = "builtin"
-    ref_delay: float = 0.0  #: s, in-process impairment of the position -> attitude link
-    ref_loss: float = 0.0  #: probability
-    refs_lost: int = 0
-    refs_rejected: int = 0  #: references the attitude stage refused (non-finite, |q| far from 1)
-    position_solver_failures: int = 0  #: position solves whose solver did not report success (flown anyway)
+from quadcascade.result import RunResult, controls_per_tick
 
 
 def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
@@ -76,16 +48,16 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     messages through memory instead of MAVLink and Zenoh (:class:`MemoryWire`). Without
     impairments the run is lockstep (as ``quadcascade run --mode lockstep``). ``ref_delay``
     (s) and ``ref_loss`` (probability) impair the position -> attitude link deterministically
-    (:class:`ReferenceLink`); the attitude stage then works as in a realtime run, with the
+    (:func:`reference_link`); the attitude stage then works as in a realtime run, with the
     newest reference it has (and, before the first one, hover thrust).
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"unknown controller {controller!r}; use cascade or monolithic")
     n = ticks_for(cfg, scenario.duration if duration is None else duration)
     impaired = ref_delay != 0.0 or ref_loss != 0.0
-    link = ReferenceLink(cfg, ref_delay, ref_loss, seed) if impaired else None
     plant = BuiltinPlant(cfg.airframe, cfg.sim, sigma) if plant is None else plant
     plant_h = PlantHandler(cfg, plant, "lockstep", n, seed)
+    link = reference_link(cfg, ref_delay, ref_loss, seed, lambda: plant_h.tick) if impaired else None
     pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview)
     att_h = AttitudeHandler(cfg, controller, "realtime" if impaired else "lockstep",
                             clock=lambda: plant_h.tick * cfg.sim.dt)  # the runner's own clock: sim time
@@ -100,8 +72,8 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
         arrived = [ref] if link is None and ref is not None else []
         if link is not None:
             if ref is not None:
-                link.send(ref, state.tick)
-            arrived = link.deliver(state.tick)
+                link.push(ref)
+            arrived = link.due()
         for r in arrived:
             received = wire.carry_reference(r)
             if received is not None:
@@ -118,42 +90,25 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     result = assemble(cfg, scenario, controller, seed, sigma, preview, plant_h, pos_h.solve_ms, att_h,
                       time.perf_counter() - wall0, plant_name)
     if link is not None:
-        result.ref_delay, result.ref_loss, result.refs_lost = ref_delay, ref_loss, link.lost
+        result.ref_delay, result.ref_loss, result.refs_lost = ref_delay, ref_loss, link.dropped
     result.refs_rejected = wire.rejected.total
     result.position_solver_failures = pos_h.solver_failures
     return result
 
 
-class ReferenceLink:
-    """A deterministic impaired position -> attitude link: fixed delay, seeded random loss.
+REFERENCE_LINK = 0x5EED  #: the key of the reference link's loss generator (after the run's seed)
+
+
+def reference_link(cfg: Config, delay: float, loss: float, seed: int,
+                   tick: Callable[[], int]) -> Impairment[Prediction]:
+    """The impaired position -> attitude link, on the plant's ``tick``: fixed delay, seeded loss.
 
     A reference sent at tick k arrives at the first attitude sample at or after
     ``k + round(delay / dt)``; each one is lost with probability ``loss``, drawn from a
-    generator of its own (seeded by ``seed``, independent of the plant's disturbance).
+    generator of its own (seeded by ``seed`` and :data:`REFERENCE_LINK`, independent of the
+    plant's disturbance).
     """
-
-    def __init__(self, cfg: Config, delay: float, loss: float, seed: int) -> None:
-        if not (np.isfinite(delay) and delay >= 0):
-            raise ValueError(f"reference delay {delay!r} s must be a finite number >= 0")
-        if not (np.isfinite(loss) and 0 <= loss < 1):
-            raise ValueError(f"reference loss {loss!r} must be a probability in [0, 1)")
-        self.delay_ticks = round(delay / cfg.sim.dt)
-        self.loss = loss
-        self._rng = np.random.default_rng([seed, 0x5EED])
-        self._queue: deque[tuple[int, Prediction]] = deque()
-        self.lost = 0
-
-    def send(self, ref: Prediction, tick: int) -> None:
-        if self.loss and self._rng.random() < self.loss:
-            self.lost += 1
-            return
-        self._queue.append((tick + self.delay_ticks, ref))
-
-    def deliver(self, tick: int) -> list[Prediction]:
-        out = []
-        while self._queue and self._queue[0][0] <= tick:
-            out.append(self._queue.popleft()[1])
-        return out
+    return Impairment(loss, delay, seed, REFERENCE_LINK, tick, dt=cfg.sim.dt)
 
 
 def hover_command(cfg: Config, tick: int) -> ActuatorMsg:
@@ -176,18 +131,6 @@ class MemoryWire:
 
     def carry_reference(self, msg: Prediction) -> Prediction | None:
         return try_decode(encode(msg), self.rejected, Prediction)
-
-
-def controls_per_tick(cfg: Config, n: int, ticks: np.ndarray, U: np.ndarray) -> np.ndarray:
-    """(n, 4): each command's (F, tau) held from its tick to the next command's (hover before the first)."""
-    out = np.tile(quadrotor.hover_control(cfg.airframe), (n, 1))
-    ticks = np.asarray(ticks, dtype=np.int64)
-    for i, k in enumerate(ticks):
-        if k >= n:
-            break
-        end = int(ticks[i + 1]) if i + 1 < len(ticks) else n
-        out[k:min(end, n)] = U[i]
-    return out
 
 
 def assemble(cfg: Config, scenario: Scenario, controller: Controller, seed: int, sigma: float, preview: bool,

@@ -19,7 +19,7 @@ import numpy as np
 from foundation import verdict
 from foundation.state import P
 from foundation.stats import summary
-from quadcascade.cosim import RunResult
+from quadcascade.result import RunResult
 
 AXES = ("x", "y", "z")
 

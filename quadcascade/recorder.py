@@ -24,8 +24,8 @@ from foundation.service import write_json
 from foundation.stats import summary
 from model import quadrotor
 from quadcascade import metrics, report
-from quadcascade.cosim import RunResult, controls_per_tick
 from quadcascade.faults import load_record as load_faults
+from quadcascade.result import RunResult, controls_per_tick
 
 STAGES = ("attitude", "position")
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from foundation.verdict import Verdict
 from quadcascade import __version__
-from quadcascade.cosim import RunResult
+from quadcascade.result import RunResult
 
 
 def versions() -> dict[str, str]:

@@ -14,10 +14,11 @@ import pytest
 from attitude_ctrl.handler import AttitudeHandler
 from bridge.messages import ActuatorMsg, StateMsg
 from foundation.config import Config
+from foundation.impairment import Impairment
 from foundation.record import CHUNK, TrajectoryLog
 from foundation.scenarios import get
 from foundation.state import PREDICTION_SHIFTED, PREDICTION_UNCONVERGED, Prediction, hover_state
-from foundation.window import Impairment, TickWindow
+from foundation.window import TickWindow
 from model import quadrotor
 from plant.handler import PlantHandler
 from plant.node import Retransmit

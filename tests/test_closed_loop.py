@@ -10,7 +10,7 @@ from foundation.runargs import CONTROLLERS
 from foundation.scenarios import RECT_CORNERS, RECT_SIDE, RECT_SPEED, RECT_START, get
 from model import quadrotor
 from quadcascade import cosim, metrics
-from quadcascade.cosim import RunResult
+from quadcascade.result import RunResult
 
 pytestmark = pytest.mark.slow
 

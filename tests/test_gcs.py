@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from attitude_ctrl import vehicle
 from bridge import mavlink_mapping as mav
-from bridge import mavlink_vehicle as mv
 from bridge.mavlink_codec import MavCodec
 from bridge.mavlink_mapping import mavlink
 from bridge.messages import ActuatorMsg
@@ -44,16 +44,16 @@ ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 
 def arm_cmd(arm: bool, force: bool = False) -> Any:
     return mavlink.MAVLink_command_long_message(1, 1, ARM, 0, 1.0 if arm else 0.0,
-                                                float(mv.FORCE_DISARM) if force else 0.0, 0, 0, 0, 0, 0)
+                                                float(vehicle.FORCE_DISARM) if force else 0.0, 0, 0, 0, 0, 0)
 
 
-def ask(v: mv.Vehicle, *msgs: Any, signed: bool = True) -> list[Any]:
+def ask(v: vehicle.Vehicle, *msgs: Any, signed: bool = True) -> list[Any]:
     """What ``v`` answers to ``msgs`` from the ground station (through the gcs/up envelope)."""
     rx = MavCodec(GCS)
     out = []
     for m in msgs:
         frame = MavCodec(GCS).pack(m)
-        for down in v.receive(bytes([mv.UP_SIGNED if signed else 0]) + frame, tick=500):
+        for down in v.receive(bytes([mav.UP_SIGNED if signed else 0]) + frame, tick=500):
             got = rx.parse(down)
             assert all((r.get_srcSystem(), r.get_srcComponent()) == (1, 1) for r in got)
             out += got
@@ -64,10 +64,10 @@ def ask(v: mv.Vehicle, *msgs: Any, signed: bool = True) -> list[Any]:
 
 
 def test_parameter_ids_are_short_unique_and_cover_every_controller_setting(cfg: Config) -> None:
-    table = mv.param_table(cfg)
+    table = vehicle.param_table(cfg)
     ids = [p.id for p in table]
-    assert len(set(ids)) == len(ids) and all(0 < len(i) <= mv.PARAM_ID_LEN and i.isascii() for i in ids)
-    want = {(s, f.name) for s in mv.PARAM_SECTIONS for f in dataclasses.fields(getattr(cfg, s))}
+    assert len(set(ids)) == len(ids) and all(0 < len(i) <= mav.PARAM_ID_LEN and i.isascii() for i in ids)
+    want = {(s, f.name) for s in vehicle.PARAM_SECTIONS for f in dataclasses.fields(getattr(cfg, s))}
     assert {(p.section, p.field) for p in table} == want
     for p in table:  # each value is the config's, as float32 (a text setting: its index among the choices)
         value = getattr(getattr(cfg, p.section), p.field)
@@ -84,16 +84,16 @@ def test_parameter_ids_are_short_unique_and_cover_every_controller_setting(cfg: 
 
 
 def test_the_parameter_protocol_lists_reads_and_keeps_parameters_read_only(cfg: Config) -> None:
-    v = mv.Vehicle(cfg)
+    v = vehicle.Vehicle(cfg)
     n = len(v.params)
     got = ask(v, mavlink.MAVLink_param_request_list_message(1, 1), signed=False)
     assert [m.get_type() for m in got] == ["PARAM_VALUE"] * n
     assert sorted(m.param_index for m in got) == list(range(n)) and {m.param_count for m in got} == {n}
     assert {m.param_type for m in got} == {mavlink.MAV_PARAM_TYPE_REAL32}
     [one] = ask(v, mavlink.MAVLink_param_request_read_message(1, 1, b"ATT_H", -1), signed=False)
-    assert (mv.param_id_text(one.param_id), one.param_value, one.param_count) == ("ATT_H", np.float32(0.002), n)
+    assert (mav.param_id_text(one.param_id), one.param_value, one.param_count) == ("ATT_H", np.float32(0.002), n)
     [by_index] = ask(v, mavlink.MAVLink_param_request_read_message(1, 1, b"", one.param_index), signed=False)
-    assert mv.param_id_text(by_index.param_id) == "ATT_H"
+    assert mav.param_id_text(by_index.param_id) == "ATT_H"
     assert ask(v, mavlink.MAVLink_param_request_read_message(1, 1, b"NO_SUCH", -1)) == []
     assert ask(v, mavlink.MAVLink_param_request_read_message(1, 1, b"", n)) == []
     assert ask(v, mavlink.MAVLink_param_request_list_message(1, 191)) == []  # another component's
@@ -101,16 +101,16 @@ def test_the_parameter_protocol_lists_reads_and_keeps_parameters_read_only(cfg: 
     # PARAM_SET: signed, answered with the value that stays; unsigned, refused and counted
     setp = mavlink.MAVLink_param_set_message(1, 1, b"AF_MASS", 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
     value, text = ask(v, setp)
-    assert (mv.param_id_text(value.param_id), value.param_value) == ("AF_MASS", 1.5) and "read-only" in text.text
+    assert (mav.param_id_text(value.param_id), value.param_value) == ("AF_MASS", 1.5) and "read-only" in text.text
     assert ask(v, setp, signed=False) == [] and v.counter.counts() == {"mavlink_unsigned_command": 1}
     assert v.params[0].value == 1.5
 
 
 def test_arming_is_honoured_only_signed_and_a_disarm_in_flight_must_be_forced(cfg: Config) -> None:
-    v = mv.Vehicle(cfg)
+    v = vehicle.Vehicle(cfg)
     hb = v.heartbeat()
     assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC,
-                                                       mv.CUSTOM_MODE_AUTO)
+                                                       vehicle.CUSTOM_MODE_AUTO)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
     assert v.heartbeat(degraded=True).system_status == mavlink.MAV_STATE_CRITICAL
     cmd = ActuatorMsg(7, 1, 2, np.full(4, 600.0))
@@ -127,7 +127,7 @@ def test_arming_is_honoured_only_signed_and_a_disarm_in_flight_must_be_forced(cf
     off = v.output(cmd)
     assert off.tick == 7 and not off.omega.any()
     hil = mav.actuator_messages(off, cfg.airframe.omega_max, cfg.sim.dt_us, armed=v.armed)
-    assert mv.armed_by_tick(hil, cfg.sim.dt_us) == {7: False}
+    assert mav.armed_by_tick(hil, cfg.sim.dt_us) == {7: False}
     [ack] = ask(v, arm_cmd(True))
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED and v.armed and v.output(cmd) is cmd
     [ack] = ask(v, mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 5))
@@ -138,7 +138,7 @@ def test_arming_is_honoured_only_signed_and_a_disarm_in_flight_must_be_forced(cf
 
 
 def test_malformed_ground_station_input_is_counted_never_raised(cfg: Config) -> None:
-    v = mv.Vehicle(cfg)
+    v = vehicle.Vehicle(cfg)
     frame = MavCodec(GCS).pack(mavlink.MAVLink_param_request_list_message(1, 1))
     for bad in (b"", b"\x00", b"\x07" + frame, b"\x01" + os.urandom(40), b"\x00" + frame[:-3]):
         assert v.receive(bad) == []
@@ -179,7 +179,7 @@ def test_a_run_with_motors_idled_by_a_disarm_is_not_ok(cfg: Config) -> None:
 # -- quadcascade run --gcs against real ground-station software (slow) ----------------------------
 
 PASSPHRASE = "quadcascade-gcs-test"  #: MAVProxy's `signing key` makes its key as sha256(passphrase) (one word)
-N_PARAMS = len(mv.param_table(Config()))
+N_PARAMS = len(vehicle.param_table(Config()))
 
 
 def start_run(out: Path, port: int, duration: float, key: Path | None = None) -> subprocess.Popen[str]:
@@ -375,15 +375,15 @@ def test_a_listener_sees_the_vehicle_heartbeat_at_1_hz_the_telemetry_the_paramet
     bridge_beats = seen[("HEARTBEAT", mav.BRIDGE.component_id)]
     assert 0.7 <= (len(bridge_beats) - 1) / (bridge_beats[-1] - bridge_beats[0]) <= 1.3  # never at telemetry rate
     assert not seen[("HEARTBEAT", mav.PLANT.component_id)]  # the simulator is no part of the vehicle
-    for typ in mv.TELEMETRY:  # each at about 20 Hz while the plant flies (a loaded machine: a wide range)
+    for typ in mav.TELEMETRY:  # each at about 20 Hz while the plant flies (a loaded machine: a wide range)
         ts = seen[(typ, 1)]
         rate = (len(ts) - 1) / (ts[-1] - ts[0])
         assert 10 <= rate <= 25, (typ, rate)
     assert len(seen[("SYS_STATUS", 1)]) >= 3
     # every parameter once, with the right count
     assert sorted(params) == list(range(N_PARAMS)) and {p.param_count for p in params.values()} == {N_PARAMS}
-    table = mv.param_table(Config())
-    assert [mv.param_id_text(params[i].param_id) for i in range(N_PARAMS)] == [p.id for p in table]
+    table = vehicle.param_table(Config())
+    assert [mav.param_id_text(params[i].param_id) for i in range(N_PARAMS)] == [p.id for p in table]
     # the signed forced disarm: accepted, and the plant's motors at zero from then on
     assert [a.result for a in acks] == [mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_ACCEPTED], acks
     assert any("force" in t for t in texts), texts

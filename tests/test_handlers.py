@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from attitude_ctrl.handler import AttitudeHandler
-from attitude_ctrl.resample import AHEAD
 from bridge.messages import ActuatorMsg, StateMsg
 from foundation.config import Config
 from foundation.scenarios import get
@@ -150,15 +149,15 @@ def test_plant_realtime_counts_deadline_misses_and_holds(cfg: Config) -> None:
 
 
 def test_resampling_ahead_of_the_next_step_changes_no_command(cfg: Config) -> None:
-    """The attitude service resamples a few samples at a time (``resample_ahead``) and the next
-    step's reference after each command (``prepare_next``); a flight so gives the commands of the
-    in-process runner's (whole nodes, when first needed), bit for bit."""
+    """The attitude service resamples the next step's reference after each command
+    (``prepare_next``); a flight so gives the commands of the in-process runner's (resampled
+    when first needed), bit for bit."""
     step = get("step")
 
     def fly(prepare: bool) -> list[bytes]:
         plant_h = PlantHandler(cfg, BuiltinPlant(cfg.airframe, cfg.sim), "lockstep", 2 * cfg.ticks_p + 40, 0)
         pos = PositionHandler(cfg, step.setpoint, "lockstep")
-        att = AttitudeHandler(cfg, "cascade", "lockstep", resample_ahead=AHEAD if prepare else None)
+        att = AttitudeHandler(cfg, "cascade", "lockstep")
         out = []
         st: StateMsg | None = plant_h.state_msg()
         while st is not None:

@@ -15,7 +15,7 @@ from foundation.config import Config
 from foundation.state import hover_state
 from foundation.verdict import Counts, Reason, Verdict, judge
 from quadcascade import metrics, report
-from quadcascade.cosim import RunResult
+from quadcascade.result import RunResult
 
 N = 101
 T = np.arange(N) * 0.01

@@ -22,8 +22,8 @@ from foundation import scenarios
 from foundation.errors import RunError
 from foundation.state import P
 from quadcascade import cosim, metrics
-from quadcascade.cosim import RunResult
 from quadcascade.paper.spec import PaperRun, code_version
+from quadcascade.result import RunResult
 
 DONE = "done"
 FAILED = "failed"

@@ -1,8 +1,9 @@
-"""The vehicle a ground station sees: MAVLink system 1, component 1 (the attitude stage), docs/gcs.md.
+"""The flight controller's vehicle: MAVLink system 1, component 1 (the attitude stage), docs/gcs.md.
 
 The attitude stage is the flight controller (:data:`bridge.mavlink_mapping.ATTITUDE_CTRL`,
 MAV_COMP_ID_AUTOPILOT1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC). :class:`Vehicle` is its
-MAVLink face, without sockets:
+behaviour towards a ground station, without sockets (the messages are built and read by
+:mod:`bridge.mavlink_mapping`):
 
 * **HEARTBEAT** (1 Hz, :meth:`Vehicle.heartbeat`): ``base_mode`` = HIL | STABILIZE | GUIDED |
   AUTO | CUSTOM_MODE (+ SAFETY_ARMED when armed), ``custom_mode`` = :data:`CUSTOM_MODE_AUTO`
@@ -18,10 +19,11 @@ MAVLink face, without sockets:
   one by index or id. They are **read-only**: PARAM_SET on a signed link is answered with the
   current value and a STATUSTEXT; unsigned it is refused (at the bridge already).
 * **COMMAND_LONG** MAV_CMD_COMPONENT_ARM_DISARM, honoured only from a signed link, answered
-  with COMMAND_ACK. The vehicle is always airborne (there is no ground), so a disarm needs the
-  force value ``param2 = 21196`` (as PX4 and ArduPilot require in flight); disarmed, the stage
-  sends zero motor commands without ``MAV_MODE_FLAG_SAFETY_ARMED`` and the plant idles the
-  motors. Other commands: MAV_RESULT_UNSUPPORTED.
+  with COMMAND_ACK: the arm/disarm state machine. The vehicle is always airborne (there is no
+  ground), so a disarm needs the force value ``param2 = 21196`` (as PX4 and ArduPilot require
+  in flight); disarmed, the stage sends zero motor commands without
+  ``MAV_MODE_FLAG_SAFETY_ARMED`` and the plant idles the motors. Other commands:
+  MAV_RESULT_UNSUPPORTED.
 
 The path between the ground station and the vehicle (:class:`bridge.keys.Keys`):
 
@@ -38,7 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,11 +49,10 @@ import numpy as np
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_codec import MavCodec
 from bridge.mavlink_mapping import MAVLinkMessage, mavlink
-from bridge.messages import ActuatorMsg, RejectCounter, StateMsg
+from bridge.messages import ActuatorMsg, RejectCounter
 from foundation.config import Config
-from foundation.state import NMOTORS, Q, W
+from foundation.state import NMOTORS
 
-PARAM_ID_LEN = 16  #: characters of a MAVLink parameter id
 #: HEARTBEAT.custom_mode of the vehicle flying its scenario (MAVProxy names 3 "AUTO" for multirotors)
 CUSTOM_MODE_AUTO = 3
 #: HEARTBEAT.base_mode without the armed flag
@@ -59,11 +60,6 @@ BASE_MODE = (mavlink.MAV_MODE_FLAG_HIL_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE
              | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
              | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 FORCE_DISARM = 21196  #: COMMAND_LONG param2 that forces a disarm in flight (the MAVLink convention)
-UP_SIGNED = 0x01  #: gcs/up flags: the frame came over a signed ground-station link
-#: the GCS telemetry the bridge sends as the vehicle (each at :data:`TELEMETRY_HZ`)
-TELEMETRY = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED")
-TELEMETRY_HZ = 20.0  #: wall-clock rate of the bridge's GCS telemetry
-STATUS_HZ = 1.0  #: HEARTBEAT and SYS_STATUS of the vehicle (and the bridge's own HEARTBEAT)
 PARAMS_PER_DATAGRAM = 16  #: PARAM_VALUEs per gcs/down message (a datagram stays below 1 kB)
 #: the control loops of SYS_STATUS (the attitude stage's, the position stage's, the motors)
 _ATTITUDE_LOOPS = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
@@ -109,7 +105,7 @@ class Param:
 
 def _param_id(prefix: str, name: str, entry: str | None) -> str:
     pid = f"{prefix}_{_SHORT.get(name, name).upper()}" + ("" if entry is None else f"_{entry}")
-    return pid[:PARAM_ID_LEN]
+    return pid[:mav.PARAM_ID_LEN]
 
 
 def param_table(cfg: Config) -> list[Param]:
@@ -139,84 +135,6 @@ def param_table(cfg: Config) -> list[Param]:
         raise ValueError(f"parameter ids {dup} are not unique")
     return out
 
-
-def param_value(p: Param, index: int, count: int) -> mavlink.MAVLink_param_value_message:
-    """PARAM_VALUE of ``p`` (float32) at ``index`` of ``count``."""
-    return mavlink.MAVLink_param_value_message(p.id.encode(), p.value, mavlink.MAV_PARAM_TYPE_REAL32, count, index)
-
-
-def param_id_text(raw: bytes | str) -> str:
-    """A PARAM_* message's ``param_id`` as text (pymavlink gives bytes or str, NUL-terminated or not)."""
-    text = raw.decode("ascii", errors="replace") if isinstance(raw, bytes) else str(raw)
-    return text.split("\x00", 1)[0]
-
-
-# --------------------------------------------------------------------------------------------
-# Telemetry (sent by the bridge as the vehicle)
-
-
-def euler(q: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) rad of a body->NED unit quaternion (w, x, y, z), ZYX (aerospace) order."""
-    w, x, y, z = (float(c) for c in q)
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def _boot_ms(tick: int, dt_us: int) -> int:
-    return (mav.sim_time_us(tick, dt_us) // 1000) & 0xFFFFFFFF
-
-
-def state_to_attitude(state: StateMsg, dt_us: int) -> mavlink.MAVLink_attitude_message:
-    """ATTITUDE: roll, pitch, yaw (rad, body FRD w.r.t. NED) and the body rates (rad/s)."""
-    roll, pitch, yaw = euler(state.x[Q])
-    om = state.x[W]
-    return mavlink.MAVLink_attitude_message(_boot_ms(state.tick, dt_us), roll, pitch, yaw,
-                                            float(om[0]), float(om[1]), float(om[2]))
-
-
-#: POSITION_TARGET_LOCAL_NED.type_mask: position and yaw given, velocity, acceleration, yaw rate not
-TARGET_POSITION_YAW = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                       | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-                       | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-                       | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-
-
-def position_target(tick: int, dt_us: int, p: Sequence[float], yaw: float
-                    ) -> mavlink.MAVLink_position_target_local_ned_message:
-    """POSITION_TARGET_LOCAL_NED of the set point ``p`` (m, world NED) and ``yaw`` (rad) at ``tick``."""
-    return mavlink.MAVLink_position_target_local_ned_message(
-        _boot_ms(tick, dt_us), mavlink.MAV_FRAME_LOCAL_NED, TARGET_POSITION_YAW, float(p[0]), float(p[1]),
-        float(p[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw), 0.0)
-
-
-def gcs_telemetry(state: StateMsg, dt_us: int,
-                  setpoint: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> list[MAVLinkMessage]:
-    """The telemetry of :data:`TELEMETRY` for ``state``; ``setpoint`` is the scenario's set-point
-    function (foundation.scenarios), evaluated at the state's time."""
-    p, yaw = setpoint(np.array([mav.sim_time_us(state.tick, dt_us) * 1e-6]))
-    return [state_to_attitude(state, dt_us), *mav.telemetry(state, dt_us),
-            position_target(state.tick, dt_us, p[0], float(yaw[0]))]
-
-
-# --------------------------------------------------------------------------------------------
-# The ground-station path over Zenoh
-
-
-def up_payload(m: MAVLinkMessage, signed: bool) -> bytes:
-    """The gcs/up payload of a message the bridge accepted from the ground station: flags + its frame."""
-    return bytes([UP_SIGNED if signed else 0]) + bytes(m.get_msgbuf())
-
-
-def armed_by_tick(msgs: Iterable[Any], dt_us: int) -> dict[int, bool]:
-    """The ``MAV_MODE_FLAG_SAFETY_ARMED`` of every HIL_ACTUATOR_CONTROLS of a batch, by the tick it
-    answers (the plant idles the motors for a command whose HIL says disarmed)."""
-    out: dict[int, bool] = {}
-    for m in msgs:
-        if m.get_type() == "HIL_ACTUATOR_CONTROLS" and dt_us > 0 and m.time_usec % dt_us == 0:
-            out[int(m.time_usec) // dt_us] = mav.hil_armed(m)
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -304,11 +222,11 @@ class Vehicle:
 
         ``tick``: the newest state tick (for the record of arming events).
         """
-        if len(payload) < 2 or payload[0] & ~UP_SIGNED:
+        if len(payload) < 2 or payload[0] & ~mav.UP_SIGNED:
             self.counter.reject("gcs_envelope", f"gcs/up payload of {len(payload)} bytes, flags "
                                                 f"{payload[0] if payload else None}")
             return []
-        signed = bool(payload[0] & UP_SIGNED)
+        signed = bool(payload[0] & mav.UP_SIGNED)
         replies: list[MAVLinkMessage] = []
         for m in self._rx.parse(payload[1:]):
             replies += self.handle(m, signed, tick)
@@ -325,12 +243,11 @@ class Vehicle:
         if typ == "HEARTBEAT" or not self._for_me(m):
             return []
         self.handled[typ] = self.handled.get(typ, 0) + 1
-        n = len(self.params)
         if typ == "PARAM_REQUEST_LIST":
-            return [param_value(p, i, n) for i, p in enumerate(self.params)]
+            return [self._value(i) for i in range(len(self.params))]
         if typ == "PARAM_REQUEST_READ":
             i = self._lookup(m)
-            return [] if i is None else [param_value(self.params[i], i, n)]
+            return [] if i is None else [self._value(i)]
         if typ == "PARAM_SET":
             if not signed:  # the bridge refuses these already; a second line of defence
                 self.counter.reject("mavlink_unsigned_command", "PARAM_SET on an unsigned link")
@@ -339,17 +256,20 @@ class Vehicle:
             if i is None:
                 return []
             p = self.params[i]
-            return [param_value(p, i, n), self._text(mavlink.MAV_SEVERITY_WARNING,
-                                                     f"{p.id} is read-only: stays {p.value:g}")]
+            return [self._value(i), self._text(mavlink.MAV_SEVERITY_WARNING, f"{p.id} is read-only: stays {p.value:g}")]
         if typ in ("COMMAND_LONG", "COMMAND_INT"):
             return self._command(m, signed, tick)
         return []
+
+    def _value(self, i: int) -> mavlink.MAVLink_param_value_message:
+        p = self.params[i]
+        return mav.param_value(p.id, p.value, i, len(self.params))
 
     def _lookup(self, m: Any) -> int | None:
         index = int(getattr(m, "param_index", -1))
         if index >= 0:
             return index if index < len(self.params) else None
-        return self._by_id.get(param_id_text(m.param_id))
+        return self._by_id.get(mav.param_id_text(m.param_id))
 
     def _text(self, severity: int, text: str) -> mavlink.MAVLink_statustext_message:
         return mavlink.MAVLink_statustext_message(severity, text.encode()[:50])
