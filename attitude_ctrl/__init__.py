@@ -1,1 +1,10 @@
-"""attitude_ctrl."""
+"""The attitude stage: the flight controller (see attitude_ctrl/README.md).
+
+* :mod:`attitude_ctrl.rti` -- eq. 9-11 by the real-time iteration (DAQP compiled, or qpOASES).
+* :mod:`attitude_ctrl.resample` -- eq. 8: the position prediction resampled onto the h_a grid.
+* :mod:`attitude_ctrl.controller` -- ``AttitudeController``: resampling + RTI, state in, control out.
+* :mod:`attitude_ctrl.handler` -- ``AttitudeHandler``: states and references in, commands out (no I/O).
+* :mod:`attitude_ctrl.vehicle` -- ``Vehicle``: the vehicle a ground station sees (arming, parameters).
+* :mod:`attitude_ctrl.node` -- the attitude service: MAVLink to the plant, Zenoh from the position stage.
+* :mod:`attitude_ctrl.__main__` -- ``python -m attitude_ctrl`` = ``quadcascade attitude``.
+"""

@@ -5,11 +5,14 @@
 * :mod:`bridge.keys` -- the Zenoh key expressions of a vehicle (``keys(vehicle)``).
 * :mod:`bridge.session` -- the one Zenoh config builder, the shared CLI flags, ``open_session``
   and ``open_retrying``.
+* :mod:`bridge.security` -- the security flags every service shares and the MAVLink signing they give.
 * :mod:`bridge.mavlink_mapping` -- what each MAVLink 2 field means: components and HEARTBEAT,
-  ODOMETRY, HIL_ACTUATOR_CONTROLS, the exact TUNNEL, GCS telemetry, run status STATUSTEXT.
+  ODOMETRY, HIL_ACTUATOR_CONTROLS, the exact TUNNEL, run control, the ground station's
+  telemetry, PARAM_VALUE and the ``gcs/up`` envelope.
 * :mod:`bridge.mavlink_codec` -- ``MavCodec``: packing, and parsing datagrams into validated messages.
 * :mod:`bridge.mavlink_udp` -- endpoint strings and thin non-blocking UDP links (``MavConnection``).
 * :mod:`bridge.gateway` -- the bridge service: Zenoh router and MAVLink -> Zenoh relay.
+* :mod:`bridge.__main__` -- ``python -m bridge``: the relay.
 
 It imports no component (plant, stages, top layer) and no casadi. Submodules are not imported
 here, so importing one does not pull in zenoh or pymavlink.

@@ -104,7 +104,7 @@ class Keys:
 
     @property
     def gcs_up(self) -> str:
-        """Key of the ground station's accepted frames for the vehicle (bridge.mavlink_vehicle.up_payload)."""
+        """Key of the ground station's accepted frames for the vehicle (bridge.mavlink_mapping.up_payload)."""
         return f"{self.root}/gcs/up"
 
     @property

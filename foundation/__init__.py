@@ -1,13 +1,19 @@
 """The ground floor: what every part of quadcascade shares, and nothing else.
 
 * :mod:`foundation.config` -- the typed configuration (Table 1 defaults, TOML overrides).
-* :mod:`foundation.scenarios` -- the paper's scenarios as set-point functions.
+* :mod:`foundation.scenarios` -- the paper's scenarios as set-point functions (``Setpoint``).
 * :mod:`foundation.state` -- the state / control layout (eq. 3) and the prediction type.
 * :mod:`foundation.ticks` -- integer simulation time.
 * :mod:`foundation.stats` -- the one quantile summary.
 * :mod:`foundation.errors` -- the base error type and the exit codes.
 * :mod:`foundation.runargs` -- the run's flags, one definition for the CLI, services and launcher.
 * :mod:`foundation.service` -- the service runtime: logging, signals, bounded waits, one-line errors.
+* :mod:`foundation.window` -- acceptance windows: which input ticks a receiver takes (``TickWindow``).
+* :mod:`foundation.impairment` -- fault injection: seeded loss and a fixed delay (``Impairment``).
+* :mod:`foundation.verdict` -- the verdict of a run and its exit code.
+* :mod:`foundation.record` -- growing per-sample records in bounded memory (the plant's trajectory).
+* :mod:`foundation.hops` -- where the control latency goes: per-hop timing of realtime runs.
+* :mod:`foundation.realtime` -- scheduling of the 500 Hz loop: timer slack, CPU affinity, SCHED_FIFO.
 
 It imports nothing of ours (``import-linter`` checks it); only the standard library and numpy.
 """
