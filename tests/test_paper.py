@@ -76,8 +76,9 @@ def test_the_key_covers_every_part_of_the_specification(cfg: Config) -> None:
 
 def test_the_code_version_is_the_code_that_flies_a_run_not_the_figures() -> None:
     names = [name for name, _ in spec._sources()]
-    for must in ("position_ctrl/ocp.py", "attitude_ctrl/rti.py", "plant/model.py", "bridge/messages.py",
-                 "foundation/config.py", "quadcascade/cosim.py", "quadcascade/metrics.py", "quadcascade/paper/task.py"):
+    for must in ("position_ctrl/ocp.py", "attitude_ctrl/rti.py", "model/quadrotor.py", "bridge/messages.py",
+                 "foundation/config.py", "quadcascade/cosim.py", "quadcascade/result.py", "quadcascade/metrics.py",
+                 "quadcascade/paper/task.py"):
         assert must in names
     assert not any(n.startswith(("quadcascade/paper/figures", "quadcascade/paper/report", "tests/")) for n in names)
     assert len(spec.code_version()) == 16 and spec.code_version() == _paper_run().code

@@ -31,9 +31,10 @@ from foundation.runargs import CONTROLLERS, RunSpec
 from foundation.scenarios import SCENARIOS
 
 #: packages whose every source file can change a run's numbers
-CODE_PACKAGES = ("foundation", "bridge", "plant", "position_ctrl", "attitude_ctrl")
+CODE_PACKAGES = ("foundation", "model", "bridge", "plant", "position_ctrl", "attitude_ctrl")
 #: modules of the top layer that fly a run and measure it (the figures and the report are not among them)
-CODE_MODULES = ("quadcascade.cosim", "quadcascade.metrics", "quadcascade.paper.spec", "quadcascade.paper.task")
+CODE_MODULES = ("quadcascade.cosim", "quadcascade.result", "quadcascade.metrics", "quadcascade.paper.spec",
+                "quadcascade.paper.task")
 SOURCE_SUFFIXES = (".py", ".toml", ".c", ".h", ".xml")
 #: libraries whose version is part of the code version
 CODE_LIBRARIES = ("numpy", "casadi")
