@@ -1,6 +1,8 @@
 """Each package's docstring lists what is there: every module and subpackage, and nothing that is not.
 
-The docstrings are read from the source (``ast``), nothing is imported.
+The docstrings are read from the source (``ast``), nothing is imported. The stages' solver folders
+are strategies found by name (:mod:`foundation.strategies`): their modules are the config's choices
+(``tests/test_strategies.py``), and a new solver stays one new file, not also a docstring line.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 TOP = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["root_packages"]
+STRATEGIES = {"position_ctrl.solvers", "attitude_ctrl.solvers"}
 PACKAGES = sorted(p.parent for top in TOP for p in (ROOT / top).rglob("__init__.py"))
 
 
@@ -37,13 +40,13 @@ def named(doc: str, pkg: str, name: str) -> bool:
 
 
 def test_the_packages_are_found() -> None:
-    assert {"foundation", "bridge", "quadcascade.paper", "plant.fmu"} <= {dotted(p) for p in PACKAGES}
+    assert {"foundation", "bridge", "quadcascade.paper", "plant.fmu", *STRATEGIES} <= {dotted(p) for p in PACKAGES}
 
 
 @pytest.mark.parametrize("package", PACKAGES, ids=dotted)
 def test_the_package_docstring_names_every_module_and_no_other(package: Path) -> None:
     pkg, doc, there = dotted(package), docstring(package), members(package)
-    missing = sorted(m for m in there if not named(doc, pkg, m))
+    missing = sorted(m for m in there if not named(doc, pkg, m) and pkg not in STRATEGIES)
     assert not missing, f"{pkg}/__init__.py's docstring does not name {missing}"
     refs = {r[1:] if r.startswith(".") else r[len(pkg) + 1:].split(".")[0]
             for r in re.findall(r":mod:`([\w.]+)`", doc) if r.startswith((".", pkg + "."))}

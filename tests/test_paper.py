@@ -84,6 +84,13 @@ def test_the_code_version_is_the_code_that_flies_a_run_not_the_figures() -> None
     assert len(spec.code_version()) == 16 and spec.code_version() == _paper_run().code
 
 
+def test_every_package_below_the_top_layer_is_in_the_code_version() -> None:
+    from helpers import ROOT
+
+    below_top = {p.parent.name for p in ROOT.glob("*/__init__.py")} - {"quadcascade"}
+    assert set(spec.CODE_PACKAGES) == below_top
+
+
 @pytest.mark.parametrize(("kw", "message"), [
     ({"scenario": "loop"}, "unknown scenario"), ({"sigma": -1.0}, "sigma"), ({"sigma": float("nan")}, "sigma"),
     ({"trace_dt": 0.0015}, "whole multiple"), ({"trace_dt": 0.0}, "whole multiple"), ({"rep": -1}, "rep"),
