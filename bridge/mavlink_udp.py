@@ -18,8 +18,8 @@ from typing import Any, NamedTuple
 from bridge.mavlink_codec import MavCodec, Signing
 from bridge.mavlink_mapping import Component, MAVLinkMessage
 from foundation.errors import UsageError
+from foundation.impairment import Impairment
 from foundation.rejects import RejectCounter
-from foundation.window import Impairment
 
 #: defaults of the loopback layout; the launcher picks free ports instead
 DEFAULT_PLANT_LISTEN = "udpin:127.0.0.1:14560"  #: plant <- actuator commands
