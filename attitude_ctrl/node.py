@@ -18,12 +18,11 @@ import argparse
 
 from attitude_ctrl.handler import AttitudeHandler
 from attitude_ctrl.relay import AttitudeRelay
-from attitude_ctrl.resample import AHEAD
+from attitude_ctrl.vehicle import Vehicle
 from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.links import MavLink, ZenohLink, open_zenoh, publisher, zenoh_start
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_PLANT_LISTEN, MavConnection, udpout
-from bridge.mavlink_vehicle import Vehicle
 from bridge.session import add_zenoh_args, zenoh_default
 from foundation import realtime, runargs, runtime
 from foundation.service import run_service
@@ -48,8 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ns, spec, rt = runtime.start("attitude", build_parser(), argv, lambda ns: zenoh_default(ns, "connect"))
     cfg = spec.config
-    # eq. 8's simulation a few samples at a time, ahead of need (prepare_next): not 150 in one step
-    h = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out, resample_ahead=AHEAD)
+    h = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out)
     sg = security.signing(ns, mav.ATTITUDE_CTRL)  # no key, no Zenoh credentials: one line, before any socket
     keys, zenoh_security = zenoh_start(ns)
     rx = MavConnection(ns.mav_listen, mav.ATTITUDE_CTRL, impairment=spec.impairment("attitude"), signing=sg,

@@ -3,7 +3,7 @@
 :class:`AttitudeRelay` decodes the plant's MAVLink batches and the position stage's references,
 hands them to :class:`attitude_ctrl.handler.AttitudeHandler` (which decides), encodes and sends
 its commands (timing each hop, :mod:`foundation.hops`), relays the ground station's messages to
-the :class:`~bridge.mavlink_vehicle.Vehicle`, beats once a second, watches for the lockstep
+the :class:`~attitude_ctrl.vehicle.Vehicle`, beats once a second, watches for the lockstep
 reference it waits for, and at the end writes and publishes the record (``attitude.json``,
 ``attitude.npz``, ``attitude.hops.npz``).
 """
@@ -18,13 +18,14 @@ from typing import Any
 import numpy as np
 
 from attitude_ctrl.handler import AttitudeHandler
+from attitude_ctrl.vehicle import Vehicle
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_udp import MavConnection
-from bridge.mavlink_vehicle import Vehicle
-from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, RejectCounter, StateMsg, try_decode
+from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, StateMsg, try_decode
 from foundation import hops, service
 from foundation.errors import PeerError
 from foundation.hops import HopLog
+from foundation.rejects import RejectCounter
 from foundation.runargs import RunSpec
 from foundation.runtime import Outcome, Runtime
 from foundation.stats import summary

@@ -23,10 +23,10 @@ from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.links import MavLink, ZenohLink, listen, open_zenoh, publisher, zenoh_start
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
-from bridge.messages import RejectCounter
 from bridge.relay import GCS_BEAT_S, GroundStation, TelemetryRelay
 from bridge.session import add_zenoh_args, zenoh_default
 from foundation import runargs, runtime, scenarios
+from foundation.rejects import RejectCounter
 from foundation.service import run_service
 from foundation.ticks import ticks_for
 

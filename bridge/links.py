@@ -21,8 +21,8 @@ import zenoh
 from bridge.keys import Keys
 from bridge.mavlink_udp import MavConnection
 from bridge.session import check_security, config_from_args, keys_from_args, open_retrying
+from foundation.impairment import Impairment
 from foundation.runtime import Runtime
-from foundation.window import Impairment
 
 _NONE: tuple[()] = ()
 

@@ -20,19 +20,20 @@ from pathlib import Path
 from typing import Any
 
 from bridge import mavlink_mapping as mav
-from bridge import mavlink_vehicle as vehicle
 from bridge import security
 from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec
 from bridge.mavlink_udp import MavConnection
-from bridge.messages import RUN_FAILED, RejectCounter, StateMsg, control_fits, encode
+from bridge.messages import RUN_FAILED, StateMsg, encode
 from foundation import service
 from foundation.errors import EXIT_OK, EXIT_RUNTIME
+from foundation.rejects import RejectCounter
+from foundation.runend import control_fits
 from foundation.runtime import Outcome, Runtime, next_due
 from foundation.scenarios import Setpoint
 from foundation.window import TickWindow
 
-GCS_PERIOD_S = 1.0 / vehicle.TELEMETRY_HZ  #: ground-station telemetry period (20 Hz, wall clock)
-GCS_BEAT_S = 1.0 / vehicle.STATUS_HZ  #: the bridge's own heartbeat to the ground station (1 Hz)
+GCS_PERIOD_S = 1.0 / mav.TELEMETRY_HZ  #: ground-station telemetry period (20 Hz, wall clock)
+GCS_BEAT_S = 1.0 / mav.STATUS_HZ  #: the bridge's own heartbeat to the ground station (1 Hz)
 COLLECT_S = 5.0  #: how long to wait for the stages' statistics after the end of the run
 STAGES = ("attitude", "position")
 
@@ -72,7 +73,7 @@ class GroundStation:
     def telemetry(self, states: list[StateMsg]) -> None:
         now = time.monotonic()
         if now >= self._next:
-            self.conn.link.send(self.as_vehicle.pack(*vehicle.gcs_telemetry(states[-1], self.dt_us, self.setpoint)))
+            self.conn.link.send(self.as_vehicle.pack(*mav.gcs_telemetry(states[-1], self.dt_us, self.setpoint)))
             self._next = next_due(self._next, now, GCS_PERIOD_S)
 
     def beat(self, now: float) -> None:
@@ -93,7 +94,7 @@ class GroundStation:
         for m in msgs:
             self.heard[m.get_type()] = self.heard.get(m.get_type(), 0) + 1
             if m.get_type() != "HEARTBEAT":
-                self.put_up(vehicle.up_payload(m, self.signed and m.get_signed()))
+                self.put_up(mav.up_payload(m, self.signed and m.get_signed()))
                 self.relayed["up"] += 1
 
 

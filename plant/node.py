@@ -24,8 +24,8 @@ import argparse
 from bridge import security
 from bridge.links import MavLink
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_BRIDGE_LISTEN, DEFAULT_PLANT_LISTEN, udpout
-from bridge.messages import RejectCounter
 from foundation import realtime, runargs, runtime
+from foundation.rejects import RejectCounter
 from foundation.service import run_service
 from foundation.ticks import ticks_for
 from plant.factory import make_plant

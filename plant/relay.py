@@ -23,12 +23,13 @@ from typing import Any
 
 from bridge import mavlink_mapping as mav
 from bridge import security
+from bridge.mavlink_mapping import armed_by_tick
 from bridge.mavlink_udp import MavConnection
-from bridge.mavlink_vehicle import armed_by_tick
-from bridge.messages import CONTROL_COMPLETE, CONTROL_FAILED, ControlMsg, RejectCounter, StateMsg
+from bridge.messages import CONTROL_COMPLETE, CONTROL_FAILED, ControlMsg, StateMsg
 from foundation import hops, service
 from foundation.errors import PeerError
 from foundation.hops import HopLog
+from foundation.rejects import RejectCounter
 from foundation.runtime import Outcome, Runtime, Timer
 from foundation.stats import summary
 from plant.handler import PlantHandler

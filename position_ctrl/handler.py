@@ -23,9 +23,11 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from bridge.messages import ControlMsg, RejectCounter, StateMsg, control_fits
+from bridge.messages import ControlMsg, StateMsg
 from foundation.config import Config
+from foundation.rejects import RejectCounter
 from foundation.runargs import RunMode
+from foundation.runend import control_fits
 from foundation.scenarios import Setpoint
 from foundation.state import PREDICTION_LATE, PREDICTION_UNCONVERGED, Prediction
 from foundation.window import TickWindow

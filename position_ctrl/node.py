@@ -15,9 +15,9 @@ import argparse
 
 from bridge import security
 from bridge.links import ZenohLink, open_zenoh, publisher, zenoh_start
-from bridge.messages import RejectCounter
 from bridge.session import add_zenoh_args, zenoh_default
 from foundation import runargs, runtime, scenarios
+from foundation.rejects import RejectCounter
 from foundation.service import run_service
 from foundation.ticks import ticks_for
 from position_ctrl.handler import PositionHandler

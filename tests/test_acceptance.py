@@ -14,16 +14,17 @@ import pytest
 from attitude_ctrl.handler import AttitudeHandler
 from bridge.messages import ActuatorMsg, StateMsg
 from foundation.config import Config
+from foundation.impairment import Impairment
 from foundation.record import CHUNK, TrajectoryLog
 from foundation.scenarios import get
 from foundation.state import PREDICTION_SHIFTED, PREDICTION_UNCONVERGED, Prediction, hover_state
-from foundation.window import Impairment, TickWindow
+from foundation.window import TickWindow
 from model import quadrotor
 from plant.handler import PlantHandler
 from plant.relay import Retransmit
 from plant.simulator import BuiltinPlant
 from position_ctrl.handler import PositionHandler
-from position_ctrl.ocp import SolveInfo
+from position_ctrl.problem import SolveInfo
 
 FAR = 10_000_000
 
