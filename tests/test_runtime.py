@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 from collections.abc import Sequence
 from pathlib import Path
@@ -146,6 +147,19 @@ def test_the_stop_flag_ends_the_loop_cleanly() -> None:
     rt.every(0.001, lambda now: rt.stop.set())
     assert rt.serve(svc.finish) == EXIT_RUNTIME
     assert svc.out == [1] and svc.finished == Outcome(None, True, None) and svc.finished.reason == "signal"
+
+
+def test_sigterm_sets_the_stop_flag_and_ends_the_loop_cleanly() -> None:
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rt = Runtime("toy", RunSpec())  # its own flag, set by SIGINT / SIGTERM
+        svc = Service(rt)
+        rt.every(0.01, lambda now: os.kill(os.getpid(), signal.SIGTERM), first=rt.clock() + 0.01)
+        assert rt.serve(svc.finish) == EXIT_RUNTIME
+        assert svc.finished == Outcome(None, True, None) and rt.stop.signal == signal.SIGTERM
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
 
 
 def test_a_lost_peer_ends_the_run_with_the_record_written_and_exit_code_peer() -> None:
