@@ -7,7 +7,7 @@ attitude stage). Each message's wire form is declared once, as data, below: a
 range and meaning). :data:`WIRE` compiles the four at import; encoding, decoding, validation
 and the message tables of bridge/README.md all come from the declarations
 (``python -m bridge.messages --write bridge/README.md`` regenerates the tables, and
-tests/test_bridge_messages.py fails when they differ). A new field is a Field line below, its
+tests/bridge/test_bridge_messages.py fails when they differ). A new field is a Field line below, its
 attribute in the class, and a :data:`VERSION` bump: this file only.
 
 Conventions (those of :mod:`foundation.state`):

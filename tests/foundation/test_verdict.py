@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT
 
 from foundation import config as cm
 from foundation import errors
@@ -129,7 +130,7 @@ def test_exit_codes_are_distinct_documented_and_ordered_by_severity() -> None:
     assert not set(codes) & {errors.EXIT_OK, errors.EXIT_USAGE, errors.EXIT_PEER, errors.EXIT_RUNTIME,
                              errors.EXIT_INTERRUPTED}
     assert (errors.EXIT_OK, errors.EXIT_USAGE, errors.EXIT_PEER, errors.EXIT_RUNTIME) == (0, 2, 3, 4)
-    doc = (Path(__file__).parents[1] / "docs" / "verdicts.md").read_text()
+    doc = (ROOT / "docs" / "verdicts.md").read_text()
     for kind, code in vd.EXIT_CODES.items():
         assert f"| `{kind}` | {code} |" in doc
     for r in range(1, len(vd.KINDS) + 1):  # any mix: the most severe reason's code, reasons sorted

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import wait_for_line
+from helpers import ROOT, wait_for_line
 
 from foundation.config import Config
 from foundation.scenarios import get
@@ -30,7 +30,6 @@ from quadcascade import cosim, metrics
 
 pytestmark = [pytest.mark.docker, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def compose_cmd() -> list[str]:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import ROOT
 
 from attitude_ctrl import vehicle
 from bridge import mavlink_mapping as mav
@@ -78,7 +79,7 @@ def test_parameter_ids_are_short_unique_and_cover_every_controller_setting(cfg: 
     assert by_id["AF_MASS"].value == 1.5 and by_id["POS_Q_Z"].value == 100.0 and by_id["ATT_R_TX"].source == \
         "[attitude] R[1]" and by_id["SIM_CMD_TMO"].field == "command_timeout"
     assert by_id["POS_SOLVER"].choices[int(by_id["POS_SOLVER"].value)] == cfg.position.solver
-    doc = (Path(__file__).parents[1] / "docs" / "gcs.md").read_text()
+    doc = (ROOT / "docs" / "gcs.md").read_text()
     missing = [i for i in ids if f"`{i}`" not in doc]
     assert not missing, f"docs/gcs.md does not list {missing}"
 

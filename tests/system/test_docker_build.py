@@ -17,10 +17,10 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from helpers import ROOT
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
-ROOT = Path(__file__).resolve().parents[1]
 DOCKERFILE = ROOT / "Dockerfile"
 DEPS_DOCKERFILE = ROOT / "docker" / "deps.Dockerfile"
 LOCK = ROOT / "docker" / "requirements.lock"

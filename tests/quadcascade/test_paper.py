@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import ROOT
 
 from foundation import errors, scenarios
 from foundation.config import Config
@@ -31,7 +32,6 @@ from quadcascade.paper.spec import PaperRun
 from quadcascade.paper.store import Store
 from quadcascade.paper.task import Outcome
 
-ROOT = Path(__file__).resolve().parents[1]
 FIGURE_FILES = ("fig3-step.png", "fig4-difference.png", "fig5-disturbed-steps.png", "fig6-torques.png",
                 "fig7-mse-vs-sigma.png", "fig8-mse-vs-hp.png", "fig9-rectangle.png")
 

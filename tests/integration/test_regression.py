@@ -23,17 +23,17 @@ import os
 import platform
 import subprocess
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from helpers import ROOT
 
 from foundation import scenarios
 from foundation.config import Config
 from quadcascade import cosim
 
-RECORD = json.loads((Path(__file__).parent / "data" / "trajectory_digests.json").read_text())
+RECORD = json.loads((ROOT / "tests" / "data" / "trajectory_digests.json").read_text())
 CORETYPE = RECORD["coretype"]
 DIGESTS = RECORD["cases"][CORETYPE]
 CASES = {
@@ -69,7 +69,7 @@ def runs() -> dict[str, dict[str, Any]]:
             "print(json.dumps({n: t._run(n) for n in t.CASES}))")
     env = {**os.environ, "OPENBLAS_CORETYPE": CORETYPE}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=900,
-                       cwd=Path(__file__).parent.parent)
+                       cwd=ROOT)
     assert r.returncode == 0, r.stderr[-2000:]
     return dict(json.loads(r.stdout.strip().splitlines()[-1]))
 

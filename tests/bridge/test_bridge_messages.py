@@ -6,10 +6,10 @@ from __future__ import annotations
 import dataclasses
 import struct
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT
 
 from bridge.keys import KeyExprError, keys
 from bridge.messages import (
@@ -249,7 +249,7 @@ def test_every_rejection_reason(reason: str, data: bytes) -> None:
 
 
 def test_all_reasons_are_exercised() -> None:
-    # "future" and "stale" are the receivers' acceptance windows (tests/test_acceptance.py)
+    # "future" and "stale" are the receivers' acceptance windows (tests/integration/test_acceptance.py)
     exercised = {r for r, _ in bad_inputs()} | {"type", "malformed", "future", "stale"}
     assert exercised == set(REJECT_REASONS)
 
@@ -290,7 +290,7 @@ def test_validate_matches_decode() -> None:
 
 # ---------------------------------------------------------------------------- the declarations
 
-README = Path(__file__).resolve().parents[1] / "bridge" / "README.md"
+README = ROOT / "bridge" / "README.md"
 
 
 def test_the_readme_tables_are_the_declarations() -> None:

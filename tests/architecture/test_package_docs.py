@@ -2,7 +2,7 @@
 
 The docstrings are read from the source (``ast``), nothing is imported. The stages' solver folders
 are strategies found by name (:mod:`foundation.strategies`): their modules are the config's choices
-(``tests/test_strategies.py``), and a new solver stays one new file, not also a docstring line.
+(``tests/architecture/test_strategies.py``), and a new solver stays one new file, not also a docstring line.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 TOP = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["root_packages"]
 STRATEGIES = {"position_ctrl.solvers", "attitude_ctrl.solvers"}
 PACKAGES = sorted(p.parent for top in TOP for p in (ROOT / top).rglob("__init__.py"))
