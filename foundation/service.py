@@ -4,11 +4,14 @@ waits for peers, results written atomically, and one-line errors with the right 
 A service is ``main(argv) -> int``; :func:`run_service` wraps it so that a bad flag, a bad
 config value, a peer that never appears or a dead peer ends it with one line on stderr and
 a non-zero exit code (:mod:`foundation.errors`), SIGINT/SIGTERM end it cleanly (exit 0), and
-nothing is printed as a traceback (set ``QUADCASCADE_DEBUG=1`` to see one).
+nothing is printed as a traceback (set ``QUADCASCADE_DEBUG=1`` to see one). Started by the
+launcher (``$QC_PARENT_PID``), a service also watches its parent (:func:`watch_parent`): a
+launcher killed with SIGKILL leaves no orphan.
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import signal
@@ -19,7 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from foundation.errors import EXIT_RUNTIME, EXIT_USAGE, PeerError, QuadcascadeError, RunError
+from foundation.errors import EXIT_RUNTIME, EXIT_USAGE, PeerError, QuadcascadeError, RunError, UsageError
 from foundation.runargs import RunSpec
 
 
@@ -176,10 +179,57 @@ def linger(spec: RunSpec, stop: StopFlag, log: Logger) -> None:
         stop.wait(spec.linger)
 
 
+#: the launcher's pid (it sets it): the service stops when its parent is no longer that process
+PARENT_ENV = "QC_PARENT_PID"
+#: "1": also ask the kernel for a SIGTERM when the parent goes (the launcher sets it when it spawns the
+#: service from its main thread: the kernel's PR_SET_PDEATHSIG fires when the spawning *thread* ends)
+PDEATHSIG_ENV = "QC_PDEATHSIG"
+PR_SET_PDEATHSIG = 1  #: prctl(2), Linux
+PARENT_POLL_S = 0.2  #: how often the watcher compares the parent's pid
+
+
+def _pdeathsig(sig: int) -> None:
+    """``prctl(PR_SET_PDEATHSIG, sig)``: the kernel sends ``sig`` when the parent dies (Linux only)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, sig, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass  # no prctl: the pid watch below still stops the service
+
+
+def watch_parent(period: float = PARENT_POLL_S) -> threading.Thread | None:
+    """Under the launcher (``$QC_PARENT_PID`` set): stop this service the SIGTERM way (its record is
+    written) once its parent is gone -- the kernel's parent-death signal where it is asked for
+    (``$QC_PDEATHSIG``), and a daemon thread that compares :func:`os.getppid` with the launcher's
+    pid every ``period`` s (an orphan is re-parented). Without the variable (compose, tests,
+    by hand) nothing is watched; returns the watcher thread."""
+    text = os.environ.get(PARENT_ENV, "")
+    if not text:
+        return None
+    try:
+        parent = int(text)
+    except ValueError:
+        raise UsageError(f"environment variable {PARENT_ENV}={text!r} is not a process id") from None
+    if os.environ.get(PDEATHSIG_ENV) == "1":
+        _pdeathsig(signal.SIGTERM)
+
+    def watch() -> None:  # the first check closes the race of a parent gone before prctl
+        while os.getppid() == parent:
+            time.sleep(period)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    thread.start()
+    return thread
+
+
 def run_service(name: str, main: Callable[[list[str] | None], int], argv: list[str] | None = None) -> int:
-    """Run a service's ``main`` with the shared error handling; returns the exit code."""
+    """Run a service's ``main`` with the shared error handling (and, under the launcher, the
+    parent watch: :func:`watch_parent`); returns the exit code."""
     debug = bool(os.environ.get("QUADCASCADE_DEBUG"))
     try:
+        watch_parent()
         return main(argv)
     except QuadcascadeError as exc:
         if debug:

@@ -226,6 +226,10 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
     else:
         out.write(report.table(m) + "\n" + report.latency_table(m) + "\n")
         out.write(f"  results and service logs in {folder}\n")
+    if "interrupted" in m:  # SIGINT / SIGTERM: the partial record is written, the exit code is the signal's
+        print(f"quadcascade run: stopped by {m['interrupted']} (exit code {m['exit_code']}): partial record in "
+              f"{folder / 'metrics.json'}", file=sys.stderr)
+        return int(m["exit_code"])
     return _verdict_exit("run", Verdict.from_dict(m["verdict"]))
 
 

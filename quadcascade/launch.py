@@ -10,6 +10,13 @@ has), records the partial run (``metrics.json`` with ``complete: false`` and its
 raises a :class:`LaunchError` naming the service that failed first, quoting its own error.
 ``--inject`` faults (:mod:`quadcascade.faults`) are carried out by an injector thread.
 
+Every way a run stops leaves its record: SIGINT or SIGTERM to the launcher stops the services
+the normal way and records the partial run (``metrics.json`` with ``complete: false``, its
+verdict and ``interrupted``: the signal's name; :func:`run` returns it, ``quadcascade run``
+then exits 130 / 143); a launcher killed with SIGKILL leaves no orphan, since every service
+watches its parent (:func:`foundation.service.watch_parent`). The services' pids are in
+``<out>/pids.json`` (``launcher``, and ``services``: every pid each service had).
+
 Secure by default (docs/security.md): the launcher makes a fresh secrets set in
 ``<out>/secrets`` (:mod:`quadcascade.secrets`) and gives every service its key and Zenoh
 credentials; ``insecure`` runs without (``--insecure``, debugging only).
@@ -31,6 +38,7 @@ from typing import Any
 
 from foundation.errors import RunError
 from foundation.runargs import RunSpec
+from foundation.service import PARENT_ENV, PDEATHSIG_ENV, write_json
 from foundation.ticks import ticks_for
 from quadcascade import secrets
 from quadcascade.faults import INSIDER_FORGERIES, Fault, Injector, Tap
@@ -43,6 +51,35 @@ MODULES = {"bridge": "bridge.gateway", "position": "position_ctrl.node", "attitu
 
 class LaunchError(RunError):
     """A service failed, or the run did not finish in time (one line, names the service)."""
+
+
+class StopSignalError(RunError):
+    """SIGINT or SIGTERM reached the launcher; ``code`` is 128 + the signal's number."""
+
+    def __init__(self, signum: int) -> None:
+        self.signame = signal.Signals(signum).name
+        super().__init__(f"stopped by {self.signame}", code=128 + signum)
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _stop_signals() -> dict[int, Any] | None:
+    """Make SIGINT / SIGTERM raise :class:`StopSignalError` where the launcher is (the first one;
+    later ones -- ``timeout`` sends SIGTERM twice -- are ignored while the run is stopped and
+    recorded); the previous handlers, or None off the main thread (signals cannot be caught there)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def ignore(signum: int, frame: Any) -> None:
+        pass
+
+    def interrupt(signum: int, frame: Any) -> None:
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, ignore)
+        raise StopSignalError(signum)
+
+    return {sig: signal.signal(sig, interrupt) for sig in STOP_SIGNALS}
 
 
 def _ephemeral_range() -> tuple[int, int]:
@@ -94,6 +131,7 @@ class Launcher:
         self.killed: set[str] = set()  #: services stopped on purpose (their exit is no failure)
         self.exits: dict[str, tuple[float, int]] = {}  #: service -> (when its exit was seen, exit code)
         self._logs: dict[str, Any] = {}
+        self.pids: dict[str, list[int]] = {}  #: every pid each service had (``pids.json``)
         names = ("plant", "attitude", "bridge", *(("tap",) if tap else ()))
         udp = dict(zip(names, free_ports(socket.SOCK_DGRAM, len(names)), strict=True))
         zenoh_port = free_ports(socket.SOCK_STREAM, 1)[0]
@@ -131,13 +169,15 @@ class Launcher:
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         for f in ("metrics.json", "plant.npz", "plant.json", "attitude.json", "attitude.npz", "position.json",
-                  "bridge.json", "faults.json"):
+                  "bridge.json", "faults.json", "pids.json"):
             (self.out / f).unlink(missing_ok=True)
         for s in SERVICES:
             self._spawn(s, "wb")
 
     def _spawn(self, s: str, mode: str) -> None:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        main_thread = threading.current_thread() is threading.main_thread()  # else no PDEATHSIG (it is per thread)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid()),
+               PDEATHSIG_ENV: "1" if main_thread else "0"}
         log = open(self.out / f"{s}.log", mode)  # closed in stop()
         old = self._logs.get(s)
         if old is not None:
@@ -146,6 +186,8 @@ class Launcher:
         self.procs[s] = subprocess.Popen(self.commands[s], stdout=log, stderr=subprocess.STDOUT, env=env,
                                          start_new_session=True)
         self.exits.pop(s, None)
+        self.pids.setdefault(s, []).append(self.procs[s].pid)
+        write_json(self.out / "pids.json", {"launcher": os.getpid(), "services": self.pids})
 
     def last_line(self, s: str) -> str:
         """The service's own last error line (``[s] error: ...``), else its last line."""
@@ -292,6 +334,8 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
     ``faults``: the timed faults of ``--inject`` (the wire faults are already in ``spec``).
     ``insecure``: no signing, no Zenoh authentication (else a fresh secrets set in ``out/secrets``).
     ``check``: run :func:`preflight` first (``quadcascade run`` has done it already).
+    SIGINT / SIGTERM (in the main thread) stop the run: the partial record is returned, with
+    ``interrupted`` (the signal's name) and ``exit_code`` (128 + its number).
     """
     if check:
         preflight(spec)
@@ -300,6 +344,7 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
     launcher = Launcher(spec, out, extra, insecure=insecure, insider=bool(forged & set(INSIDER_FORGERIES)),
                         tap="actuator-replay" in forged)
     tap = Tap(launcher.ports["tap"], launcher.ports["plant"]) if "tap" in launcher.ports else None
+    previous = _stop_signals()
     try:
         with launcher:
             cfg = spec.config
@@ -314,11 +359,19 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
                 launcher.wait(timeout)
             finally:
                 injector.stop()
+    except StopSignalError as exc:
+        launcher.stop(grace=15.0)  # again: the signal may have come before or inside the first stop
+        m = launcher.record()
+        m.update(interrupted=exc.signame, exit_code=exc.code)
+        write_json(out / "metrics.json", m)
+        return m
     finally:
         if tap is not None:
             tap.close()
+        for sig, handler in (previous or {}).items():
+            signal.signal(sig, handler)
     path = out / "metrics.json"
-    m: dict[str, Any] = json.loads(path.read_text())
+    m = json.loads(path.read_text())
     return m
 
 
