@@ -287,7 +287,8 @@ class VerdictBounds:
 
 
 #: the keys of a plant mapping (the map file's, and ``[plant]``'s besides ``fmu`` and ``map``)
-PLANT_MAP_KEYS: tuple[str, ...] = ("inputs", "initial_state", "disturbance", "names", "scale", "fmu_params")
+PLANT_MAP_KEYS: tuple[str, ...] = ("inputs", "initial_state", "disturbance", "trust_scale", "names", "scale",
+                                   "fmu_params")
 _PLANT_TABLES = ("names", "scale", "fmu_params")
 
 
@@ -312,6 +313,8 @@ class PlantSection:
         "how the scenario's initial state reaches the FMU: <state>_start parameters or the state outputs' "
         "start values", ("parameters", "start_values")))
     disturbance: bool = field(default=True, metadata=_doc("the FMU has the disturbance inputs d_x, d_y, d_z"))
+    trust_scale: bool = field(default=False, metadata=_doc(
+        "fly [plant.scale] as given where it contradicts a unit the FMU declares (else refused)"))
     names: Mapping[str, str] = field(default_factory=dict, metadata=_doc(
         "[plant.names] model quantity = FMU variable name (\"\" = the FMU has none)"))
     scale: Mapping[str, float | str] = field(default_factory=dict, metadata=_doc(
@@ -330,8 +333,9 @@ class PlantSection:
             if getattr(self, name) not in choices:
                 raise ConfigError(f"[plant] {name} = {getattr(self, name)!r} is invalid: allowed "
                                   f"{', '.join(map(repr, choices))}")
-        if not isinstance(self.disturbance, bool):
-            raise ConfigError(f"[plant] disturbance = {self.disturbance!r} must be true or false")
+        for name in ("disturbance", "trust_scale"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"[plant] {name} = {getattr(self, name)!r} must be true or false")
         for name, kinds, what in (("names", (str,), "a string (the FMU's variable name)"),
                                   ("scale", (int, float, str), "a number or a unit name"),
                                   ("fmu_params", (int, float, bool), "a number or a boolean")):
@@ -473,6 +477,11 @@ def load(path: str | Path | None) -> Config:
         raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
     except IsADirectoryError:
         raise ConfigError(f"config file {str(p)!r} is a directory, not a TOML file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {str(p)!r} is not a TOML file: not UTF-8 text ({exc.reason} at byte "
+                          f"{exc.start})") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {str(p)!r} cannot be read: {exc.strerror or exc}") from None
     return from_dict(data, p)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast, get_args
@@ -47,6 +48,19 @@ def pos_float(text: str) -> float:
     if v == 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
     return v
+
+
+def whole_number(low: int) -> Callable[[str], int]:
+    """An argparse type: a whole number >= ``low``."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{text!r} must be >= {low}")
+        return v
+    return parse
 
 
 def probability(text: str) -> float:
@@ -148,7 +162,8 @@ def add_run_args(p: argparse.ArgumentParser, *, service: bool = False, controlle
                    help="seconds (default: the scenario's)")
     g.add_argument("--disturbance", type=nonneg_float, default=_env_number("DISTURBANCE", float, env) or 0.0,
                    metavar="SIGMA", help="std. dev. of the angular-acceleration disturbance, rad/s^2 (eq. 13-14)")
-    g.add_argument("--seed", type=int, default=_env_number("SEED", int, env) or 0)
+    g.add_argument("--seed", type=whole_number(0), default=_env_number("SEED", int, env) or 0,
+                   help="seed of the disturbance (a whole number >= 0)")
     g.add_argument("--config", type=Path, help="TOML file overriding Table 1's defaults")
     g.add_argument("--no-preview", action="store_true",
                    help="the position stage sees only the current set point, not the future ones")
@@ -204,6 +219,8 @@ def run_spec(ns: argparse.Namespace, *, mode: str | None = None) -> RunSpec:
         if v is not None and not (math.isfinite(v) and v >= 0 and (v > 0 or name in ("disturbance", "linger"))):
             raise UsageError(f"--{name.replace('_', '-')} {v} must be a finite number "
                              f"{'>= 0' if name in ('disturbance', 'linger') else '> 0'}")
+    if ns.seed < 0:  # a flag is checked by its type; a default from the environment (SEED) here
+        raise UsageError(f"--seed {ns.seed} must be a whole number >= 0")
     wire = getattr(ns, "wire", "exact")
     if wire not in WIRES:
         raise UsageError(f"wire {wire!r} is invalid: allowed {', '.join(WIRES)}")

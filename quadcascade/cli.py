@@ -15,7 +15,7 @@ import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, NoReturn, TextIO
 
 from foundation import config as config_mod
 from foundation import realtime, runargs
@@ -28,6 +28,14 @@ from quadcascade.paper import command as paper_command
 
 class CliError(UsageError):
     """A user-facing error: printed as one line, exit code 2."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """A bad flag is one line naming it (``quadcascade run: error: argument --seed: ...``), exit 2;
+    the usage is for ``--help``. Its subcommands' parsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} ({self.prog} --help lists the flags)\n")
 
 
 @contextlib.contextmanager
@@ -64,8 +72,8 @@ def _add_run_args(p: argparse.ArgumentParser, controller: bool = True, in_proces
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="quadcascade",
-                                     description="Cascaded NMPC for quadrotors (Schlagenhauf et al.).")
+    parser = OneLineParser(prog="quadcascade",
+                           description="Cascaded NMPC for quadrotors (Schlagenhauf et al.).")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("sim", help="closed-loop simulation in one process (deterministic)")
@@ -208,6 +216,10 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
 
     folder = ns.out or Path("results") / f"run-{ns.scenario}-{ns.controller}-{ns.mode}"
     spec = runargs.run_spec(ns, mode=ns.mode)  # a bad config fails here, before any process starts
+    if ns.gcs:  # and a bad ground-station endpoint
+        from bridge.mavlink_udp import parse_endpoint
+
+        parse_endpoint(ns.gcs)
     injected = tuple(faults_mod.parse(f) for f in ns.inject)  # and a bad fault
     loss, delay = faults_mod.wire_settings(injected)
     spec = dataclasses.replace(spec, loss=loss, delay_ms=delay)

@@ -86,7 +86,8 @@ UNIT_FACTORS: dict[str, dict[str, float]] = {
     "s": {"s": 1.0, "ms": 1000.0},
 }
 #: The keys of a mapping file (and of the config's ``[plant]`` mapping).
-MAP_KEYS: tuple[str, ...] = ("inputs", "initial_state", "disturbance", "names", "scale", "fmu_params")
+MAP_KEYS: tuple[str, ...] = ("inputs", "initial_state", "disturbance", "trust_scale", "names", "scale",
+                             "fmu_params")
 _INPUT_KINDS = ("auto", "motors", "wrench")
 _INITIAL_MODES = ("parameters", "start_values")
 ParamValue = float | int | bool
@@ -119,6 +120,8 @@ class FmuMapping:
     into parameters ``<state>_start`` (ours); ``"start_values"`` writes it as start values of
     the state outputs themselves (they must have ``initial="exact"`` or ``"approx"``).
     ``disturbance=False`` for an FMU without disturbance inputs (then sigma must be 0).
+    ``trust_scale=True``: fly the scales as given where they contradict a unit the FMU declares
+    (by default such a contradiction is refused: :func:`unit_conflicts`).
     """
 
     names: Mapping[str, str | None] = field(default_factory=dict)
@@ -126,6 +129,7 @@ class FmuMapping:
     inputs: Literal["auto", "motors", "wrench"] = "auto"
     initial_state: Literal["parameters", "start_values"] = "parameters"
     disturbance: bool = True
+    trust_scale: bool = False
     #: the FMU's own parameters to set before initialisation, by the FMU's names (e.g. ``{"gyro": 0}``)
     fmu_params: Mapping[str, ParamValue] = field(default_factory=dict)
     #: where the mapping came from (a map file, the config's ``[plant]``), for messages and reports
@@ -158,7 +162,7 @@ class FmuMapping:
     def is_default(self) -> bool:
         """Is this the identity mapping (the FMUs :func:`plant.fmu.build.build_fmu` makes)?"""
         return (not self.names and not self.scale and not self.fmu_params and self.inputs == "auto"
-                and self.initial_state == "parameters" and self.disturbance)
+                and self.initial_state == "parameters" and self.disturbance and not self.trust_scale)
 
     def fmu_name(self, ours: str) -> str | None:
         """The FMU's name for our variable ``ours`` (None: not in the FMU)."""
@@ -226,9 +230,10 @@ def mapping_from_dict(data: Mapping[str, Any], file: str, table: str = "") -> Fm
     if initial not in _INITIAL_MODES:
         raise err(f"{key('initial_state')} = {initial!r} is invalid: allowed "
                   f"{', '.join(map(repr, _INITIAL_MODES))}")
-    disturbance = data.get("disturbance", True)
-    if not isinstance(disturbance, bool):
-        raise err(f"{key('disturbance')} = {disturbance!r} must be true or false")
+    disturbance, trust_scale = data.get("disturbance", True), data.get("trust_scale", False)
+    for name, flag in (("disturbance", disturbance), ("trust_scale", trust_scale)):
+        if not isinstance(flag, bool):
+            raise err(f"{key(name)} = {flag!r} must be true or false")
 
     def tab(name: str) -> Mapping[str, Any]:
         t = data.get(name, {})
@@ -277,7 +282,7 @@ def mapping_from_dict(data: Mapping[str, Any], file: str, table: str = "") -> Fm
         else:
             params[k] = v
     return FmuMapping(names=names, scale=scale, inputs=inputs, initial_state=initial, disturbance=disturbance,
-                      fmu_params=params, source=file, section=table)
+                      trust_scale=trust_scale, fmu_params=params, source=file, section=table)
 
 
 def load_mapping(path: str | Path) -> FmuMapping:
@@ -557,8 +562,14 @@ def inspect_fmu(path: str | Path, mapping: FmuMapping | None = None) -> FmuInter
     motor_initial = motor_initial if len(motor_initial) == len(MOTOR_STARTS) else ()
     params = {n: v for n in RECOGNISED_PARAMS
               if (v := r.find(n, "parameter", "parameter", required=False)) is not None}
-    return FmuInterface(p, md, kind, controls, disturbance, outputs, initial, motor_initial, params, mp,
-                        _fmu_params(mp, r.by_name, p.name))
+    fi = FmuInterface(p, md, kind, controls, disturbance, outputs, initial, motor_initial, params, mp,
+                      _fmu_params(mp, r.by_name, p.name))
+    conflicts = unit_conflicts(fi)
+    if conflicts and not mp.trust_scale:
+        raise FmuError(f"{mp.source or p.name}: the mapping contradicts the FMU's units: {'; '.join(conflicts)} "
+                       f"(or trust_scale = true{' in [plant]' if mp.section else ''} to fly the scale as given; "
+                       "docs/fmu.md)")
+    return fi
 
 
 def _fmu_params(mp: FmuMapping, by_name: Mapping[str, ModelVariable], where: str) -> tuple[FmuParam, ...]:
@@ -595,15 +606,17 @@ def _fmu_params(mp: FmuMapping, by_name: Mapping[str, ModelVariable], where: str
     return tuple(out)
 
 
-def unit_warnings(fi: FmuInterface) -> list[str]:
+def unit_conflicts(fi: FmuInterface) -> list[str]:
     """Variables whose declared FMU unit is a known unit of the quantity but whose scale does not
-    convert to it (e.g. an input in rpm with scale 1): likely a missing ``[scale]`` entry."""
+    convert to it: an input in rpm with scale 1 (a missing ``[scale]`` entry), or ``[scale] wx =
+    "deg/s"`` on an output the FMU declares in rad/s. :func:`inspect_fmu` refuses them unless
+    the mapping says ``trust_scale = true``."""
     out = []
     for v in (*fi.controls, *fi.disturbance, *fi.outputs, *fi.motor_initial):
         f = unit_factor(v.ours, v.unit) if v.unit else None
         if f is not None and abs(abs(v.scale) - f) > 1e-9 * f:
-            out.append(f"  warning: {v.label()}: the FMU's unit is {v.unit} (scale {f:.10g} from "
-                       f"{OUR_UNITS[v.ours]}) but the scale is {v.scale:.10g}; add [scale] {v.ours} = {v.unit!r}?")
+            out.append(f"{v.label()}: the FMU's unit is {v.unit} (scale {f:.10g} from {OUR_UNITS[v.ours]}) but "
+                       f"the scale is {v.scale:.10g}: give {fi.mapping.table('scale')} {v.ours} = {v.unit!r}")
     return out
 
 
@@ -664,7 +677,7 @@ def describe_interface(fi: FmuInterface) -> list[str]:
                     or "none"))
     if not fi.mapping.is_default:
         lines += describe_mapping(fi)
-    lines += unit_warnings(fi)
+    lines += [f"  warning (trust_scale): {c}" for c in unit_conflicts(fi)]  # flown as given: the user said so
     params = []
     for v in fi.parameters:
         if v.name in {x.name for x in fi.initial}:

@@ -28,16 +28,6 @@ STUDY_SIGMAS = [0.0, 2.0, 5.0]
 STUDY_SEEDS = 5
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return v
-
-
 def add_args(p: argparse.ArgumentParser, *, study: bool = False) -> None:
     """The flags of ``paper`` (``study``: those of the alias, with its old defaults)."""
     if not study:
@@ -45,7 +35,7 @@ def add_args(p: argparse.ArgumentParser, *, study: bool = False) -> None:
                        help="the reduced suite (3 seeds, 3 Table 2 runs, short runs): about a minute on 2 cores")
         p.add_argument("--only", metavar="FIGS",
                        help="comma-separated subset of fig3,fig4,fig5,fig6,fig7,fig8,table2,fig9 (default: all)")
-    p.add_argument("--workers", type=_positive_int, metavar="N",
+    p.add_argument("--workers", type=runargs.whole_number(1), metavar="N",
                    help="Dask workers of the local cluster (default: one per core)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="use an existing Dask cluster, e.g. tcp://HOST:8786 (same quadcascade on its workers)")
@@ -54,7 +44,7 @@ def add_args(p: argparse.ArgumentParser, *, study: bool = False) -> None:
     p.add_argument("--config", type=Path, help="TOML file overriding Table 1's defaults")
     p.add_argument("--solver", choices=solver_choices("position"), help="position solver of the suite (default: "
                    "the config's); Table 2 adds the paper's solvers")
-    p.add_argument("--seeds", type=_positive_int, default=STUDY_SEEDS if study else None,
+    p.add_argument("--seeds", type=runargs.whole_number(1), default=STUDY_SEEDS if study else None,
                    help="seeds per Monte-Carlo point of Fig. 5, 7, 8" + ("" if study else " (default 50, quick 3)"))
     p.add_argument("--sigmas", type=runargs.nonneg_float, nargs="+", default=STUDY_SIGMAS if study else None,
                    metavar="SIGMA", help="Fig. 7's disturbances, rad/s^2" + ("" if study else

@@ -28,7 +28,7 @@ from foundation.state import hover_state
 from model import quadrotor
 from plant.factory import make_plant
 from plant.fmu import FmuError, build_fmu, fmu_main
-from plant.fmu.mapping import load_mapping, mapping_from_config
+from plant.fmu.mapping import load_mapping, mapping_from_config, mapping_from_dict
 from plant.fmu_plant import FmuPlant
 from plant.simulator import BuiltinPlant
 
@@ -233,14 +233,18 @@ def test_fmu_check_shows_the_mapping(files: Files) -> None:
             "0.00025); n_rotors = 4 (Integer, FMU default 4)") in out
     assert "load test: instantiated, initialised" in out
     assert "warning" not in out
-    # a forgotten unit: the FMU declares rpm, the map gives no scale -> a warning (still runs)
+    # a forgotten unit: the FMU declares rpm, the map gives no scale -> refused (issue 22), unless trusted
     forgot = files.dir / "forgot.toml"
     forgot.write_text(FOREIGN_MAP.replace('omega1 = "rpm"\n', ""))
+    conflict = ("omega1 -> rpm1: the FMU's unit is rpm (scale 9.549296586 from rad/s) but the scale is 1: give "
+                "[scale] omega1 = 'rpm'")
+    line = one_line(qc("fmu", "check", files.fmu, "--plant-map", forgot, "--no-load"))
+    assert line == (f"quadcascade fmu: error: {forgot}: the mapping contradicts the FMU's units: {conflict} (or "
+                    "trust_scale = true to fly the scale as given; docs/fmu.md)")
+    forgot.write_text("trust_scale = true\n" + FOREIGN_MAP.replace('omega1 = "rpm"\n', ""))
     r = qc("fmu", "check", files.fmu, "--plant-map", forgot, "--no-load")
     assert r.returncode == 0, r.stderr
-    assert [ln for ln in r.stdout.splitlines() if "warning" in ln] == [
-        "  warning: omega1 -> rpm1: the FMU's unit is rpm (scale 9.549296586 from rad/s) but the scale is 1; add "
-        "[scale] omega1 = 'rpm'?"]
+    assert [ln for ln in r.stdout.splitlines() if "warning" in ln] == [f"  warning (trust_scale): {conflict}"]
 
 
 BAD_MAPS = [
@@ -375,6 +379,38 @@ def test_fmu_preflight_checks_what_the_plant_service_would_fly(files: Files) -> 
     assert one_line(r).startswith("quadcascade fmu: error: BouncingBall.fmu: not a quadrotor plant")
     r = qc("fmu", "preflight", "--plant", files.fmu)  # unmapped, the foreign FMU does not fit
     assert "foreign.fmu: not a quadrotor plant: missing input 'omega0'" in one_line(r)
+
+
+def test_a_scale_that_contradicts_the_fmus_unit_is_refused_by_check_sim_and_run(tmp_path: Path) -> None:
+    """``[scale] wx = "deg/s"`` on an FMU whose rate outputs are in rad/s (issue 22: it flew 12.6 cm
+    off with verdict ok): one line and exit 2 from ``fmu check``, ``sim`` and ``run`` (before any
+    service starts), in a map file and in the config's ``[plant]``; ``trust_scale = true`` flies it."""
+    fmu = build_fmu(tmp_path / "nominal.fmu")
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text('[scale]\nwx = "deg/s"\n')
+    conflict = ("the mapping contradicts the FMU's units: wx: the FMU's unit is rad/s (scale 1 from rad/s) but the "
+                "scale is 57.29577951: give {table} wx = 'rad/s' (or trust_scale = true{where} to fly the scale as "
+                "given; docs/fmu.md)")
+    expected = f"{wrong}: " + conflict.format(table="[scale]", where="")
+    out = tmp_path / "out"
+    for cmd in (["fmu", "check", fmu, "--no-load"], ["sim", "--duration", "0.1", "--out", out],
+                ["run", "--duration", "0.1", "--out", out]):
+        plant = [] if cmd[0] == "fmu" else ["--plant", fmu]
+        line = one_line(qc(*cmd, *plant, "--plant-map", wrong))
+        assert line == f"quadcascade {cmd[0]}: error: {expected}", line
+    assert not out.exists()  # nothing flew, no service started
+    cfg = tmp_path / "wrong-config.toml"
+    cfg.write_text(f'[plant]\nfmu = "{fmu}"\n[plant.scale]\nwx = "deg/s"\n')
+    line = one_line(qc("sim", "--config", cfg, "--duration", "0.1", "--out", out))
+    assert line == f"quadcascade sim: error: {cfg}: " + conflict.format(table="[plant.scale]", where=" in [plant]")
+    wrong.write_text('trust_scale = true\n[scale]\nwx = "deg/s"\n')
+    r = qc("fmu", "check", fmu, "--plant-map", wrong, "--no-load")
+    assert r.returncode == 0, r.stderr
+    assert "  warning (trust_scale): wx: the FMU's unit is rad/s" in r.stdout
+    with pytest.raises(ConfigError, match="trust_scale = 'yes' must be true or false"):
+        config_mod.from_dict({"plant": {"trust_scale": "yes"}})
+    with pytest.raises(FmuError, match="trust_scale = 1 must be true or false"):
+        mapping_from_dict({"trust_scale": 1}, "map.toml")
 
 
 def test_built_fmus_need_no_map_and_an_empty_map_is_the_identity(tmp_path: Path) -> None:

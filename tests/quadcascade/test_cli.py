@@ -115,3 +115,30 @@ def test_params_lists_every_parameter() -> None:
     r = qc("params")
     assert r.returncode == 0
     assert "[airframe] mass" in r.stdout and "kg" in r.stdout and "[attitude] N" in r.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--seed", "-5"], "argument --seed: '-5' must be >= 0"),
+        (["--gcs", "udpout:127.0.0.1"], "MAVLink endpoint 'udpout:127.0.0.1' must have exactly HOST:PORT"),
+        (["--gcs", "tcp:127.0.0.1:14550"], "MAVLink endpoint 'tcp:127.0.0.1:14550': unsupported kind 'tcp'"),
+        (["--gcs", "udpout:127.0.0.1:70000"], "MAVLink endpoint 'udpout:127.0.0.1:70000': port 70000 outside"),
+        (["--config", "{binary}"], "config file '{binary}' is not a TOML file: not UTF-8 text"),
+    ],
+)
+def test_run_checks_every_flag_and_file_before_any_service_starts(args: list[str], needle: str,
+                                                                  tmp_path: Path) -> None:
+    """One line naming the flag or file and exit 2, before anything starts (issue 22: these started
+    all four services and exited 4)."""
+    binary = tmp_path / "config.toml"
+    binary.write_bytes(bytes(range(256)))  # not UTF-8, not TOML
+    args = [a.format(binary=binary) for a in args]
+    out = tmp_path / "run"
+    for command in (["run", "--mode", "realtime"], ["sim"]) if "--gcs" not in args else (["run"],):
+        r = qc(*command, *args, "--out", str(out), timeout=60)
+        assert r.returncode == errors.EXIT_USAGE, r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle.format(binary=binary) in lines[0], r.stderr
+        assert lines[0].startswith(f"quadcascade {command[0]}: error: ")
+        assert not out.exists()  # nothing started: no logs, not even the folder
