@@ -63,13 +63,23 @@ RUN set -eu; \
     ls -d /tmp/prefix/lib/python3.11/site-packages/quadcascade-*.dist-info
 
 # ---------------------------------------------------------------------------------------------
+# check: secrets never enter an image. The context as Docker sends it (after .dockerignore) must hold
+# no credential file (docker/check-context.sh: keys, Zenoh's credentials and configs with a password,
+# a `quadcascade secrets init` folder); else the build fails with one line naming them. The src stage
+# copies this stage's empty /checked/, so every builder (BuildKit too) runs it first.
+FROM ${BASE_IMAGE} AS check
+COPY . /ctx/
+RUN bash /ctx/docker/check-context.sh /ctx && mkdir /checked
+
+# ---------------------------------------------------------------------------------------------
 # src: the installed layout of the project in an empty stage, in one COPY of the whole build context
-# (.dockerignore leaves the packages, pyproject.toml, README.md and three docker/ files). The
+# (.dockerignore leaves the packages, pyproject.toml, README.md and four docker/ files). The
 # packages are not copied into site-packages one by one (each step costs most of a second, so a change
 # to foundation/ re-ran six of them): the context lands in share/quadcascade/src, off sys.path, and the
 # meta stage put a symlink per package of pyproject.toml's [tool.setuptools.packages.find] include into
 # site-packages.
 FROM scratch AS src
+COPY --from=check /checked/ /prefix/
 COPY --from=meta /tmp/prefix/ /prefix/
 COPY . /prefix/share/quadcascade/src/
 

@@ -57,7 +57,8 @@
 # set of credentials (`quadcascade secrets init /secrets --keep`) in the qc-secrets volume, which
 # the other services mount read-only and use once the bridge is healthy. `docker-compose down -v`
 # deletes the set (and the qc-cache volume of compiled code). Nothing is baked into the image.
-# SECRETS_DIR=./folder takes a set made beforehand with `quadcascade secrets init ./folder`.
+# SECRETS_DIR=folder takes a set made beforehand with `quadcascade secrets init` (by default in
+# ~/.config/quadcascade/secrets: outside the source tree, the build refuses a context holding credentials).
 #
 # Faults by hand (the same as `quadcascade run --inject`, docs/verdicts.md), e.g. the flight
 # controller dying mid-flight: the plant cuts the motors after [sim] command_timeout and the

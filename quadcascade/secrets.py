@@ -1,4 +1,4 @@
-"""``quadcascade secrets init DIR``: the credentials of one deployment (docs/security.md).
+"""``quadcascade secrets init [DIR]``: the credentials of one deployment (docs/security.md).
 
     DIR/mavlink.key                 MAVLink 2 signing key (32 random bytes, hex)   plant, attitude, bridge
     DIR/zenoh/credentials.txt       user:password of every Zenoh identity          the bridge's router
@@ -12,7 +12,9 @@
 Every file is mode 0600 (the folder 0700). Passwords are 32 random hex digits. A set is made
 per deployment: ``quadcascade run`` makes a fresh one in each run's results folder; compose
 makes one in its ``secrets`` volume on the first ``up`` (``--keep``: use a complete set that is
-already there). Nothing here is ever baked into the image.
+already there). Nothing here is ever baked into the image: ``DIR`` defaults to
+:func:`default_dir` (``~/.config/quadcascade/secrets``, outside any source tree), and the image
+build refuses a context that holds credential files (``docker/check-context.sh``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,18 @@ from bridge.session import ZENOH_USERS, access_control
 from foundation.errors import UsageError
 
 ROUTER = "bridge"  #: the Zenoh router's own identity
+SECRETS_HOME_ENV = "QC_SECRETS_DIR"  #: overrides :func:`default_dir`
+
+
+def default_dir() -> Path:
+    """Where ``secrets init`` writes without ``DIR``: ``$QC_SECRETS_DIR``, else
+    ``$XDG_CONFIG_HOME/quadcascade/secrets`` (``~/.config/quadcascade/secrets``): the user's
+    configuration, never a build context."""
+    given = os.environ.get(SECRETS_HOME_ENV)
+    if given:
+        return Path(given).expanduser()
+    config = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    return Path(config) / "quadcascade" / "secrets"
 
 
 class SecretsError(UsageError):
@@ -122,8 +136,9 @@ def init(root: Path, *, vehicle: str = DEFAULT_VEHICLE, force: bool = False, kee
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("secrets", help="make a deployment's MAVLink key and Zenoh credentials (docs/security.md)")
     ssub = p.add_subparsers(dest="secrets_command", required=True)
-    i = ssub.add_parser("init", help="write a fresh set into DIR (never commit it)")
-    i.add_argument("dir", type=Path, metavar="DIR")
+    i = ssub.add_parser("init", help="write a fresh set into DIR (never commit it, keep it out of the source tree)")
+    i.add_argument("dir", type=Path, metavar="DIR", nargs="?",
+                   help=f"default ${SECRETS_HOME_ENV}, else ~/.config/quadcascade/secrets ($XDG_CONFIG_HOME)")
     i.add_argument("--vehicle", default=DEFAULT_VEHICLE,
                    help=f"vehicle id of the ACL's keys (default {DEFAULT_VEHICLE})")
     g = i.add_mutually_exclusive_group()
@@ -132,8 +147,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 
 def main(ns: argparse.Namespace, out: TextIO) -> int:
-    kept = ns.keep and SecretsSet(ns.dir).complete()
-    made = init(ns.dir, vehicle=ns.vehicle, force=ns.force, keep=ns.keep)
+    folder = ns.dir if ns.dir is not None else default_dir()
+    kept = ns.keep and SecretsSet(folder).complete()
+    made = init(folder, vehicle=ns.vehicle, force=ns.force, keep=ns.keep)
     print(f"secrets: {'kept' if kept else 'wrote'} {made.root}: {made.mavlink_key.name}, "
           f"zenoh/ ({ROUTER} router with ACL; {', '.join(ZENOH_USERS)}); every file mode 0600, never commit them",
           file=sys.stderr)

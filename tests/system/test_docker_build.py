@@ -13,6 +13,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -25,7 +26,9 @@ DOCKERFILE = ROOT / "Dockerfile"
 DEPS_DOCKERFILE = ROOT / "docker" / "deps.Dockerfile"
 LOCK = ROOT / "docker" / "requirements.lock"
 NOT_INSTALLED = ROOT / "docker" / "not-installed.txt"
-SCRIPTS = [ROOT / "docker" / n for n in ("build-base-image.sh", "make-wheelhouse.sh", "build.sh", "compose-init.sh")]
+SCRIPTS = [ROOT / "docker" / n for n in ("build-base-image.sh", "make-wheelhouse.sh", "build.sh", "compose-init.sh",
+                                         "check-context.sh")]
+CHECK_CONTEXT = ROOT / "docker" / "check-context.sh"
 IMAGE = os.environ.get("QUADCASCADE_IMAGE", "quadcascade:latest")
 
 
@@ -325,3 +328,89 @@ def test_ready_writes_the_file_named_by_the_environment(tmp_path: Path, monkeypa
         service.ready()
     compose = (ROOT / "docker-compose.yml").read_text()
     assert f"{service.READY_FILE_ENV}: /tmp/qc-ready" in compose and '"-f", "/tmp/qc-ready"' in compose
+
+
+# --- secrets never enter an image (issue 22) ------------------------------------------------------
+
+
+def _context_copy(dest: Path) -> Path:
+    """The build context (what .dockerignore lets through) copied to ``dest``, with the .dockerignore."""
+    for rel in [*_context_files(), ".dockerignore"]:
+        (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / rel, dest / rel)
+    return dest
+
+
+def _check_context(folder: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["bash", str(CHECK_CONTEXT), str(folder)], capture_output=True, text=True, timeout=60)
+
+
+def test_the_context_check_refuses_credential_files_with_one_line(tmp_path: Path) -> None:
+    """docker/check-context.sh, which the Dockerfile's check stage runs on the copied context."""
+    from quadcascade import secrets
+
+    ctx = _context_copy(tmp_path / "ctx")
+    r = _check_context(ctx)
+    assert r.returncode == 0 and not r.stderr, r.stderr  # the source tree holds none
+    secrets.init(ctx / "mysecrets")  # the documented mistake: a set made inside the tree
+    (ctx / "mysecrets" / "mavlink.key").unlink()  # .dockerignore leaves **/*.key out: the rest still reaches COPY
+    r = _check_context(ctx)
+    assert r.returncode == 1, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: the build context holds credential files ("), r.stderr
+    for name in ("credentials.txt", "bridge.json5", "position.json5"):
+        assert f"mysecrets/zenoh/{name}" in lines[0]
+    assert "~/.config/quadcascade/secrets" in lines[0]
+    for stray, text in (("deploy/id_ed25519", "x"), ("conf/router.json5", '{"password": "x"}'), ("a/b.pem", "x")):
+        clean = tmp_path / stray.replace("/", "-")
+        (clean / stray).parent.mkdir(parents=True)
+        (clean / stray).write_text(text)
+        r = _check_context(clean)
+        assert r.returncode == 1 and stray in r.stderr, (stray, r.stderr)
+    harmless = tmp_path / "harmless"
+    (harmless / "conf").mkdir(parents=True)
+    (harmless / "conf" / "client.json5").write_text('{"mode": "client"}')
+    (harmless / ".gitignore").write_text("results\n")
+    assert _check_context(harmless).returncode == 0
+
+
+def test_the_build_runs_the_context_check_before_the_source_is_copied():
+    """Every builder runs the check stage: the src stage copies its (empty) result first."""
+    stages = _stages()
+    assert stages["check"] == ["COPY . /ctx/", "RUN bash /ctx/docker/check-context.sh /ctx && mkdir /checked"]
+    assert stages["src"][0] == "COPY --from=check /checked/ /prefix/"
+    assert next(i for i in _instructions() if i.endswith(" AS check")) == "FROM ${BASE_IMAGE} AS check"
+    assert "docker/check-context.sh" in _context_files()
+
+
+def test_secrets_init_writes_outside_the_source_tree_by_default(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    from quadcascade import secrets
+
+    monkeypatch.delenv(secrets.SECRETS_HOME_ENV, raising=False)
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
+    assert secrets.default_dir() == tmp_path / "config" / "quadcascade" / "secrets"
+    monkeypatch.setenv(secrets.SECRETS_HOME_ENV, str(tmp_path / "mine"))
+    assert secrets.default_dir() == tmp_path / "mine"
+    r = subprocess.run([sys.executable, "-m", "quadcascade", "secrets", "init"], capture_output=True, text=True,
+                       timeout=60, env={**os.environ, secrets.SECRETS_HOME_ENV: str(tmp_path / "mine")})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(tmp_path / "mine") and secrets.SecretsSet(tmp_path / "mine").complete()
+
+
+@pytest.mark.docker
+def test_a_build_with_a_secrets_folder_in_the_tree_is_refused(image: str, tmp_path: Path) -> None:
+    """The documented `quadcascade secrets init ./mysecrets` in the tree: the build fails with the
+    check's one line; the image built from the clean tree holds no credential file."""
+    from quadcascade import secrets
+
+    ctx = _context_copy(tmp_path / "ctx")
+    secrets.init(ctx / "mysecrets")
+    base = os.environ.get("BASE_IMAGE", "quadcascade-base:bookworm")
+    r = subprocess.run(["docker", "build", "--force-rm", "--target", "check", "--build-arg", f"BASE_IMAGE={base}", "-f",
+                        str(DOCKERFILE), str(ctx)],
+                       capture_output=True, text=True, timeout=1800)
+    assert r.returncode != 0, r.stdout[-2000:]
+    assert "error: the build context holds credential files (mysecrets/" in r.stdout + r.stderr
+    inside = _run("bash", "/opt/venv/share/quadcascade/src/docker/check-context.sh", "/opt/venv/share/quadcascade/src")
+    assert inside.returncode == 0, inside.stderr
