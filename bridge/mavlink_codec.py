@@ -12,6 +12,9 @@ timestamp in 10 us since 2015-01-01 kept at least the wall clock, SHA-256 trunca
 bits) and accepts only frames signed with the same key, each stream (link id, system,
 component) with timestamps that only go forward: unsigned frames are ``mavlink_unsigned``,
 wrongly signed ones ``mavlink_bad_signature``, re-sent (or too old) ones ``mavlink_replay``.
+A stream the receiver has not seen yet is accepted only from a timestamp after the receiver's
+own start (:attr:`MavCodec.since`): nothing signed before it -- a command captured in an earlier
+run with the same key -- is accepted (no cross-run replay; docs/security.md says what remains).
 The signature is checked before the timestamp, so a frame with a wrong signature cannot move
 a stream's timestamp (pymavlink's own check records the timestamp first; we override it).
 
@@ -69,9 +72,6 @@ MAVLINK_REJECT_REASONS: tuple[str, ...] = (
 KEY_BYTES = 32  #: MAVLink 2 signing keys are 32 bytes
 #: signing timestamps count 10 us from 2015-01-01 00:00:00 UTC
 SIGNING_EPOCH_S = 1_420_070_400
-#: a stream not seen before is accepted only if its timestamp is at most this much (10 us units)
-#: older than the newest timestamp this receiver knows (the MAVLink spec's one minute)
-NEW_STREAM_AGE = 60 * 100_000
 #: messages that move the vehicle or change what it does: never accepted unsigned from a ground station
 VEHICLE_MOVING: frozenset[int] = frozenset(
     getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
@@ -254,6 +254,7 @@ class _FastFrames:
     def __init__(self, signing: Signing | None, rx: Any) -> None:
         self.key = signing.key if signing is not None else None
         self.sg = rx.signing  # the full parser's signing state: one set of stream timestamps
+        self.since: int = getattr(rx, "since", 0)  # a new stream's first timestamp must be after this
 
     def parse(self, data: bytes) -> list[Any] | None:
         n = len(data)
@@ -283,9 +284,7 @@ class _FastFrames:
                 low32, high16 = struct.unpack_from("<IH", data, end - 12)
                 stamp = low32 + (high16 << 32)
                 stream = (data[end - 13], sysid, compid)
-                last = stamps.get(stream, known.get(stream))
-                if (last is not None and stamp <= last) or (
-                        last is None and stamp + NEW_STREAM_AGE < self.sg.timestamp):
+                if stamp <= stamps.get(stream, known.get(stream, self.since)):
                     return None
                 stamps[stream] = stamp
             m = plan.make(data[pos + 10:body_end])
@@ -306,10 +305,12 @@ class _FastFrames:
 
 class _VerifyingMAVLink(mavlink.MAVLink):  # type: ignore[misc]
     """pymavlink's parser with the signature checked before the stream's timestamp, and the
-    reason of every refused frame queued (pymavlink reports them all as "Invalid signature")."""
+    reason of every refused frame queued (pymavlink reports them all as "Invalid signature").
+    ``since``: the receiver's start (a signing timestamp); a new stream must begin after it."""
 
-    def __init__(self, component: Component, signing: Signing) -> None:
+    def __init__(self, component: Component, signing: Signing, since: int) -> None:
         super().__init__(None, component.system_id, component.component_id)
+        self.since = since
         self.robust_parsing = True
         self.reasons: deque[str] = deque()
         self._bad_signature = False
@@ -317,7 +318,7 @@ class _VerifyingMAVLink(mavlink.MAVLink):  # type: ignore[misc]
         sg.secret_key = signing.key
         sg.link_id = signing.link_id
         sg.sign_outgoing = False
-        sg.timestamp = signing_timestamp()  # streams older than a minute before start-up are replays
+        sg.timestamp = since
         allowed = signing.allow_unsigned
 
         def unsigned(_mav: Any, msg_id: int) -> bool:
@@ -339,8 +340,7 @@ class _VerifyingMAVLink(mavlink.MAVLink):  # type: ignore[misc]
         low, high = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
         stamp = low + (high << 32)
         stream = (msgbuf[-13], srcSystem, srcComponent)
-        last = sg.stream_timestamps.get(stream)
-        if (last is not None and stamp <= last) or (last is None and stamp + NEW_STREAM_AGE < sg.timestamp):
+        if stamp <= sg.stream_timestamps.get(stream, self.since):  # a new stream: after our start
             return self._refuse("mavlink_replay")
         sg.stream_timestamps[stream] = stamp
         sg.timestamp = max(sg.timestamp, stamp)
@@ -360,6 +360,8 @@ class MavCodec:
     ``senders``: the (system id, component id) pairs accepted (None: any);
     ``refuse_unsigned``: message ids never accepted from a frame whose signature was not
     checked (the ground-station link without a key: :data:`VEHICLE_MOVING`).
+    :attr:`since`: the signing timestamp of the codec's creation; a signed stream it has not
+    seen yet is accepted only from a later timestamp (no replay of an earlier run's frames).
     """
 
     def __init__(self, component: Component, counter: RejectCounter | None = None, *,
@@ -371,12 +373,13 @@ class MavCodec:
         self.senders = None if senders is None else frozenset(senders)
         self.refuse_unsigned = frozenset() if signing is not None else refuse_unsigned
         self._tx = mavlink.MAVLink(None, component.system_id, component.component_id)
+        self.since = signing_timestamp()
         if signing is not None:
             self._tx.signing.secret_key = signing.key
             self._tx.signing.link_id = signing.link_id
             self._tx.signing.sign_outgoing = True
             self._tx.signing.timestamp = signing_timestamp()
-            self._rx: Any = _VerifyingMAVLink(component, signing)
+            self._rx: Any = _VerifyingMAVLink(component, signing, self.since)
         else:
             self._rx = mavlink.MAVLink(None, component.system_id, component.component_id)
             self._rx.robust_parsing = True

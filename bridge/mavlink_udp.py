@@ -201,8 +201,9 @@ class MavConnection:
                  *, remote: tuple[str, int] | None = None, impairment: Impairment[bytes] | None = None,
                  signing: Signing | None = None, senders: Iterable[tuple[int, int]] | None = None,
                  refuse_unsigned: frozenset[int] = frozenset()) -> None:
-        self.link = UdpLink(endpoint, remote=remote)
+        # the codec first: its start (MavCodec.since) is before the socket can receive anything
         self.codec = MavCodec(component, counter, signing=signing, senders=senders, refuse_unsigned=refuse_unsigned)
+        self.link = UdpLink(endpoint, remote=remote)
         #: the fault harness's loss / delay at this receiver (None or inactive: none)
         self.impairment = impairment if impairment is not None and impairment.active else None
         #: wall-clock time (ns) the first datagram of the last :meth:`poll` was in hand (foundation.hops)

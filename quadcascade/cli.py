@@ -228,20 +228,23 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
         print(f"run: starting bridge, position, attitude and plant ({ns.mode}); logs in {folder}"
               + (f"; injecting {', '.join(str(f) for f in injected)}" if injected else ""),
               file=sys.stderr, flush=True)
+    stopped: launch.StopSignalError | None = None
     try:
         m = launch.run(spec, folder, extra=_service_extra(ns), faults=injected,
                        insecure=ns.insecure, check=False)
     except launch.LaunchError as exc:
         raise launch.LaunchError(f"{exc} (logs in {folder})") from None
+    except launch.StopSignalError as exc:  # SIGINT / SIGTERM: the partial record is written; show it
+        stopped, m = exc, exc.metrics
     if ns.json:
         out.write(json.dumps(m) + "\n")
     else:
         out.write(report.table(m) + "\n" + report.latency_table(m) + "\n")
         out.write(f"  results and service logs in {folder}\n")
-    if "interrupted" in m:  # SIGINT / SIGTERM: the partial record is written, the exit code is the signal's
-        print(f"quadcascade run: stopped by {m['interrupted']} (exit code {m['exit_code']}): partial record in "
-              f"{folder / 'metrics.json'}", file=sys.stderr)
-        return int(m["exit_code"])
+    if stopped is not None:  # the exit code is the signal's
+        print(f"quadcascade run: {stopped} (exit code {stopped.code}): partial record in {folder / 'metrics.json'}",
+              file=sys.stderr)
+        return stopped.code
     return _verdict_exit("run", Verdict.from_dict(m["verdict"]))
 
 

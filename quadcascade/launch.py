@@ -12,10 +12,11 @@ raises a :class:`LaunchError` naming the service that failed first, quoting its 
 
 Every way a run stops leaves its record: SIGINT or SIGTERM to the launcher stops the services
 the normal way and records the partial run (``metrics.json`` with ``complete: false``, its
-verdict and ``interrupted``: the signal's name; :func:`run` returns it, ``quadcascade run``
-then exits 130 / 143); a launcher killed with SIGKILL leaves no orphan, since every service
-watches its parent (:func:`foundation.service.watch_parent`). The services' pids are in
-``<out>/pids.json`` (``launcher``, and ``services``: every pid each service had).
+verdict and ``interrupted``: the signal's name; :func:`run` then raises
+:class:`StopSignalError` with it, ``quadcascade run`` prints it and exits 130 / 143); a
+launcher killed with SIGKILL leaves no orphan, since every service watches its parent
+(:func:`foundation.service.watch_parent`). The services' pids are in ``<out>/pids.json``
+(``launcher``, and ``services``: every pid each service had).
 
 Secure by default (docs/security.md): the launcher makes a fresh secrets set in
 ``<out>/secrets`` (:mod:`quadcascade.secrets`) and gives every service its key and Zenoh
@@ -54,10 +55,12 @@ class LaunchError(RunError):
 
 
 class StopSignalError(RunError):
-    """SIGINT or SIGTERM reached the launcher; ``code`` is 128 + the signal's number."""
+    """SIGINT or SIGTERM reached the launcher; ``code`` is 128 + the signal's number, ``metrics``
+    the partial record :func:`run` wrote (empty until then)."""
 
     def __init__(self, signum: int) -> None:
         self.signame = signal.Signals(signum).name
+        self.metrics: dict[str, Any] = {}
         super().__init__(f"stopped by {self.signame}", code=128 + signum)
 
 
@@ -334,8 +337,8 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
     ``faults``: the timed faults of ``--inject`` (the wire faults are already in ``spec``).
     ``insecure``: no signing, no Zenoh authentication (else a fresh secrets set in ``out/secrets``).
     ``check``: run :func:`preflight` first (``quadcascade run`` has done it already).
-    SIGINT / SIGTERM (in the main thread) stop the run: the partial record is returned, with
-    ``interrupted`` (the signal's name) and ``exit_code`` (128 + its number).
+    SIGINT / SIGTERM (in the main thread) stop the run: the partial record is written, with
+    ``interrupted`` (the signal's name), and :class:`StopSignalError` raised carrying it.
     """
     if check:
         preflight(spec)
@@ -361,17 +364,16 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
                 injector.stop()
     except StopSignalError as exc:
         launcher.stop(grace=15.0)  # again: the signal may have come before or inside the first stop
-        m = launcher.record()
-        m.update(interrupted=exc.signame, exit_code=exc.code)
-        write_json(out / "metrics.json", m)
-        return m
+        exc.metrics = {**launcher.record(), "interrupted": exc.signame}
+        write_json(out / "metrics.json", exc.metrics)
+        raise
     finally:
         if tap is not None:
             tap.close()
         for sig, handler in (previous or {}).items():
             signal.signal(sig, handler)
     path = out / "metrics.json"
-    m = json.loads(path.read_text())
+    m: dict[str, Any] = json.loads(path.read_text())
     return m
 
 

@@ -26,6 +26,7 @@ import pytest
 from helpers import ROOT
 
 from attitude_ctrl import vehicle
+from bridge import mavlink_codec as mc
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_codec import MavCodec
 from bridge.mavlink_mapping import mavlink
@@ -441,3 +442,40 @@ def test_only_the_bridge_speaks_for_the_ground_station_and_only_the_attitude_sta
         for c in sessions:
             c.close()
         router.close()
+
+
+@pytest.mark.slow
+def test_a_signed_disarm_captured_before_the_run_is_refused_as_a_replay_and_counted(tmp_path: Path) -> None:
+    """No replay across runs (issue 22): a forced disarm signed with the ground-station key before
+    this run started -- what a capture of an earlier run with the same key holds -- is sent into the
+    run from the ground station's own port: the bridge refuses it (``mavlink_replay``), the vehicle
+    never disarms. (A signed command from before the bridge's start was accepted within 60 s.)"""
+    key_bytes = os.urandom(32)
+    key = tmp_path / "gcs.key"
+    key.write_text(key_bytes.hex())
+    captured = MavCodec(GCS, signing=mc.Signing(key_bytes, 9)).pack(arm_cmd(False, force=True))
+    time.sleep(0.01)
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", port))
+    gcs.settimeout(0.2)
+    out = tmp_path / "run"
+    run = start_run(out, port, 6.0, key)
+    sent = 0
+    try:
+        deadline = time.monotonic() + 120
+        while run.poll() is None and time.monotonic() < deadline and sent < 3:
+            try:
+                _, bridge = gcs.recvfrom(65536)  # the bridge's telemetry: where it listens
+            except TimeoutError:
+                continue
+            gcs.sendto(captured, bridge)
+            sent += 1
+            time.sleep(0.5)
+    finally:
+        gcs.close()
+        rc, m = finish(run, out)
+    assert sent == 3
+    assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_replay": 3}, m["services"]["bridge"]["rejected"]
+    assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["complete"]
+    assert [r["kind"] for r in m["verdict"]["reasons"]] == ["rejected_input"] and rc == errors.EXIT_REJECTED_INPUT
