@@ -238,6 +238,9 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
         stopped, m = exc, exc.metrics
     if ns.json:
         out.write(json.dumps(m) + "\n")
+    elif "mse_axis_cm2" not in m:  # stopped before the plant's first tick: a partial record, no trajectory
+        out.write(f"run stopped before the first tick: verdict {', '.join(Verdict.from_dict(m['verdict']).kinds)}\n"
+                  f"  results and service logs in {folder}\n")
     else:
         out.write(report.table(m) + "\n" + report.latency_table(m) + "\n")
         out.write(f"  results and service logs in {folder}\n")

@@ -7,6 +7,11 @@ controls it computed), the position stage ``position.json``, the bridge ``bridge
 ``latency_ms`` and ``deadline_misses`` -- and writes ``metrics.json``, the trajectory and the
 plot beside them. The launcher calls it after the services stop; ``quadcascade bridge`` (in
 compose) calls it when the relay has seen the run end.
+
+The ground-station link's refusals (``rejected.gcs`` of the bridge and the attitude stage:
+unsigned commands, replays, malformed frames from whoever reaches the GCS port) are counted
+apart (``rejected_gcs``) and do not fail the run: they were refused before they reached the
+flight. Every other refused input counts towards ``rejected_inputs`` and the verdict.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from quadcascade.faults import load_record as load_faults
 from quadcascade.result import RunResult, controls_per_tick
 
 STAGES = ("attitude", "position")
+GCS_LINK = "gcs"  #: the key of the ground-station link's refusals in a service's ``rejected``
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -38,13 +44,19 @@ def _read_json(path: Path) -> dict[str, Any]:
     return data if isinstance(data, dict) else {}
 
 
-def _rejections(stats: dict[str, Any]) -> int:
-    """Inputs a service refused, all reasons (its ``rejected`` counts, possibly nested by link)."""
+def _rejections(stats: dict[str, Any], link: str | None = None) -> int:
+    """Inputs a service refused, all reasons (its ``rejected`` counts, possibly nested by link):
+    those of every link but the ground station's (``link`` None), or those of ``link``."""
     def total(v: Any) -> int:
         if isinstance(v, dict):
             return sum(total(x) for x in v.values())
         return int(v) if isinstance(v, (int, float)) else 0
-    return total(stats.get("rejected", {}))
+    rejected = stats.get("rejected", {})
+    if not isinstance(rejected, dict):
+        return 0
+    if link is not None:
+        return total(rejected.get(link, {}))
+    return sum(total(v) for k, v in rejected.items() if k != GCS_LINK)
 
 
 def load_run(spec: RunSpec, out: Path, plant_name: str = "builtin") -> RunResult:
@@ -114,6 +126,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
             services[s] = data
     att, pos = services.get("attitude", {}), services.get("position", {})
     rejected = sum(_rejections(d) for d in (*services.values(), plant, bridge))
+    rejected_gcs = sum(_rejections(d, GCS_LINK) for d in (*services.values(), bridge))
     incomplete, failsafe, lost = _reasons(plant, att, services)
     run_counts = verdict.Counts(position_solves=int(pos.get("solves", 0)),
                                 solver_failures=int(pos.get("solver_failures", 0)),
@@ -126,7 +139,8 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
                           failsafe=failsafe, stages_lost=lost, disarmed=_disarmed(plant))
         m: dict[str, Any] = {"scenario": spec.scenario, "controller": spec.controller, "mode": spec.mode,
                              "complete": False, "mse_cm2": None, "samples": 0, "verdict": v.to_dict(),
-                             "rejected_inputs": rejected, "faults": faults, "plant_stats": plant,
+                             "rejected_inputs": rejected, "rejected_gcs": rejected_gcs, "faults": faults,
+                             "plant_stats": plant,
                              "services": services, "missing_services": sorted(set(STAGES) - set(services)),
                              "files": []}
         write_json(folder / "metrics.json", m)
@@ -139,6 +153,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
                                                  failsafe=failsafe, stages_lost=lost,
                                                  disarmed=_disarmed(plant)))
     m["rejected_inputs"] = rejected
+    m["rejected_gcs"] = rejected_gcs
     m["position_overruns"] = run_counts.overruns
     none = summary([])
     m["mode"] = spec.mode

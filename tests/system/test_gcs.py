@@ -178,6 +178,17 @@ def test_a_run_with_motors_idled_by_a_disarm_is_not_ok(cfg: Config) -> None:
     assert recorder._disarmed({}) == ()
 
 
+def test_ground_station_refusals_are_counted_apart_from_the_flights() -> None:
+    """The recorder's sums: ``rejected.gcs`` (refused at the ground-station link) is not an input the
+    flight refused (issue 22: a passive MAVProxy turned a clean run into rejected_input)."""
+    bridge = {"rejected": {"mavlink": {"mavlink_unsigned": 2}, "gcs": {"mavlink_unsigned_command": 5,
+                                                                      "mavlink_replay": 1}, "gcs_down": {"x": 1}}}
+    att = {"rejected": {"mavlink": {}, "reference": {"future": 4}, "gcs": {"gcs_envelope": 1}}}
+    assert recorder._rejections(bridge) == 3 and recorder._rejections(bridge, recorder.GCS_LINK) == 6
+    assert recorder._rejections(att) == 4 and recorder._rejections(att, recorder.GCS_LINK) == 1
+    assert recorder._rejections({}) == 0 and recorder._rejections({"rejected": {"mavlink": 3}}, recorder.GCS_LINK) == 0
+
+
 # -- quadcascade run --gcs against real ground-station software (slow) ----------------------------
 
 PASSPHRASE = "quadcascade-gcs-test"  #: MAVProxy's `signing key` makes its key as sha256(passphrase) (one word)
@@ -260,7 +271,9 @@ def test_mavproxy_sees_system_1_online_armed_in_auto_downloads_every_parameter_a
     bridge = json.loads((tmp_path / "run" / "bridge.json").read_text())
     assert bridge["rejected"]["gcs"] == {"mavlink_unsigned_command": 1}, bridge["rejected"]
     assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["complete"]
-    assert rc == errors.EXIT_REJECTED_INPUT and [r["kind"] for r in m["verdict"]["reasons"]] == ["rejected_input"]
+    # refused at the ground-station link, before the flight: counted apart, the run is ok (issue 22)
+    assert m["rejected_gcs"] == 1 and m["rejected_inputs"] == 0
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
 
 
 @pytest.mark.slow
@@ -478,4 +491,5 @@ def test_a_signed_disarm_captured_before_the_run_is_refused_as_a_replay_and_coun
     assert sent == 3
     assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_replay": 3}, m["services"]["bridge"]["rejected"]
     assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["complete"]
-    assert [r["kind"] for r in m["verdict"]["reasons"]] == ["rejected_input"] and rc == errors.EXIT_REJECTED_INPUT
+    assert m["rejected_gcs"] == 3 and m["rejected_inputs"] == 0  # refused before the flight: counted apart
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]

@@ -52,12 +52,18 @@ def wait_until(what: str, ok: Callable[[], bool], timeout: float, poll: float = 
     pytest.fail(f"{what} after {timeout:g} s")
 
 
-def started(out: Path) -> bool:
-    """All four services spawned and the plant's clock running."""
+def spawned(out: Path) -> bool:
+    """All four services spawned (their pids recorded)."""
     try:
-        return len(service_pids(out)) == 4 and "clock started" in (out / "plant.log").read_text(errors="replace")
+        return len(service_pids(out)) == 4
     except (OSError, ValueError):
         return False
+
+
+def started(out: Path) -> bool:
+    """All four services spawned and the plant's clock running."""
+    log = out / "plant.log"
+    return spawned(out) and log.exists() and "clock started" in log.read_text(errors="replace")
 
 
 def assert_recorded(out: Path, stdout: str, signame: str) -> None:
@@ -81,19 +87,26 @@ def test_sigterm_by_timeout_stops_every_service_and_records_the_run(tmp_path: Pa
     assert_recorded(out, proc.stdout, "SIGTERM")
 
 
-def test_sigint_after_3_s_stops_every_service_and_records_the_run(tmp_path: Path) -> None:
-    out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "quadcascade", *RUN, "--out", str(out)],
+def signal_run(out: Path, args: list[str], ready: Callable[[], bool], sig: int,
+               after: float = 0.0) -> tuple[int, str, str]:
+    """Start ``quadcascade run``, send ``sig`` ``after`` s once ``ready()``; (exit code, stdout, stderr)."""
+    proc = subprocess.Popen([sys.executable, "-m", "quadcascade", *args, "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_until("the run never started", lambda: started(out), timeout=90)
-        time.sleep(3.0)
-        proc.send_signal(signal.SIGINT)
+        wait_until("the run never got ready", ready, timeout=90, poll=0.02)
+        time.sleep(after)
+        proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 128 + signal.SIGINT, stderr
+    return proc.returncode, stdout, stderr
+
+
+def test_sigint_after_3_s_stops_every_service_and_records_the_run(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    rc, stdout, stderr = signal_run(out, RUN, lambda: started(out), signal.SIGINT, after=3.0)
+    assert rc == 128 + signal.SIGINT, stderr
     assert "stopped by SIGINT" in stderr and "Traceback" not in stderr
     assert_recorded(out, stdout, "SIGINT")
 
@@ -116,3 +129,15 @@ def test_a_launcher_killed_with_sigkill_leaves_no_orphan(tmp_path: Path) -> None
         for pid in service_pids(out) if (out / "pids.json").exists() else ():
             if alive(pid):
                 os.killpg(pid, signal.SIGKILL)
+
+
+def test_a_run_stopped_before_its_first_tick_still_says_how_it_ended(tmp_path: Path) -> None:
+    """SIGTERM as soon as the services are spawned: the human summary of a partial record, no traceback."""
+    out = tmp_path / "run"
+    rc, stdout, stderr = signal_run(out, [a for a in RUN if a != "--json"], lambda: spawned(out), signal.SIGTERM)
+    assert rc == 128 + signal.SIGTERM, stderr
+    assert "Traceback" not in stderr and "stopped by SIGTERM" in stderr
+    assert "results and service logs in" in stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is False and m["interrupted"] == "SIGTERM" and not m["verdict"]["ok"]
+    assert not [pid for pid in service_pids(out) if alive(pid)]
