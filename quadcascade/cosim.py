@@ -10,7 +10,10 @@ tick is one plant step (``sim.dt``). At tick k, with ``x_k`` the plant state:
 * cascade: the attitude stage runs one RTI step from ``x_k`` on the newest prediction;
   monolithic: it passes the position stage's first control through, held for h_p;
 * the mixer turns the control into motor speeds (saturated to the motor box) and the plant
-  holds them for h_a (``ticks_a`` plant steps).
+  holds them for h_a (``ticks_a`` plant steps);
+* a tick the attitude stage gives no command for (it waits for a reference the wire rejected)
+  is counted and flown as the realtime plant's failsafe flies it (:class:`Failsafe`): the run
+  goes on to its end and its verdict says why, it never ends in a traceback.
 
 Time is ``t_k = k * dt``, computed from the integer tick, never accumulated.
 """
@@ -63,6 +66,7 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     att_h = AttitudeHandler(cfg, controller, "realtime" if impaired else "lockstep",
                             clock=lambda: plant_h.tick * cfg.sim.dt)  # the runner's own clock: sim time
     wire = MemoryWire()
+    failsafe = Failsafe(cfg)
     wall0 = time.perf_counter()
     next_report = wall0 + 1.0
     state: StateMsg | None = plant_h.state_msg()
@@ -80,11 +84,9 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
             if received is not None:
                 cmd = att_h.on_reference(received) or cmd
         cmd = att_h.on_state(state) or cmd  # plant -> MAVLink -> attitude stage
-        if cmd is None:
-            if link is None:
-                raise RuntimeError(f"attitude stage gave no command for tick {state.tick}")
+        if cmd is None and link is not None:
             cmd = hover_command(cfg, state.tick)  # no reference has arrived yet
-        state = plant_h.on_actuator(wire.carry(cmd))
+        state = plant_h.on_actuator(wire.carry(failsafe.fly(state.tick, cmd)))
         if progress is not None and time.perf_counter() >= next_report:
             progress(plant_h.tick / n)
             next_report += 1.0
@@ -94,7 +96,38 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
         result.ref_delay, result.ref_loss, result.refs_lost = ref_delay, ref_loss, link.dropped
     result.refs_rejected = wire.rejected.total
     result.position_solver_failures = pos_h.solver_failures
+    result.missed_commands, result.failsafe = failsafe.missed, failsafe.reason
     return result
+
+
+class Failsafe:
+    """Ticks the attitude stage gave no command for (lockstep: it waits for a reference the wire
+    rejected), flown as the realtime plant flies them (docs/conventions.md, Failsafe): the last
+    command held for at most ``[sim] command_timeout``, then the motors cut, latched. Each such
+    tick is counted; the cut is the run's ``failsafe`` (its verdict's reason)."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.dt = cfg.sim.dt
+        self.timeout_ticks = max(1, round(cfg.sim.command_timeout / cfg.sim.dt))
+        self.omega = quadrotor.hover_speeds(cfg.airframe)
+        self.since: int | None = None  #: the first tick of the current gap without a command
+        self.missed = 0  #: states the attitude stage gave no command for
+        self.reason = ""  #: why the motors were cut ("" if they were not)
+
+    def fly(self, tick: int, cmd: ActuatorMsg | None) -> ActuatorMsg:
+        """The command the plant takes at ``tick``: ``cmd`` if there is one (and the motors are not cut)."""
+        if cmd is not None and not self.reason:
+            self.omega, self.since = cmd.omega, None
+            return cmd
+        if cmd is None:
+            self.missed += 1
+            self.since = tick if self.since is None else self.since
+        if not self.reason and self.since is not None and tick - self.since >= self.timeout_ticks:
+            self.reason = (f"no motor command from the attitude stage since t = {self.since * self.dt:.3f} s, "
+                           f"motors cut at t = {tick * self.dt:.3f} s ([sim] command_timeout = "
+                           f"{self.timeout_ticks * self.dt:g} s)")
+            self.omega = np.zeros_like(self.omega)
+        return ActuatorMsg(tick, 0, 0, self.omega)
 
 
 REFERENCE_LINK = 0x5EED  #: the key of the reference link's loss generator (after the run's seed)

@@ -44,7 +44,8 @@ def judge(r: RunResult, *, run_counts: verdict.Counts | None = None, incomplete:
     (:func:`counts` unless given; a distributed run passes what its services reported)."""
     return verdict.judge(r.config.verdict, t=r.t, states=r.X, setpoints=r.P_ref,
                          counts=counts(r) if run_counts is None else run_counts, incomplete=incomplete,
-                         failsafe=failsafe, stages_lost=stages_lost, disarmed=disarmed)
+                         failsafe=failsafe or ((r.failsafe,) if r.failsafe else ()), stages_lost=stages_lost,
+                         disarmed=disarmed)
 
 
 def summarize(r: RunResult, judged: verdict.Verdict | None = None) -> dict[str, Any]:
@@ -69,6 +70,7 @@ def summarize(r: RunResult, judged: verdict.Verdict | None = None) -> dict[str, 
         "qp_failures": r.qp_failures,
         "rejected_references": r.refs_rejected,
         "position_solver_failures": r.position_solver_failures,
+        "missed_commands": r.missed_commands,
         "solve_ms": {stage: summary(ms) for stage, ms in r.solve_ms.items()},
         "wall_s": r.wall_s,
     }

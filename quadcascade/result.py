@@ -41,6 +41,8 @@ class RunResult:
     refs_lost: int = 0
     refs_rejected: int = 0  #: references the attitude stage refused (non-finite, |q| far from 1)
     position_solver_failures: int = 0  #: position solves whose solver did not report success (flown anyway)
+    missed_commands: int = 0  #: states (every h_a) the in-process attitude stage gave no command for
+    failsafe: str = ""  #: why the motors were cut in process ("" if they were not; :class:`quadcascade.cosim.Failsafe`)
 
 
 def controls_per_tick(cfg: Config, n: int, ticks: np.ndarray, U: np.ndarray) -> np.ndarray:

@@ -29,9 +29,13 @@ the motor-box excess, the QP's cost and multiplier sizes.
 Checks (issue 9's rule: publish a flagged shifted solution, never an unchecked iterate): an
 iteration is accepted if the C function reports success (HPIPM converged), everything is finite,
 the QP's linearised dynamics hold to :data:`QP_RESIDUAL_TOL` and the controls stay inside the motor
-box to :data:`BOX_TOL`. If the first iteration of a sample is refused, the stage publishes the
-previous solution shifted by one sample (before the first solution: the reference) with
-``info.success = False`` and uses it as the next linearisation point. ``[position] sqp_iter`` > 1
+box to :data:`BOX_TOL`. A warm sample whose iterate is too far off the dynamics to publish (a
+quaternion of its states off unit length by more than :data:`QUAT_DRIFT_TOL`, what the prediction's
+receivers accept: one Gauss-Newton step from a linearisation point far from a strongly disturbed
+state) iterates on, up to ``[position] max_iter`` times, and is refused if it still is. If the first
+iteration of a sample is refused, the stage publishes the previous solution shifted by one sample
+(before the first solution: the reference) with ``info.success = False`` and uses it as the next
+linearisation point. ``[position] sqp_iter`` > 1
 runs further SQP iterations on the same sample, stopping early when the largest step is below
 ``[position] tol``; a refused later iteration keeps the last accepted one. A cold start (the
 first sample, or after :meth:`Solver.reset`) iterates up to ``[position] max_iter`` times to that
@@ -50,7 +54,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from foundation.state import Prediction
+from foundation.state import Prediction, Q
 from model import codegen, quadrotor
 from position_ctrl.problem import PositionProblem, SolveInfo
 
@@ -66,6 +70,9 @@ HPIPM_OPTIONS: dict[str, Any] = {"mode": "speed", "iter_max": 50, "mu0": 1e-2, "
 #: HPIPM option fields CasADi does not expose: the classical Riccati recursion (the Hessian blocks
 #: are positive semi-definite and R positive definite), a little cheaper than the square-root one
 HPIPM_FIELDS = {"square_root_alg": "0"}
+#: largest ``abs(|q| - 1)`` of a published prediction's states: what its receivers accept
+#: (``bridge.messages.PREDICTION_QUAT_NORM_TOL``; tests/test_sqp_rti.py keeps the two equal)
+QUAT_DRIFT_TOL = 0.05
 #: the solver's inf (CasADi clips infinite bounds to it); only the motor box is bounded here
 INF = 1e8
 #: indices of the ``info`` output of the step function
@@ -293,9 +300,12 @@ class Solver:
         status = "ok"
         kept: tuple[np.ndarray, ...] = ()
         # a cold start iterates to convergence (as IPOPT's first solve does): the prediction it publishes
-        # is then consistent with the dynamics; warm samples run sqp_iter iterations (1: the RTI)
-        limit = self.cfg.sqp_iter if self._warm else max(self.cfg.sqp_iter, self.cfg.max_iter)
-        for _ in range(limit):
+        # is then consistent with the dynamics; warm samples run sqp_iter iterations (1: the RTI), and on, up to
+        # max_iter, while the iterate's states are too far off the dynamics to publish (quaternion_drift)
+        start = self._Xh.copy(), self._Uh.copy()  # the linearisation point, to fall back on
+        most = max(self.cfg.sqp_iter, self.cfg.max_iter)
+        limit = self.cfg.sqp_iter if self._warm else most
+        for _ in range(most):
             report, out = self._run()
             self.last_report = report
             if not report.accepted:
@@ -305,11 +315,16 @@ class Solver:
             kept = (_states(out[0], N), _controls(out[1], N), _states(out[2], N), _controls(out[3], N))
             if report.step <= self.cfg.tol:
                 break
-            if accepted == limit:
+            if accepted >= limit and (accepted == most or quaternion_drift(kept[0]) <= QUAT_DRIFT_TOL):
                 if not self._warm:
                     status = f"cold start not converged in {limit} iterations (largest step {report.step:.3g})"
                 break
             self._Xh[:], self._Uh[:] = kept[0], kept[1]
+        if kept and quaternion_drift(kept[0]) > QUAT_DRIFT_TOL:
+            status = (f"the iterate's quaternions are off unit length by {quaternion_drift(kept[0]):.3g} after "
+                      f"{accepted} iteration(s), more than its receivers accept")
+            kept = ()
+            self._Xh[:], self._Uh[:] = start
         if kept:
             X, U, Xs, Us = kept
             self._Xh[:], self._Uh[:] = Xs, Us  # the next sample's linearisation point
@@ -324,7 +339,12 @@ class Solver:
             status = f"fallback to the shifted previous solution: {status}"
         self._warm = True
         solve_ms = (time.perf_counter() - t0) * 1e3
-        return Prediction(tick, 0, self.cfg.h, x0, X, U, solve_ms), SolveInfo(status, accepted, accepted > 0)
+        return Prediction(tick, 0, self.cfg.h, x0, X, U, solve_ms), SolveInfo(status, accepted, bool(kept))
+
+
+def quaternion_drift(X: np.ndarray) -> float:
+    """The largest ``abs(|q| - 1)`` over the states ``X (N+1, 13)``."""
+    return float(np.max(np.abs(np.linalg.norm(X[:, Q], axis=1) - 1.0)))
 
 
 def _states(buf: np.ndarray, N: int) -> np.ndarray:

@@ -106,3 +106,19 @@ def test_lost_references_are_seeded_and_survived(cfg: Config, step_runs: dict[st
     for r in runs:
         assert metrics.mse_cm2(r.X[:, 0:3], r.P_ref) < 1.5 * base
         assert np.linalg.norm(r.X[-1, 0:3] - [0, 1, 0]) < 0.05
+
+
+def test_a_tick_without_a_command_is_counted_and_flown_as_the_failsafe(cfg: Config,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 24: a reference the wire rejects leaves the lockstep attitude stage without a command; the
+    run holds the last one for [sim] command_timeout, then cuts the motors, and ends in a verdict."""
+    carry = cosim.MemoryWire.carry_reference
+    monkeypatch.setattr(cosim.MemoryWire, "carry_reference",
+                        lambda self, msg: None if msg.tick == 600 else carry(self, msg))
+    r = cosim.run(cfg, get("step"), "cascade", duration=1.5)
+    assert r.missed_commands > 0 and "motors cut at t = 0.850 s" in r.failsafe
+    cut = round(0.85 / cfg.sim.dt)
+    np.testing.assert_array_equal(r.omega[cut:], 0.0)
+    assert np.all(r.omega[:cut] > 0)
+    v = metrics.summarize(r)["verdict"]
+    assert not v["ok"] and v["reasons"][0]["kind"] == "failsafe"

@@ -178,3 +178,39 @@ def test_closed_loop_tracks_as_ipopt_does(scenario: str) -> None:
     assert abs(mse["sqp_rti"] / mse["ipopt"] - 1) < 0.01
     assert metrics.max_diff_cm(runs["sqp_rti"], runs["ipopt"]) < 1.0
     assert runs["sqp_rti"].position_solver_failures == 0
+
+
+def test_drift_tolerance_is_what_the_receivers_accept() -> None:
+    from bridge.messages import PREDICTION_QUAT_NORM_TOL
+
+    assert sqp_rti.QUAT_DRIFT_TOL == PREDICTION_QUAT_NORM_TOL
+
+
+def test_an_iterate_off_unit_quaternions_iterates_on() -> None:
+    """Issue 24: one RTI step from far off (the monolithic step at sigma 50, seed 1, tick 300) left
+    quaternions 8 % off unit length, a prediction the attitude stage rejects; the stage iterates on."""
+    r = cosim.run(RTI, scenarios.get("step"), "monolithic", duration=0.4, sigma=50.0, seed=1)
+    assert r.missed_commands == 0 and r.refs_rejected == 0 and r.position_solver_failures == 0
+
+
+def test_an_iterate_still_off_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    ocp = PositionOCP(RTI.airframe, RTI.position)
+    _, x0, X_ref, U_ref = PROBLEMS[0]
+    first = ocp.step(x0, X_ref, U_ref)
+    monkeypatch.setattr(sqp_rti, "QUAT_DRIFT_TOL", -1.0)  # no iterate is publishable now
+    second = ocp.step(first.X[1], X_ref, U_ref, tick=300)
+    assert ocp.info is not None and not ocp.info.success and "quaternions" in ocp.info.status
+    np.testing.assert_array_equal(second.X[:-1], first.X[1:])  # the shifted previous solution
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["sqp_rti", "ipopt"])
+def test_monolithic_sigma_50_flies_to_a_verdict_on_10_seeds(solver: str) -> None:
+    """Issue 24: the disturbed step of Fig. 7's range on either solver ends in a verdict, never a traceback."""
+    cfg = Config().replace(position={"solver": solver})
+    for seed in range(10):
+        r = cosim.run(cfg, scenarios.get("step"), "monolithic", sigma=50.0, seed=seed)
+        m = metrics.summarize(r)
+        assert m["samples"] == len(r.t) == round(scenarios.get("step").duration / cfg.sim.dt) + 1
+        assert m["verdict"]["reasons"] or m["verdict"]["ok"]
+        assert r.missed_commands == 0 and not r.failsafe
