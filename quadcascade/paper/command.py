@@ -44,7 +44,8 @@ def add_args(p: argparse.ArgumentParser, *, study: bool = False) -> None:
         p.add_argument("--quick", action="store_true",
                        help="the reduced suite (3 seeds, 3 Table 2 runs, short runs): about a minute on 2 cores")
         p.add_argument("--only", metavar="FIGS",
-                       help="comma-separated subset of fig3,fig4,fig5,fig6,fig7,fig8,table2,fig9 (default: all)")
+                       help="comma-separated subset of fig3,fig4,fig5,fig6,fig7,fig8,table2,fig9 and our latency,inner "
+                       "(default: all)")
     p.add_argument("--workers", type=_positive_int, metavar="N",
                    help="Dask workers of the local cluster (default: one per core)")
     p.add_argument("--scheduler", metavar="ADDRESS",
@@ -107,8 +108,7 @@ def main(ns: argparse.Namespace, out: TextIO, *, study: bool = False) -> int:
     elif ns.json:
         out.write(json.dumps(result) + "\n")
     else:
-        out.write(f"{run_line}\n" + "".join(f"  {c.figure}: {c.claim}: {c.ours} (holds: "
-                                             f"{'-' if c.holds is None else 'yes' if c.holds else 'no'})\n"
+        out.write(f"{run_line}\n" + "".join(f"  {c.figure}: {c.claim}: {c.ours} (holds: {c.holds or '-'})\n"
                                              for c in claims))
         out.write(f"  wrote {', '.join(result['files'])}\n")
     out.flush()

@@ -159,6 +159,10 @@ def _fly(c: Any, todo: list[PaperRun], store: Store, tally: Tally, bar: Any, tas
                 eta = (time.perf_counter() - t0) * max(left, 0.0) / done
                 bar.set_postfix_str(f"{tally.failed} failed, ETA {bar.format_interval(eta)}", refresh=False)
                 bar.update(1)
+    except KeyboardInterrupt:  # Ctrl-C: one line (the command's), not the cluster's complaints while it closes
+        for name in ("distributed", "tornado", "asyncio"):
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+        raise
     finally:
         if pending:  # interrupted: nothing more is wanted of the cluster
             c.cancel(list(pending), force=True)

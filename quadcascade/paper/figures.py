@@ -23,6 +23,7 @@ from quadcascade.paper.suite import Results, Settings
 COLOURS = {"cascade": "tab:blue", "monolithic": "tab:green"}
 STYLES = {"cascade": "--", "monolithic": "-"}  #: the cascade dashed over the monolithic: they nearly coincide
 AXES = ("x", "y", "z")
+MIN_SPAN_M = 0.1  #: m, the least span of a position axis (Fig. 3's x stays at 0 up to float noise)
 
 
 def _save(fig: Any, path: Path) -> None:
@@ -34,6 +35,14 @@ def _save(fig: Any, path: Path) -> None:
 def _legend(ax: Any) -> None:
     if ax.get_legend_handles_labels()[0]:  # nothing drawn (every run failed): no legend
         ax.legend(fontsize=8)
+
+
+def _min_span(ax: Any, span: float) -> None:
+    """At least ``span`` on the y axis, centred on what is drawn (an axis that stays put shows no float noise)."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < span:
+        mid = (lo + hi) / 2
+        ax.set_ylim(mid - span / 2, mid + span / 2)
 
 
 def _missing(ax: Any, what: str) -> None:
@@ -56,6 +65,7 @@ def fig3(s: Settings, res: Results, path: Path) -> None:
     for i, ax in enumerate(axs):
         ax.set_ylabel(f"{AXES[i]} [m]")
         ax.grid(True, alpha=0.3)
+        _min_span(ax, MIN_SPAN_M)
     _legend(axs[0])
     axs[-1].set_xlabel("t [s]")
     fig.suptitle("Fig. 3: step response, cascade vs. monolithic (σ = 0)")
@@ -82,25 +92,28 @@ def fig4(s: Settings, res: Results, path: Path) -> None:
 
 def fig5(s: Settings, res: Results, path: Path) -> None:
     runs = suite.fig5_runs(s)
-    fig, axs = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for c in CONTROLLERS:
+    fig, axs = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    panels = ((axs[0], 0, 1.0, "x [m]"), (axs[1], 1, 1.0, "y [m]"), (axs[2], 2, -1.0, "altitude −z [m]"))
+    ref: dict[str, np.ndarray] | None = None
+    for layer, c in enumerate(("monolithic", "cascade")):  # the cascade's band and traces over the monolithic's
         traces = [a for a in (res.arrays(r) for (cc, _), r in runs.items() if cc == c) if a is not None]
         if not traces:
             continue
+        ref = traces[0]
         t, P = traces[0]["t"], np.array([a["p"] for a in traces])
-        for ax, i, sign in ((axs[0], 1, 1.0), (axs[1], 2, -1.0)):
+        for ax, i, sign, _ in panels:
             v = sign * P[:, :, i]
-            ax.fill_between(t, v.min(axis=0), v.max(axis=0), color=COLOURS[c], alpha=0.2, lw=0)
+            ax.fill_between(t, v.min(axis=0), v.max(axis=0), color=COLOURS[c], alpha=0.25, lw=0, zorder=2 * layer)
             for row in v:
-                ax.plot(t, row, color=COLOURS[c], lw=0.4, alpha=0.6)
-            ax.plot([], [], color=COLOURS[c], label=f"{c} ({len(traces)} runs)")
-        axs[0].plot(t, traces[0]["p_ref"][:, 1], "k:")
-        axs[1].plot(t, -traces[0]["p_ref"][:, 2], "k:")
-    axs[0].set_ylabel("y [m]")
-    axs[1].set_ylabel("altitude −z [m]")
-    axs[1].set_xlabel("t [s]")
-    for ax in axs:
+                ax.plot(t, row, color=COLOURS[c], lw=0.4, alpha=0.6, zorder=2 * layer + 1)
+        axs[0].plot([], [], color=COLOURS[c], label=f"{c} ({len(traces)} runs)")
+    for ax, i, sign, label in panels:
+        if ref is not None:
+            ax.plot(ref["t"], sign * ref["p_ref"][:, i], "k:", zorder=5)
+        ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
+        _min_span(ax, MIN_SPAN_M)
+    axs[-1].set_xlabel("t [s]")
     _legend(axs[0])
     fig.suptitle(f"Fig. 5: step under disturbances, σ = {s.sigma_mc:g} rad/s²; bands: range per time step")
     _save(fig, path)
@@ -187,11 +200,59 @@ def fig9(s: Settings, res: Results, path: Path) -> None:
     _save(fig, path)
 
 
+def _medians(ax: Any, rows: list[dict[str, Any]], x: list[float]) -> None:
+    """Median MSE with its interquartile range, both controllers."""
+    for c in CONTROLLERS:
+        med = np.array([np.nan if r[c]["median"] is None else r[c]["median"] for r in rows], dtype=float)
+        q1 = np.array([np.nan if r[c]["q1"] is None else r[c]["q1"] for r in rows], dtype=float)
+        q3 = np.array([np.nan if r[c]["q3"] is None else r[c]["q3"] for r in rows], dtype=float)
+        ax.errorbar(x, med, yerr=[med - q1, q3 - med], color=COLOURS[c], marker="o", capsize=3, label=c)
+    ax.set_ylabel("MSE [cm²] (median, IQR)")
+    ax.set_yscale("log")
+    ax.grid(True, alpha=0.3)
+    _legend(ax)
+
+
+def latency(s: Settings, res: Results, path: Path) -> None:
+    n = suite.latency_numbers(s, res)
+    fig, axs = plt.subplots(1, 2, figsize=(9, 4), sharey=True)
+    _medians(axs[0], n["rows"]["delay"], [r["value"] * 1e3 for r in n["rows"]["delay"]])
+    axs[0].set_xlabel("reference delay [ms]")
+    _medians(axs[1], n["rows"]["loss"], [r["value"] for r in n["rows"]["loss"]])
+    axs[1].set_xlabel("reference loss (probability, no delay)")
+    fig.suptitle(f"Ours: step MSE vs. the position -> attitude link, σ = {n['sigma']:g} rad/s², {n['seeds']} seeds")
+    _save(fig, path)
+
+
+def inner(s: Settings, res: Results, path: Path) -> None:
+    n = suite.inner_numbers(s, res)
+    labels = list(dict.fromkeys(r["attitude"] for r in n["rows"]))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for j, h in enumerate(s.inner_h_ps):
+        rows = [r for r in n["rows"] if r["h_p"] == h]
+        x = np.arange(len(rows)) + 0.1 * (j - (len(s.inner_h_ps) - 1) / 2)
+        ratio = np.array([np.nan if r["paired"]["ratio_median"] is None else r["paired"]["ratio_median"]
+                          for r in rows], dtype=float)
+        lo = np.array([np.nan if r["paired"]["ci95"][0] is None else r["paired"]["ci95"][0] for r in rows])
+        hi = np.array([np.nan if r["paired"]["ci95"][1] is None else r["paired"]["ci95"][1] for r in rows])
+        ax.errorbar(x, ratio, yerr=[ratio - lo, hi - ratio], marker="o", capsize=3, ls="none", label=f"h_p {h:g} s")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.axhline(suite.effect.DISTINCT, color="k", lw=0.8, ls=":", label="distinct")
+    ax.set_xticks(np.arange(len(labels)), labels)
+    ax.set_xlabel("attitude stage of the cascade")
+    ax.set_ylabel("monolithic / cascade MSE per seed (median, 95 %)")
+    ax.grid(True, alpha=0.3, axis="y")
+    _legend(ax)
+    ax.set_title(f"Ours: the cascade's gain at short h_p vs. its inner loop, σ = {n['sigma']:g} rad/s²")
+    _save(fig, path)
+
+
 PLOTS: dict[str, Callable[[Settings, Results, Path], None]] = {
-    "fig3": fig3, "fig4": fig4, "fig5": fig5, "fig6": fig6, "fig7": fig7, "fig8": fig8, "fig9": fig9}
+    "fig3": fig3, "fig4": fig4, "fig5": fig5, "fig6": fig6, "fig7": fig7, "fig8": fig8, "fig9": fig9,
+    "latency": latency, "inner": inner}
 FILES = {"fig3": "fig3-step.png", "fig4": "fig4-difference.png", "fig5": "fig5-disturbed-steps.png",
          "fig6": "fig6-torques.png", "fig7": "fig7-mse-vs-sigma.png", "fig8": "fig8-mse-vs-hp.png",
-         "fig9": "fig9-rectangle.png"}
+         "fig9": "fig9-rectangle.png", "latency": "ours-latency.png", "inner": "ours-inner-loop.png"}
 
 
 def draw(name: str, s: Settings, res: Results, out: Path) -> Path | None:

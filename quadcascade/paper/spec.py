@@ -2,7 +2,8 @@
 
 A :class:`PaperRun` is what is flown -- a :class:`foundation.runargs.RunSpec` (scenario,
 controller, duration, sigma, seed, preview and the whole config, so the position solver,
-``h_p`` and ``N_p`` too), always in process, lockstep, on the built-in plant -- plus what is
+``h_p`` and ``N_p`` too), always in process, lockstep, on the built-in plant (unless its
+position -> attitude link is impaired: ``ref_delay``, ``ref_loss``) -- plus what is
 kept of it (the spacing of the stored positions, whether the controls of both stages are
 stored), a repetition index (Table 2 repeats the same run for its compute times) and the
 **code version**: a digest of every source file that can change a trajectory
@@ -98,6 +99,8 @@ class PaperRun:
     rep: int = 0  #: repetition index: runs that differ only in it fly the same trajectory (Table 2's timings)
     trace_dt: float = 0.01  #: s, spacing of the stored positions (a whole multiple of [sim] dt)
     controls: bool = False  #: also store the controls of both stages (Fig. 6)
+    ref_delay: float = 0.0  #: s, the in-process impaired position -> attitude link (``cosim.run``'s ``ref_delay``)
+    ref_loss: float = 0.0  #: probability that a reference is lost on that link (seeded by the run's seed)
     code: str = field(default_factory=code_version)  #: :func:`code_version` of the code that is to fly it
 
     def __post_init__(self) -> None:
@@ -108,6 +111,8 @@ class PaperRun:
             raise UsageError(f"controller {r.controller!r} is invalid: allowed {', '.join(CONTROLLERS)}")
         if r.mode != "lockstep" or r.plant != "builtin" or r.loss or r.delay_ms:
             raise UsageError("a paper run is in process and lockstep, on the built-in plant, without impairments")
+        if not (math.isfinite(self.ref_delay) and self.ref_delay >= 0 and 0 <= self.ref_loss < 1):
+            raise UsageError(f"reference delay {self.ref_delay!r} s must be >= 0 and loss {self.ref_loss!r} in [0, 1)")
         if not (math.isfinite(r.sigma) and r.sigma >= 0):
             raise UsageError(f"sigma {r.sigma!r} must be a finite number >= 0")
         if not (math.isfinite(r.run_duration) and r.run_duration > 0):
@@ -135,7 +140,8 @@ class PaperRun:
         return {"scenario": r.scenario, "controller": r.controller, "duration_s": float(r.run_duration),
                 "sigma": float(r.sigma), "seed": int(r.seed), "preview": bool(r.preview), "plant": r.plant,
                 "mode": r.mode, "solver": self.solver, "config": r.config.to_dict(), "rep": int(self.rep),
-                "trace_dt": float(self.trace_dt), "controls": bool(self.controls), "code": self.code}
+                "trace_dt": float(self.trace_dt), "controls": bool(self.controls), "ref_delay_s": float(self.ref_delay),
+                "ref_loss": float(self.ref_loss), "code": self.code}
 
     @functools.cached_property
     def key(self) -> str:
@@ -147,4 +153,6 @@ class PaperRun:
         """A short human description (progress, errors)."""
         r = self.run
         return (f"{r.scenario}/{r.controller} sigma={r.sigma:g} seed={r.seed} h_p={r.config.position.h:g} "
-                f"N_p={r.config.position.N} solver={self.solver}" + (f" rep={self.rep}" if self.rep else ""))
+                f"N_p={r.config.position.N} solver={self.solver}" + (f" rep={self.rep}" if self.rep else "")
+                + (f" ref_delay={self.ref_delay * 1e3:g}ms" if self.ref_delay else "")
+                + (f" ref_loss={self.ref_loss:g}" if self.ref_loss else ""))

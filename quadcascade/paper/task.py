@@ -63,7 +63,7 @@ def execute(run: PaperRun) -> Outcome:
                            f"(install the same quadcascade, numpy and CasADi on every worker)")
         s = run.run
         r = cosim.run(s.config, scenarios.get(s.scenario), s.controller, duration=s.duration, sigma=s.sigma,
-                      seed=s.seed, preview=s.preview)
+                      seed=s.seed, preview=s.preview, ref_delay=run.ref_delay, ref_loss=run.ref_loss)
         m = metrics.summarize(r)
         arrays = trace(run, r)
     except Exception as exc:  # every failure of a run is recorded; none stops the suite

@@ -27,13 +27,14 @@ from foundation.config import Config
 from foundation.errors import UsageError
 from foundation.runargs import RunSpec
 from quadcascade import cosim
-from quadcascade.paper import command, executor, spec, suite, task
+from quadcascade.paper import command, effect, executor, spec, suite, task
 from quadcascade.paper.spec import PaperRun
 from quadcascade.paper.store import Store
 from quadcascade.paper.task import Outcome
 
 FIGURE_FILES = ("fig3-step.png", "fig4-difference.png", "fig5-disturbed-steps.png", "fig6-torques.png",
-                "fig7-mse-vs-sigma.png", "fig8-mse-vs-hp.png", "fig9-rectangle.png")
+                "fig7-mse-vs-sigma.png", "fig8-mse-vs-hp.png", "fig9-rectangle.png", "ours-latency.png",
+                "ours-inner-loop.png")
 
 
 def paper(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
@@ -172,9 +173,11 @@ def test_the_full_suite_is_the_papers_and_figures_share_their_runs(cfg: Config) 
 
 def test_the_quick_suite_keeps_every_figure(cfg: Config) -> None:
     s = suite.make_settings(cfg, quick=True)
-    runs = {r.key for f in suite.FIGURES.values() for r in f.runs(s).values()}
+    runs = {r.key for f in suite.FIGURES.values() if f.text is None for r in f.runs(s).values()}
     assert 20 <= len(runs) <= 35
     assert all(f.runs(s) for f in suite.FIGURES.values())
+    ours = {r.key for f in suite.FIGURES.values() if f.text is not None for r in f.runs(s).values()} - runs
+    assert len(ours) <= 15  # our figures add a few runs: they share their undisturbed-link ones with Fig. 5, 8
 
 
 def test_only_selects_figures_in_the_papers_order() -> None:
@@ -239,7 +242,8 @@ def test_quick_suite_on_two_workers_writes_every_figure_and_the_report(
     assert result["measured"]["workers"] == 2
     md = (out / "report.md").read_text()
     for must in ("| claim | paper | ours | setting | reading | holds here |", "Where we differ and why",
-                 "Fig. 3", "Fig. 9", "Table 2", "conventions: MSE (eq. 12)", "![Fig. 5"):
+                 "Fig. 3", "Fig. 9", "Table 2", "conventions: MSE (eq. 12)", "![Fig. 5",
+                 "What the paper did not measure (ours)", "**Fig. 4 is not reproduced.**"):
         assert must in md
     page = (out / "report.html").read_text()
     assert page.count('src="data:image/png;base64,') == len(FIGURE_FILES)
@@ -397,3 +401,48 @@ def test_the_compose_dask_profile_runs_the_suite_on_a_scheduler_and_workers(tmp_
     finally:
         p.run("--profile", "dask", "down", "-v", "--remove-orphans", "-t", "5", check=False)
     assert p.leftovers() == []
+
+
+# -- effect sizes (issue 24) ---------------------------------------------------------------------------
+def test_signed_rank_p_is_exact() -> None:
+    assert effect.signed_rank_p(np.array([1.0, 2, 3, 4, 5])) == pytest.approx(2 / 32)  # all 5 one way
+    assert effect.signed_rank_p(np.array([1.0, -2, 3])) == pytest.approx(0.75)  # W+ = 4: 3 of 8 sign sets >= 4
+    assert effect.signed_rank_p(np.zeros(4)) is None  # no difference at all
+
+
+def test_paired_ratios_are_deterministic_and_sized() -> None:
+    rng = np.random.default_rng(0)
+    b = rng.uniform(50, 60, 50)
+    big, tiny = effect.paired(list(2.67 * b), list(b)), effect.paired(list(b * 1.002), list(b))
+    assert big == effect.paired(list(2.67 * b), list(b))  # the bootstrap is seeded
+    assert big.ratio == pytest.approx(2.67) and big.size == "distinct" and big.above == 50
+    assert tiny.size == "negligible" and tiny.lo is not None and tiny.lo > 1
+    assert effect.paired(list(b * 1.03), list(b)).size == "small"
+    assert effect.paired(list(b), list(b)).size == "none"
+    one = effect.paired([100.0], list(b))  # a point of one run against every seed of the other
+    assert one.n == 50
+    assert suite.verdict([("a", True), ("b", False)]) == "partly: yes at a; not at b"
+    assert suite.verdict([("a", True)]) == "yes" and suite.verdict([("a", False)]) == "no"
+
+
+def _row(ratio: float, lo: float, hi: float, **more: Any) -> dict[str, Any]:
+    return {**more, "paired": effect.Paired(50, ratio, lo, hi, 50, 1.0, 1e-9).to_dict()}
+
+
+def test_fig7_half_is_a_band_and_fig8_distinct_a_minimum(cfg: Config) -> None:
+    """Issue 24's numbers: Fig. 7's 7.45 at sigma 40 is not "about half"; Fig. 8 is distinct at h_p >= 0.2 only."""
+    s = suite.make_settings(cfg)
+    dist = {"median": None, "q1": None, "q3": None}
+    meds = {0: 56.6, 10: 81.9, 20: 158.9, 40: 583.9}
+    rows = [{"sigma": sg, "monolithic": {**dist, "median": m}, "cascade": dist,
+             **_row(r, r * 0.95, r * 1.05)} for (sg, m), r in zip(meds.items(), (1.0, 1.49, 2.81, 7.45), strict=True)]
+    n7 = {"rows": rows, "rise": {c: [] for c in ("cascade", "monolithic")}, "matched": suite._matched_sigma(rows)}
+    assert n7["matched"] is not None and 10 < n7["matched"]["sigma"] < 20
+    half = suite.fig7_claims(s, n7)[1]
+    assert half.holds is not None and half.holds.startswith("partly") and "not at σ = 40" in half.holds
+    gains = [(0.3, 2.67, 2.45, 3.20), (0.2, 1.34, 1.29, 1.44), (0.1, 1.028, 1.023, 1.034), (0.05, 1.002, 1.001, 1.002)]
+    n8 = {"sigma": 20.0, "seeds": 50, "horizon_s": 9.0, "fall": {c: [] for c in ("cascade", "monolithic")},
+          "rows": [{"h_p": h, "cascade": dist, "monolithic": dist, **_row(r, lo, hi)} for h, r, lo, hi in gains]}
+    distinct = suite.fig8_claims(s, n8)[1]
+    assert distinct.holds == ("partly: yes at h_p 0.3 s (distinct), h_p 0.2 s (distinct); "
+                              "not at h_p 0.1 s (small), h_p 0.05 s (negligible)")
