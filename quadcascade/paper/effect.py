@@ -54,17 +54,21 @@ class Paired:
             return "none"
         return "small" if self.ratio >= NEGLIGIBLE else "negligible"
 
-    def text(self, diff_fmt: str = ".2f") -> str:
-        """E.g. ``2.67 [2.45, 3.20], 50/50 seeds, Δ 35.1, p 2e-15``."""
+    def text(self, diff_fmt: str = ".2f", unit: str = "cm²") -> str:
+        """E.g. ``2.670 [2.450, 3.200], 50/50 seeds, Δ 35.10 cm², p 1.8e-15``."""
         if self.ratio is None or self.lo is None or self.hi is None or self.diff is None:
             return "n/a"
         p = "" if self.p is None else f", p {self.p:.2g}"
-        return (f"{self.ratio:.3g} [{self.lo:.3g}, {self.hi:.3g}], {self.above}/{self.n} seeds, "
-                f"Δ {self.diff:{diff_fmt}}{p}")
+        return (f"{_r(self.ratio)} [{_r(self.lo)}, {_r(self.hi)}], {self.above}/{self.n} seeds, "
+                f"Δ {self.diff:{diff_fmt}} {unit}{p}")
 
     def to_dict(self) -> dict[str, Any]:
         return {"n": self.n, "ratio_median": self.ratio, "ci95": [self.lo, self.hi], "above": self.above,
                 "diff_median": self.diff, "wilcoxon_p": self.p, "size": self.size}
+
+
+def _r(ratio: float) -> str:
+    return f"{ratio:.3f}" if abs(ratio) < 100 else f"{ratio:.3g}"
 
 
 def paired(a: Sequence[float], b: Sequence[float]) -> Paired:

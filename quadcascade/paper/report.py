@@ -122,7 +122,8 @@ def blocks(s: Settings, names: Sequence[str], numbers: dict[str, dict[str, Any]]
            Block("p", f"Suite **{s.suite}** ({', '.join(names)}). {run_line} Settings: " +
                  ", ".join(f"{k} = {v}" for k, v in s.to_dict().items()) + "."),
            Block("p", "Readings refer to the sections of `docs/conventions.md` and `docs/paper.md`. "
-                 "“holds here” tests the claim as stated in its row against our numbers; “—” where the paper "
+                 "“holds here” tests the claim as stated in its row against our numbers (effect sizes paired by "
+                 "seed, see “Where we differ”): yes, no, or partly (where it holds and where not); “—” where the paper "
                  "states nothing testable."),
            Block("h2", "The paper's claims and our numbers"), comparison(claims),
            Block("h2", "Where we differ and why"), Block("list", differences(s)),

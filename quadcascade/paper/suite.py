@@ -381,7 +381,7 @@ def fig5_claims(s: Settings, n: dict[str, Any]) -> list[Claim]:
                   "small: its 95 % interval above 1, its median at least 1.01)",
                   "qualitative (50 trajectories per controller, σ = 0.001 rad/s)",
                   f"median MSE {_f(c['mse_cm2']['median'])} vs. {_f(m['mse_cm2']['median'])} cm² (cascade vs. "
-                  f"monolithic); monolithic / cascade per seed {p.text()} cm²; widest range over the seeds, "
+                  f"monolithic); monolithic / cascade per seed {p.text()}; widest range over the seeds, "
                   f"cascade vs. monolithic [cm]: {ranges}",
                   _step_setting(s, _f(s.sigma_mc, "g"), f"{n['seeds']} seeds"), R_DIST, verdict(parts))]
 
@@ -517,7 +517,7 @@ def fig8_claims(s: Settings, n: dict[str, Any]) -> list[Claim]:
             Claim("Fig. 8", "the cascade gains distinctly over the monolithic controller (it corrects between "
                   f"position samples) at every h_p (distinct: the paired ratio's 95 % interval above "
                   f"{effect.DISTINCT:g})", "qualitative",
-                  "monolithic / cascade per seed: " + "; ".join(f"{label}: {p.text('.2f')} cm² ({p.size})"
+                  "monolithic / cascade per seed: " + "; ".join(f"{label}: {p.text('.2f')} ({p.size})"
                                                                 for label, p in gains),
                   setting, R_HP, _gains(gains, ("distinct",)))]
 
@@ -608,12 +608,19 @@ def latency_numbers(s: Settings, res: Results) -> dict[str, Any]:
 
 def latency_text(s: Settings, n: dict[str, Any]) -> str:
     delays = [(r["value"], _paired(r["paired"]), _paired(r["cascade_vs_unimpaired"])) for r in n["rows"]["delay"]]
-    kept = [d for d, p, _ in delays if p.size == "distinct"]
-    lost = [d for d, p, _ in delays if p.size != "distinct"]
-    edge = ("the cascade keeps a distinct edge (paired ratio's interval above "
-            f"{effect.DISTINCT:g}) at every delay flown, up to {max(s.delays) * 1e3:g} ms" if not lost else
-            f"the cascade keeps a distinct edge up to {max([0.0, *[d for d in kept if d < min(lost)]]) * 1e3:g} ms "
-            f"and loses it at {min(lost) * 1e3:g} ms" if kept else "the cascade has no distinct edge at any delay")
+    # a delay is absorbed when the cascade's own MSE is not distinctly above its undelayed one and it keeps a
+    # distinct edge over the monolithic controller (whose commands cross the same link)
+    lost = next(((d, p, q) for d, p, q in delays if p.size != "distinct" or q.size == "distinct"), None)
+    absorbed = [d for d, _, _ in delays if lost is None or d < lost[0]]
+    if lost is None:
+        edge = f"the cascade absorbs every delay flown, up to {max(s.delays) * 1e3:g} ms"
+    else:
+        d, p, q = lost
+        why = (f"its own MSE rises ×{q.ratio:.3g} over the undelayed one" if q.size == "distinct" and q.ratio
+               else f"its edge over the monolithic controller shrinks to {p.ratio:.3g} ({p.size})")
+        edge = (f"the cascade absorbs delays up to {max(absorbed, default=0.0) * 1e3:g} ms (its own MSE not "
+                f"distinctly above the undelayed one, and distinctly below the monolithic controller's); at "
+                f"{d * 1e3:g} ms {why}")
     per = "; ".join(f"{d * 1e3:g} ms: monolithic / cascade {p.text('.1f')} ({p.size}), cascade / its own undelayed "
                     f"{q.text('.1f')}" for d, p, q in delays)
     loss = "; ".join(f"loss {r['value']:g}: monolithic / cascade {_paired(r['paired']).text('.1f')}"
@@ -623,7 +630,7 @@ def latency_text(s: Settings, n: dict[str, Any]) -> str:
             f"reference arrives that much later; the attitude stage flies the newest it has, as in a realtime "
             f"run) or lossy (each reference lost with that probability, seeded). Both controllers pass through "
             f"the link (the monolithic controller's commands are the references' first controls). Per seed, "
-            f"MSE [cm²]: {per}. So {edge}. With loss: {loss}. For scale, the distributed runs measure a control "
+            f"MSE: {per}. So {edge}. With loss: {loss}. For scale, the distributed runs measure a control "
             f"latency of about 1 ms (p50) and 2-12 ms (p99) on this machine (README, results), at the left end "
             f"of this axis.")
 
@@ -653,7 +660,7 @@ def inner_text(s: Settings, n: dict[str, Any]) -> str:
             f"stiffer; R_a ×10 softer and better damped, its torques cost more: the attitude cost of eq. 9-11 "
             f"weighs no angular rate, so R_a and the horizon set the inner loop's damping; N_a ×4 looks further "
             f"ahead). The monolithic controller has no "
-            f"attitude stage: its runs are the same for every row. Monolithic / cascade per seed, MSE [cm²]: "
+            f"attitude stage: its runs are the same for every row. Monolithic / cascade MSE per seed: "
             f"{per}. " + ("A distinct gain (the paired ratio's interval above "
                           f"{effect.DISTINCT:g}) is restored at h_p {', '.join(restored)}." if restored else
                           "No attitude stage restores a distinct gain (the paired ratio's interval above "
