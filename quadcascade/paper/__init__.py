@@ -12,7 +12,8 @@ Module map:
 * :mod:`.task`: one run on a worker, a raised error recorded instead of propagated;
 * :mod:`.store`: ``<out>/runs/<key[:2]>/<key>.json`` (+ ``.npz``), written atomically;
 * :mod:`.executor`: the Dask client, the progress bar, resuming;
-* :mod:`.suite`: the figures, their runs and their numbers; quick and full settings;
+* :mod:`.suite`: the figures (the paper's and two of ours), their runs, numbers and claims; quick and full settings;
+* :mod:`.effect`: paired effect sizes (median per-seed ratio, bootstrap interval, signed-rank test);
 * :mod:`.figures`, :mod:`.report`: the pictures and the report;
 * :mod:`.command`: the ``paper`` (and ``study``) command line.
 """

@@ -36,6 +36,7 @@ from quadcascade.paper import effect
 from quadcascade.paper.spec import PaperRun, paper_solvers, solvers
 from quadcascade.paper.store import Store
 
+NOTHING = "there is no finished run to judge"  #: what a paragraph of ours says without runs
 CONFIGURED = "as configured"  #: the inner-loop figure's label of the configured attitude stage
 TRACE_DT = 0.01  #: s, spacing of the stored positions of the Monte-Carlo runs (plots only; MSEs use every tick)
 MEASURED = "measured"  #: the key under which compute times (not deterministic) are reported
@@ -612,7 +613,9 @@ def latency_text(s: Settings, n: dict[str, Any]) -> str:
     # distinct edge over the monolithic controller (whose commands cross the same link)
     lost = next(((d, p, q) for d, p, q in delays if p.size != "distinct" or q.size == "distinct"), None)
     absorbed = [d for d, _, _ in delays if lost is None or d < lost[0]]
-    if lost is None:
+    if all(p.size == "n/a" for _, p, _ in delays):
+        edge = NOTHING
+    elif lost is None:
         edge = f"the cascade absorbs every delay flown, up to {max(s.delays) * 1e3:g} ms"
     else:
         d, p, q = lost
@@ -661,7 +664,8 @@ def inner_text(s: Settings, n: dict[str, Any]) -> str:
             f"weighs no angular rate, so R_a and the horizon set the inner loop's damping; N_a ×4 looks further "
             f"ahead). The monolithic controller has no "
             f"attitude stage: its runs are the same for every row. Monolithic / cascade MSE per seed: "
-            f"{per}. " + ("A distinct gain (the paired ratio's interval above "
+            f"{per}. " + (f"So {NOTHING}." if all(r["paired"]["size"] == "n/a" for r in n["rows"]) else
+                          "A distinct gain (the paired ratio's interval above "
                           f"{effect.DISTINCT:g}) is restored at h_p {', '.join(restored)}." if restored else
                           "No attitude stage restores a distinct gain (the paired ratio's interval above "
                           f"{effect.DISTINCT:g}) at these h_p: the paper's gain at short h_p is not a matter of "
