@@ -81,8 +81,8 @@ def differences(s: Settings) -> list[str]:
         f"**The solvers.** Every figure flies the configured solvers, **{solvers(s.config)}** (position + "
         "attitude); with Table 1's defaults that is the real-time iteration (one SQP step per sample, "
         "`sqp_rti`) for the position stage, not the paper's IPOPT, and the compiled DAQP RTI for the attitude "
-        "stage, not qpOASES. Only Table 2 flies the paper's solvers as well "
-        f"({', '.join(label for label, _ in s.table2_configs)}). The RTI's trajectories agree with IPOPT's to "
+        "stage, not qpOASES. Only Table 2 flies the paper's solvers too (its solver sets: "
+        f"{', '.join(label for label, _ in s.table2_configs)}). The RTI's trajectories agree with IPOPT's to "
         "within 1 % MSE on the clean step and rectangle (tests/test_sqp_rti.py); `--solver ipopt` flies the "
         "whole suite with IPOPT.",
         f"**Fig. 8's horizon.** N_p is scaled with h_p to keep the configured horizon N_p h_p = "
