@@ -1,7 +1,9 @@
 """The bridge's decisions: what the gateway's routes and timers call.
 
-* :class:`TelemetryRelay`: the plant's MAVLink telemetry -> Zenoh states within the acceptance
-  window (:class:`foundation.window.TickWindow`; the others dropped and counted), the plant's
+* :class:`TelemetryRelay`: the plant's MAVLink telemetry within the acceptance window
+  (:class:`foundation.window.TickWindow`; the others dropped and counted) -> Zenoh states, only
+  those the position stage can solve from (:func:`foundation.ticks.position_input`: its samples
+  and a few h_a after each; the ground station's telemetry at its own rate), the plant's
   end of the run -> the stages on ``.../control``, every service's events -> stderr and
   ``events.log``, the stages' statistics as heard on Zenoh, and at the end ``bridge.json``.
 * :class:`GroundStation`: the vehicle's MAVLink router towards a ground station (docs/gcs.md).
@@ -30,6 +32,7 @@ from foundation.rejects import RejectCounter
 from foundation.runend import control_fits
 from foundation.runtime import Outcome, Runtime, next_due
 from foundation.scenarios import Setpoint
+from foundation.ticks import position_input
 from foundation.window import TickWindow
 
 GCS_PERIOD_S = 1.0 / mav.TELEMETRY_HZ  #: ground-station telemetry period (20 Hz, wall clock)
@@ -113,8 +116,9 @@ class TelemetryRelay:
         self.exact = spec.wire == "exact"  # standard: ODOMETRY only, the end of the run read from it (docs/wire.md)
         self.run_control = mav.RunControl(self.exact, planned)
         self.dt_us = cfg.sim.dt_us
-        self.relayed = 0
-        self.plant = service.PeerWatch(spec.peer_timeout + 5.0, "the plant never sent telemetry",
+        self.ticks_p, self.ticks_a = cfg.ticks_p, cfg.ticks_a
+        self.relayed = 0  #: states forwarded to the position stage
+        self.plant = service.PeerWatch(spec.peer_timeout + service.DOWNSTREAM_GRACE_S, "the plant never sent telemetry",
                                        "no telemetry from the plant", after_first=True)
         self.state_key = state_key  #: named in the first telemetry's log line
         self._lock = threading.Lock()
@@ -161,8 +165,9 @@ class TelemetryRelay:
                 continue
             window.accept(st.tick)
             states.append(st)
-            self.put_state(encode(st))
-            self.relayed += 1
+            if position_input(st.tick, self.ticks_p, self.ticks_a):  # the others would wake it for nothing
+                self.put_state(encode(st))
+                self.relayed += 1
         self._end_of_run(msgs, decoded)
         if states:
             if not self.plant.heard:

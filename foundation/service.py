@@ -78,6 +78,12 @@ class StopFlag:
         return self._event.wait(timeout)
 
 
+#: how much longer than ``--peer-timeout`` a service waits for the plant's data when it gets it through
+#: another (the bridge; the position stage, whose states come only around its samples): a stalled
+#: loop is the plant's to report (it watches its own peers within ``--peer-timeout``)
+DOWNSTREAM_GRACE_S = 5.0
+
+
 class PeerWatch:
     """A bounded wait for one peer: :meth:`check` raises :class:`PeerError` naming it once it
     has been silent for ``timeout`` seconds (``never`` / ``silent`` say what was expected;

@@ -71,17 +71,27 @@ class PositionHandler:
 
     def end_fits(self, msg: ControlMsg, planned: int) -> str | None:
         """Why the plant's end-of-run message does not fit the run this stage flies (None: it fits)."""
-        horizon = self.window.horizon() if self.mode == "realtime" else None
-        return control_fits(msg, planned, self.newest_state_tick, self.window.slack_ticks, horizon)
+        return control_fits(msg, planned, self.newest_state_tick, self.window.slack_ticks, self._horizon())
+
+    def _horizon(self) -> int:
+        """The newest tick the plant can be at now. Realtime: the window's clock. Lockstep: the next
+        tick this stage must solve for (the plant cannot pass it without this stage's answer; the
+        bridge forwards only the states around the samples, :func:`foundation.ticks.position_input`)."""
+        if self.mode == "realtime":
+            return self.window.horizon()
+        return self._next_solve()
+
+    def _next_solve(self) -> int:
+        last = self._last
+        return 0 if last is None else (last.tick // self.cfg.ticks_p + 1) * self.cfg.ticks_p
 
     def on_state(self, msg: StateMsg, now: float | None = None) -> Prediction | None:
         """A reference when this state is one the stage solves for (or re-asks for), else None."""
         last = self._last
         if last is not None and msg.tick == last.tick:
             return last  # retransmitted state: same answer
-        tp = self.cfg.ticks_p
         if self.mode == "lockstep":
-            next_solve = 0 if last is None else (last.tick // tp + 1) * tp
+            next_solve = self._next_solve()
             if msg.tick > next_solve:
                 self.counter.reject("future", f"state for tick {msg.tick}, but the plant cannot pass tick "
                                               f"{next_solve} before this stage answers it")
@@ -90,7 +100,7 @@ class PositionHandler:
                 self.counter.reject("stale", f"state for tick {msg.tick}, the newest is tick {self._newest}")
                 return None
             self._newest = max(self._newest, msg.tick)
-            if msg.tick % tp or msg.tick < next_solve:
+            if msg.tick % self.cfg.ticks_p or msg.tick < next_solve:
                 return None
         else:
             decision = self.window.decide(msg.tick, now)

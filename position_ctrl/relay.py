@@ -24,7 +24,8 @@ class PositionRelay:
                  put_metrics: Callable[[bytes], Any]) -> None:
         self.rt, self.h, self.planned, self.counter = rt, h, planned, h.counter
         self.put_reference, self.put_metrics = put_reference, put_metrics
-        self.bridge = service.PeerWatch(rt.spec.peer_timeout, "the bridge never relayed a state",
+        self.bridge = service.PeerWatch(rt.spec.peer_timeout + service.DOWNSTREAM_GRACE_S,
+                                        "the bridge never relayed a state",
                                         "no state from the bridge",
                                         "is it running, and the plant sending it telemetry?")
 
