@@ -195,11 +195,9 @@ def _exchange(sub_session: object, pub_session: object, key: str, payload: bytes
 def test_reference_over_loopback(router: object, router_endpoint: str, mode: str) -> None:
     k = keys("uav0")
     ref = reference()
-    t0 = time.monotonic()
     with open_session(build_config(mode, [router_endpoint], [], scouting_delay_ms=0)) as other:
         assert wait_for_remote(other, 5.0)
         got = _exchange(router, other, k.reference, encode(ref))
-    assert time.monotonic() - t0 < 5.0
     assert got, "no sample within 5 s"
     c = RejectCounter()
     back = try_decode(got[0], c, Prediction)

@@ -1,4 +1,4 @@
-"""Acceptance windows, the plant failsafe, the bounded record, retransmission, shifted fallbacks.
+"""Acceptance windows, the plant failsafe, the bounded record, retransmission, shifted fallbacks, overruns.
 
 Unit tests of the decisions (no network): each receiver takes only the ticks it can expect,
 and a far-future or stale stamp is rejected and counted by reason, never "newest wins".
@@ -6,6 +6,7 @@ and a far-future or stale stamp is rejected and counted by reason, never "newest
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from foundation.config import Config
 from foundation.impairment import Impairment
 from foundation.record import CHUNK, TrajectoryLog
 from foundation.scenarios import get
-from foundation.state import PREDICTION_SHIFTED, PREDICTION_UNCONVERGED, Prediction, hover_state
+from foundation.state import PREDICTION_LATE, PREDICTION_SHIFTED, PREDICTION_UNCONVERGED, Prediction, hover_state
 from foundation.window import TickWindow
 from model import quadrotor
 from plant.handler import PlantHandler
@@ -272,3 +273,30 @@ def test_a_failed_solve_publishes_the_shifted_previous_solution(cfg: Config, mon
     _failing(fresh, monkeypatch)
     only = fresh.on_state(st(0))
     assert only is not None and only.flags == PREDICTION_UNCONVERGED  # nothing to shift: flagged iterate
+
+
+def test_position_solves_slower_than_h_p_are_overruns(cfg: Config, monkeypatch: pytest.MonkeyPatch) -> None:
+    # a solver made slow here (its reported solve time), not a real one: the behaviour holds on any machine
+    clock = Clock()
+    pos = PositionHandler(cfg, get("step").setpoint, "realtime", clock=clock)
+    step = pos.controller.step
+    slow_ms = {cfg.ticks_p: 2e3 * cfg.position.h}  # tick -> reported solve time: twice h_p
+
+    def slow(tick: int, x: np.ndarray) -> Prediction:
+        return dataclasses.replace(step(tick, x), solve_ms=slow_ms.get(tick, 0.1))
+
+    monkeypatch.setattr(pos.controller, "step", slow)
+    first = pos.on_state(st(0))
+    assert first is not None and first.flags == 0 and pos.overruns == 0
+    clock.t = cfg.position.h
+    late = pos.on_state(st(cfg.ticks_p))
+    assert late is not None and late.flags & PREDICTION_LATE and pos.overruns == 1
+    assert "longer than h_p" in pos.events[-1] and pos.solver_failures == 0  # slow, but it delivers
+    clock.t = 2 * cfg.position.h
+    nxt = pos.on_state(st(2 * cfg.ticks_p))
+    assert nxt is not None and nxt.flags == 0 and pos.overruns == 1
+    lockstep = PositionHandler(cfg, get("step").setpoint, "lockstep")
+    monkeypatch.setattr(lockstep.controller, "step", slow)
+    assert lockstep.on_state(st(0)) is not None
+    timed = lockstep.on_state(st(cfg.ticks_p))
+    assert timed is not None and timed.flags == 0 and lockstep.overruns == 0  # lockstep has no clock to overrun

@@ -204,15 +204,6 @@ def test_unconverged_position_solves_are_counted_and_named(tmp_path: Path) -> No
     assert rc == EXIT_CODES[kinds(m)[0]]
 
 
-def test_position_solves_slower_than_h_p_are_overruns(tmp_path: Path) -> None:
-    conf = tmp_path / "n500.toml"
-    conf.write_text('[position]\nsolver = "ipopt"\nN = 500\n')  # IPOPT: about 0.3 s a solve, above h_p
-    rc, m, _ = quadcascade(tmp_path / "run", "run", "--mode", "realtime", "--duration", "4", "--config", str(conf),
-                           timeout=600)
-    assert "overruns" in kinds(m) and "stage_lost" not in kinds(m), m["verdict"]  # slow, but it delivers
-    assert m["position_overruns"] > 0 and rc == EXIT_CODES[kinds(m)[0]]
-
-
 def test_a_crashing_service_is_named_with_its_own_error_and_the_partial_record_kept(tmp_path: Path) -> None:
     # a disturbance of 1e200 rad/s^2 makes the plant's state non-finite at the first step: the plant fails
     r = subprocess.run([sys.executable, "-m", "quadcascade", "run", "--duration", "2", "--disturbance", "1e200",
