@@ -364,16 +364,21 @@ BENCH_RT_PRIORITY = 50  #: the SCHED_FIFO priority of bench-wire's realtime-prio
 
 
 def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str, Any]:
-    """Realtime latency of both controllers and the lockstep real-time factor, services as processes.
+    """Realtime latency of both controllers and the lockstep real-time factor, services as processes,
+    against the host's floor measured first in the same run (:mod:`quadcascade.floor`).
 
     The scenario is ``step``: hover, then the 1 m step at t = 1 s, flown for ``duration`` s. Beside
     the default realtime cascade it flies it pinned (``--pin-cpus``), with the plant and the attitude
     stage at SCHED_FIFO priority :data:`BENCH_RT_PRIORITY` ("fifo"; only where that is permitted,
-    else listed in ``skipped`` with the reason) and without security ("insecure").
+    else listed in ``skipped`` with the reason) and without security ("insecure"). ``hot_us``: the
+    codec hops of :mod:`foundation.hops` timed in a hot loop (:func:`hot_hops_us`), after the runs.
     """
     from foundation import realtime
-    from quadcascade import launch
+    from quadcascade import floor, launch
 
+    base = floor.measure(min(duration, FLOOR_S))
+    if progress:
+        print("bench wire: the floor (UDP echo pair) done", file=sys.stderr, flush=True)
     runs = {}
     fifo = "realtime cascade fifo"
     cases: tuple[tuple[str, Controller, RunMode], ...] = (
@@ -401,60 +406,113 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
                       "verdict": "ok" if m["verdict"]["ok"] else ", ".join(r["kind"] for r in m["verdict"]["reasons"])}
         if progress:
             print(f"bench wire: {name} done", file=sys.stderr, flush=True)
-    return {"duration_s": duration, "runs": runs, "skipped": skipped, "codec_us": _codec_cost_us()}
+    return {"duration_s": duration, "floor_ms": base, "runs": runs, "skipped": skipped,
+            "hot_us": {"signed": hot_hops_us(signed=True), "insecure": hot_hops_us(signed=False)}}
 
 
-def _codec_cost_us(n: int = 5000) -> dict[str, Any]:
-    """Pack + parse of one actuator datagram (HIL + exact TUNNEL), us, with and without MAVLink signing."""
+FLOOR_S = 10.0  #: the longest the floor's echo pairs fly (each)
+#: the hops of foundation.hops that the hot loop times (the codecs' share of a command's round trip)
+HOT_HOPS = ("plant encode", "attitude decode", "attitude encode", "plant decode")
+
+
+def hot_hops_us(signed: bool, n: int = 5000) -> dict[str, dict[str, float | int | None]]:
+    """The codec hops of :mod:`foundation.hops` in a hot loop, us: the same calls on the same
+    messages as the services (the exact wire; signed with a key, or not), none of the loop around them.
+
+    * plant encode: the state's ODOMETRY + TUNNEL framed (``mav.state_messages`` + ``pack``);
+    * attitude decode: that datagram parsed and its state decoded (``parse`` + ``states_from_messages``);
+    * attitude encode: a command's HIL_ACTUATOR_CONTROLS + TUNNEL framed;
+    * plant decode: that datagram parsed (the service's hop ends where its handler starts).
+    """
     import os
 
     from bridge import mavlink_mapping as mav
+    from bridge import security
     from bridge.mavlink_codec import MavCodec, Signing
-    from bridge.messages import ActuatorMsg
+    from bridge.messages import ActuatorMsg, StateMsg
 
-    key, out = os.urandom(32), {}
-    for name, tx_sg, rx_sg in (("unsigned", None, None), ("signed", Signing(key, 2), Signing(key, 1))):
-        tx, rx = MavCodec(mav.ATTITUDE_CTRL, signing=tx_sg), MavCodec(mav.PLANT, signing=rx_sg)
-        times = []
-        for k in range(n):
-            msgs = mav.actuator_messages(ActuatorMsg(k, 0, 0, np.full(4, 500.0)), 1000.0, 1000)
-            t0 = time.perf_counter()
-            assert len(rx.parse(tx.pack(*msgs))) == 2
-            times.append((time.perf_counter() - t0) * 1e6)
-        out[name] = summary(times)
-    return out
+    key = os.urandom(32)
+
+    def sg(c: mav.Component) -> Signing | None:
+        return Signing(key, security.LINK_IDS[c.name]) if signed else None
+    plant_tx, att_rx = MavCodec(mav.PLANT, signing=sg(mav.PLANT)), MavCodec(
+        mav.ATTITUDE_CTRL, signing=sg(mav.ATTITUDE_CTRL), senders=security.ids(mav.PLANT))
+    att_tx, plant_rx = MavCodec(mav.ATTITUDE_CTRL, signing=sg(mav.ATTITUDE_CTRL)), MavCodec(
+        mav.PLANT, signing=sg(mav.PLANT), senders=security.ids(mav.ATTITUDE_CTRL))
+    dt_us, x, omega = 1000, hover_state(), np.full(4, 500.0)
+    times: dict[str, list[float]] = {h: [] for h in HOT_HOPS}
+    perf = time.perf_counter_ns
+    for k in range(n):
+        p0 = perf()
+        state = plant_tx.pack(*mav.state_messages(StateMsg(k, 1, x), dt_us))
+        p1 = perf()
+        assert len(mav.states_from_messages(att_rx.parse(state), dt_us)) == 1
+        p2 = perf()
+        cmd = att_tx.pack(*mav.actuator_messages(ActuatorMsg(k, 1, 1, omega), 1000.0, dt_us))
+        p3 = perf()
+        assert len(plant_rx.parse(cmd)) == 2
+        p4 = perf()
+        for hop, a, b in zip(HOT_HOPS, (p0, p1, p2, p3), (p1, p2, p3, p4), strict=True):
+            times[hop].append((b - a) / 1e3)
+    return {h: summary(v) for h, v in times.items()}
 
 
-def format_hops(name: str, hops_us: dict[str, Any]) -> str:
-    """The per-hop table of one realtime run (foundation.hops), us."""
+def _ratio(a: Any, b: Any) -> float | None:
+    return a / b if isinstance(a, (int, float)) and isinstance(b, (int, float)) and b > 0 else None
+
+
+def _x(v: float | None, width: int = 6) -> str:
+    return f"{v:{width}.1f}x" if v is not None else " " * width + "-"
+
+
+def format_hops(name: str, hops_us: dict[str, Any], hot: dict[str, Any] | None = None) -> str:
+    """The per-hop table of one realtime run (foundation.hops), us; beside each codec hop its
+    hot-loop median (``hot``: :func:`hot_hops_us` of the same run) and the in-service/hot ratio."""
+    hot = hot or {}
     lines = [f"where the control latency goes, {name} (us per command; n = {hops_us['total']['n']}):",
-             f"  {'hop':28s} {'median':>8s} {'q3':>8s} {'p99':>8s} {'max':>9s}"]
+             f"  {'hop':28s} {'median':>8s} {'q3':>8s} {'p99':>8s} {'max':>9s} {'hot loop':>9s} {'ratio':>7s}"]
     for hop, s in hops_us.items():
         if s["n"]:
-            lines.append(f"  {hop:28s} {s['median']:8.1f} {s['q3']:8.1f} {s['p99']:8.1f} {s['max']:9.1f}")
+            h = hot.get(hop, {}).get("median")
+            tail = f" {h:9.1f} {_x(_ratio(s['median'], h))}" if h is not None else ""
+            lines.append(f"  {hop:28s} {s['median']:8.1f} {s['q3']:8.1f} {s['p99']:8.1f} {s['max']:9.1f}{tail}")
     return "\n".join(lines)
+
+
+def floor_ratios(latency: dict[str, Any], floor_ms: dict[str, Any]) -> dict[str, tuple[float | None, float | None]]:
+    """A latency summary's (median, p99) over each floor's of the same run (``python``, ``c``)."""
+    return {lang: (_ratio(latency.get("median"), f.get("median")), _ratio(latency.get("p99"), f.get("p99")))
+            for lang, f in floor_ms.items() if isinstance(f, dict)}
 
 
 def format_wire(res: dict[str, Any]) -> str:
     def f(v: Any) -> str:
         return f"{v:8.3f}" if isinstance(v, (int, float)) else "       -"
 
-    lines = [f"Services as processes on loopback, step scenario (hover, 1 m step at 1 s), {res['duration_s']:g} s",
-             f"{'':22s} {'latency':>9s} {'median':>8s} {'p99':>8s} {'max':>8s} {'n':>7s}  deadline misses  "
-             f"RT factor  MSE cm²"]
+    floor_ms = res.get("floor_ms", {})
+    lines = [f"Services as processes on loopback, step scenario (hover, 1 m step at 1 s), {res['duration_s']:g} s"]
+    for lang, s in floor_ms.items():
+        if isinstance(s, dict):
+            lines.append(f"floor: UDP echo pair at 500 Hz, {lang:6s}: round trip median {f(s['median'])} ms, "
+                         f"p99 {f(s['p99'])} ms (n = {s['n']})")
+    if "c_skipped" in floor_ms:
+        lines.append(f"floor: UDP echo pair in C not flown: {floor_ms['c_skipped']}")
+    lines.append(f"{'':22s} {'latency':>9s} {'median':>8s} {'p99':>8s} {'max':>8s} {'n':>7s}  deadline misses  "
+                 f"RT factor  MSE cm²  x floor (median, p99)")
     for name, r in res["runs"].items():
         for k in ("control", "reference"):
             s = r["latency_ms"][k]
-            tail = (f"  {r['deadline_misses']:15d}  {r['realtime_factor']:9.2f}  {r['mse_cm2']:7.2f}"
-                    if k == "control" else "")
+            tail = ""
+            if k == "control":
+                x = "  ".join(f"{lang} {_x(m, 5)} {_x(p, 5)}" for lang, (m, p) in floor_ratios(s, floor_ms).items())
+                tail = f"  {r['deadline_misses']:15d}  {r['realtime_factor']:9.2f}  {r['mse_cm2']:7.2f}  {x}"
             lines.append(f"{name if k == 'control' else '':22s} {k:>9s} {f(s['median'])} {f(s['p99'])} "
                          f"{f(s['max'])} {s['n']:7d}{tail}")
     for name, why in res.get("skipped", {}).items():
         lines.append(f"{name:22s} not flown: {why}")
+    hot = res.get("hot_us", {})
     for name, r in res["runs"].items():
         if r.get("hops_us"):
-            lines.append(format_hops(name, r["hops_us"]))
-    for name, s in res.get("codec_us", {}).items():
-        lines.append(f"codec pack+parse of one command datagram, {name:8s}: median {s['median']:.1f} us, "
-                     f"p99 {s['p99']:.1f} us")
+            signing = "insecure" if name.endswith("insecure") else "signed"
+            lines.append(format_hops(name, r["hops_us"], hot.get(signing)))
     return "\n".join(lines)

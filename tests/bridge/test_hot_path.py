@@ -219,7 +219,7 @@ def test_fifo_permission_is_read_from_the_capabilities_and_the_rtprio_limit(
 def test_bench_wire_says_which_case_it_could_not_fly() -> None:
     from quadcascade import bench
 
-    res = {"duration_s": 1.0, "runs": {}, "codec_us": {},
+    res = {"duration_s": 1.0, "runs": {},
            "skipped": {"realtime cascade fifo": "SCHED_FIFO needs CAP_SYS_NICE"}}
     assert "realtime cascade fifo  not flown: SCHED_FIFO needs CAP_SYS_NICE" in bench.format_wire(res)
 

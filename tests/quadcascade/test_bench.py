@@ -95,3 +95,54 @@ def test_bench_cli_refuses_bad_arguments_in_one_line(args: list[str], needle: st
     r = subprocess.run([sys.executable, "-m", "quadcascade", "bench", *args], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
+
+
+def _summary(median: float, p99: float, n: int = 10) -> dict[str, float | int]:
+    return {"n": n, "median": median, "q3": median, "p99": p99, "max": p99}
+
+
+def test_bench_wire_takes_each_cases_ratios_to_the_floor_of_the_same_run() -> None:
+    floor = {"python": _summary(0.1, 0.4), "c": _summary(0.05, 0.2)}
+    ratios = bench.floor_ratios(_summary(0.5, 1.0), floor)
+    assert ratios["python"] == pytest.approx((5.0, 2.5)) and ratios["c"] == pytest.approx((10.0, 5.0))
+    assert bench.floor_ratios(_summary(0.5, 1.0), {"python": _summary(0.0, 0.4), "c": None}) == {
+        "python": (None, 2.5)}
+    hops = {h: _summary(30.0, 90.0) for h in ("plant step", *bench.HOT_HOPS, "total")}
+    zero = {"median": None, "p99": None, "max": None, "n": 0}
+    run = {"latency_ms": {"control": _summary(0.5, 1.0), "reference": _summary(2.0, 3.0)}, "deadline_misses": 3,
+           "realtime_factor": 1.0, "mse_cm2": 7.0, "hops_us": hops}
+    res = {"duration_s": 2.0, "floor_ms": {**floor, "c": None, "c_skipped": "no gcc on PATH"},
+           "runs": {"realtime cascade": run, "lockstep cascade": {**run, "latency_ms": {"control": zero,
+                                                                                      "reference": zero}}},
+           "skipped": {}, "hot_us": {"signed": {h: _summary(20.0, 40.0) for h in bench.HOT_HOPS}}}
+    text = bench.format_wire(res)
+    json.dumps(res)
+    assert "floor: UDP echo pair at 500 Hz, python: round trip median    0.100 ms, p99    0.400 ms" in text
+    assert "floor: UDP echo pair in C not flown: no gcc on PATH" in text
+    row = next(line for line in text.splitlines() if line.startswith("realtime cascade "))
+    assert row.endswith("python   5.0x   2.5x")
+    lockstep = next(line for line in text.splitlines() if line.startswith("lockstep cascade "))
+    assert lockstep.endswith("python      -      -")  # no latency: no ratio
+    enc = next(line for line in text.splitlines() if line.strip().startswith("attitude decode"))
+    assert enc.split()[-2:] == ["20.0", "1.5x"]  # the hot loop's median and in-service / hot
+    step = next(line for line in text.splitlines() if line.strip().startswith("plant step"))
+    assert "x" not in step.split("plant step")[1]  # no hot loop for the step: no ratio
+
+
+def test_the_hot_loop_times_the_codec_hops_of_one_command() -> None:
+    for signed in (True, False):
+        hot = bench.hot_hops_us(signed, n=20)
+        assert list(hot) == list(bench.HOT_HOPS) and all(s["n"] == 20 for s in hot.values())
+
+
+def test_the_floor_flies_an_echo_pair_in_python_and_in_c_where_gcc_is() -> None:
+    import shutil
+
+    from quadcascade import floor
+
+    res = floor.measure(0.02)  # ten round trips each
+    assert res["python"]["n"] == 10
+    if shutil.which("gcc"):
+        assert res["c"] is not None and res["c"]["n"] == 10
+    else:
+        assert res["c"] is None and res["c_skipped"] == "no gcc on PATH"
