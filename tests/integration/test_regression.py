@@ -65,7 +65,7 @@ def runs() -> dict[str, dict[str, Any]]:
     """Every case, flown in one child process on the recorded OpenBLAS kernels."""
     if platform.machine() not in ("x86_64", "AMD64"):
         pytest.skip(f"the digests are for x86-64 OpenBLAS kernels; this machine is {platform.machine()}")
-    code = ("import json, sys; sys.path.insert(0, 'tests'); import test_regression as t; "
+    code = ("import json, sys; sys.path[:0] = ['tests', 'tests/integration']; import test_regression as t; "
             "print(json.dumps({n: t._run(n) for n in t.CASES}))")
     env = {**os.environ, "OPENBLAS_CORETYPE": CORETYPE}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=900,
