@@ -1,7 +1,8 @@
 """The plant handler on the wires: its MAVLink links and its two clocks, what the plant
 service's routes and timers call.
 
-* :class:`PlantLinks`: the three MAVLink sockets, the state datagram, the end-of-run messages.
+* :class:`PlantLinks`: the three MAVLink sockets, the state datagram (every one to the attitude
+  stage; to the bridge only the ticks it needs), the end-of-run messages.
 * :class:`Lockstep`: the plant is the clock master (as PX4 SITL's simulator): it sends the state
   of tick k and steps only when the command stamped k arrives, re-sending the state while it
   waits (:class:`Retransmit`: a timeout that adapts to the measured round trip and backs off).
@@ -32,6 +33,7 @@ from foundation.hops import HopLog
 from foundation.rejects import RejectCounter
 from foundation.runtime import Outcome, Runtime, Timer
 from foundation.stats import summary
+from foundation.ticks import position_input
 from plant.handler import PlantHandler
 
 
@@ -88,6 +90,10 @@ class PlantLinks:
             self.out.append(MavConnection(ns.telemetry, mav.PLANT))
         for link in self.out:
             rt.closing(link.close)
+        self.telemetry = self.out[1:]  #: the bridge's link (states only at the ticks it needs)
+        cfg = spec.config
+        self.ticks_p, self.ticks_a = cfg.ticks_p, cfg.ticks_a
+        self.ticks_gcs = cfg.ticks_a * max(1, round(0.5 / mav.TELEMETRY_HZ / cfg.attitude.h))
         self.dt_us = spec.config.sim.dt_us
         self.omega_max = spec.config.airframe.omega_max
         self.exact = spec.wire == "exact"  #: False: ODOMETRY / HIL_ACTUATOR_CONTROLS only (docs/wire.md)
@@ -97,11 +103,20 @@ class PlantLinks:
         self._armed_last = True
 
     def send_state(self, state: StateMsg) -> None:
-        self.send_bytes(self.pack_state(state))
+        self.send_state_bytes(self.pack_state(state), state.tick)
 
     def pack_state(self, state: StateMsg) -> bytes:
         """The one datagram that carries ``state`` to the attitude stage and the bridge."""
         return self.out[0].codec.pack(*mav.state_messages(state, self.dt_us, exact=self.exact))
+
+    def send_state_bytes(self, data: bytes, tick: int) -> None:
+        """A state's datagram to the attitude stage, and to the bridge if it needs that tick
+        (the position stage's, :func:`foundation.ticks.position_input`, and every ``ticks_gcs``, twice
+        the ground station's rate: the bridge relays the newest state to it at its own rate)."""
+        self.out[0].link.send(data)
+        if self.telemetry and (tick % self.ticks_gcs == 0 or position_input(tick, self.ticks_p, self.ticks_a)):
+            for link in self.telemetry:
+                link.link.send(data)
 
     def send_bytes(self, data: bytes) -> None:
         for link in self.out:
@@ -287,7 +302,7 @@ class Realtime(_Clock):
             p1 = perf_ns()
             data = self.links.pack_state(state)
             p2 = perf_ns()
-            self.links.send_bytes(data)
+            self.links.send_state_bytes(data, state.tick)
             self.hops_out.add(state.tick, (p1 - p0) / 1e3, (p2 - p1) / 1e3, (perf_ns() - p2) / 1e3)
         if h.done:
             self.rt.end("done")
