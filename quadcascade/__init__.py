@@ -10,6 +10,7 @@
 * :mod:`quadcascade.faults` -- the fault-injection harness of ``quadcascade run --inject``.
 * :mod:`quadcascade.bench` -- the measured experiments: Table 2, the horizon sweep, the disturbance study.
 * :mod:`quadcascade.bench_memory` -- the services' memory over a long realtime run.
+* :mod:`quadcascade.floor` -- the host's floor for the 500 Hz loop (a UDP echo pair, Python and C).
 * :mod:`quadcascade.secrets` -- ``quadcascade secrets init``: a deployment's credentials.
 * :mod:`quadcascade.paper` -- the paper's figures and tables, run on Dask, resumable, with a report.
 * :mod:`quadcascade.__main__` -- ``python -m quadcascade`` = the ``quadcascade`` command.

@@ -1,5 +1,6 @@
 """The paper's experiments that are measured, not asserted: Table 2, the solvers' growth with the
-horizon, and the disturbance study.
+horizon, and the disturbance study; and ``bench-wire``: the distributed run against the host's
+floor (:mod:`quadcascade.floor`) of the same run, and its codec hops against their hot loop.
 
 These print figures; they are not tests (the machines are shared and noisy). Speeds are compared
 within one run only: the cases alternate and the ratios are taken between cases of the same run.
