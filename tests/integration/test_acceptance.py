@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 
 from attitude_ctrl.handler import AttitudeHandler
-from bridge.messages import ActuatorMsg, StateMsg
+from bridge.messages import CONTROL_COMPLETE, ActuatorMsg, ControlMsg, StateMsg
 from foundation.config import Config
 from foundation.impairment import Impairment
 from foundation.record import CHUNK, TrajectoryLog
 from foundation.scenarios import get
 from foundation.state import PREDICTION_LATE, PREDICTION_SHIFTED, PREDICTION_UNCONVERGED, Prediction, hover_state
+from foundation.ticks import SAMPLE_SPARES, position_input
 from foundation.window import TickWindow
 from model import quadrotor
 from plant.handler import PlantHandler
@@ -300,3 +301,16 @@ def test_position_solves_slower_than_h_p_are_overruns(cfg: Config, monkeypatch: 
     assert lockstep.on_state(st(0)) is not None
     timed = lockstep.on_state(st(cfg.ticks_p))
     assert timed is not None and timed.flags == 0 and lockstep.overruns == 0  # lockstep has no clock to overrun
+
+
+def test_the_position_stage_gets_its_samples_and_four_spares_and_ends_with_the_plant(cfg: Config) -> None:
+    tp, ta = cfg.ticks_p, cfg.ticks_a
+    forwarded = [k for k in range(2 * tp + 20) if position_input(k, tp, ta)]
+    assert forwarded == [s + j * ta for s in (0, tp, 2 * tp) for j in range(SAMPLE_SPARES + 1)]
+    pos = PositionHandler(cfg, get("hover").setpoint, "lockstep")
+    assert pos.on_state(st(0)) is not None and pos.on_state(st(SAMPLE_SPARES * ta)) is None
+    planned = tp - ta  # the run ends before the next sample: the newest state the stage has is h_p behind
+    assert planned > SAMPLE_SPARES * ta + pos.window.slack_ticks
+    assert pos.end_fits(ControlMsg(planned, CONTROL_COMPLETE, planned), planned) is None
+    beyond = tp + ta  # the plant cannot pass tick tp without this stage's answer
+    assert pos.end_fits(ControlMsg(beyond, CONTROL_COMPLETE, beyond), beyond) is not None
