@@ -194,7 +194,7 @@ class Injector:
     def __init__(self, faults: Sequence[Fault], *, zenoh: str, ports: dict[str, int], dt: float, dt_us: int,
                  omega_max: float, planned: int, out: Path,
                  actions: dict[str, Callable[[str, float], None]], secrets: Any = None,
-                 tap: Tap | None = None) -> None:
+                 tap: Tap | None = None, realtime: bool = False) -> None:
         self.pending = sorted((f for f in faults if f.kind not in WIRE_FAULTS), key=lambda f: f.at)
         self.zenoh_endpoint = zenoh
         self.ports = ports
@@ -207,6 +207,8 @@ class Injector:
         self.done: list[dict[str, Any]] = []
         self.error: str | None = None
         self._tick = -1
+        self._seen_at = 0.0  #: monotonic time of the newest state (realtime: the clock runs on between them)
+        self.realtime = realtime
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fault-injector", daemon=True)
 
@@ -227,6 +229,14 @@ class Injector:
             write_json(self.out / "faults.json", {"injected": self.done, "error": self.error,
                                                   "pending": [str(f) for f in self.pending]})
 
+    def now(self) -> int:
+        """The run's tick: the newest state's; in realtime, run on by the wall clock since it came (the
+        bridge forwards only the position stage's states, so a timed fault must not wait for the next
+        sample and land at the moment the position stage starts to solve)."""
+        if not self.realtime or self._tick < 0:
+            return self._tick
+        return self._tick + int((time.monotonic() - self._seen_at) / self.dt)
+
     def _run(self) -> None:
 
         from bridge import keys as keys_mod
@@ -240,8 +250,8 @@ class Injector:
 
             def on_state(sample: Any) -> None:
                 msg = try_decode(sample.payload.to_bytes(), None, StateMsg)
-                if msg is not None and msg.tick < self.planned + 1:  # ignore forgeries, ours included
-                    self._tick = max(self._tick, msg.tick)
+                if msg is not None and msg.tick < self.planned + 1 and msg.tick > self._tick:  # not forgeries
+                    self._tick, self._seen_at = msg.tick, time.monotonic()
 
             def on_any(sample: Any) -> None:
                 self._seen.append(sample.payload.to_bytes())
@@ -251,7 +261,7 @@ class Injector:
             try:
                 while self.pending and not self._stop.is_set():
                     f = self.pending[0]
-                    if self._tick >= round(f.at / self.dt):
+                    if self.now() >= round(f.at / self.dt):
                         self.pending.pop(0)
                         self._inject(f, session, keys)
                     else:
@@ -284,7 +294,7 @@ class Injector:
         return None
 
     def _inject(self, f: Fault, session: Any, keys: Any) -> None:
-        tick = self._tick
+        tick = self.now()
         record: dict[str, Any] = {"fault": str(f), "tick": tick, "t": tick * self.dt, "wall": time.time()}
         if f.kind in PROCESS_FAULTS:
             self.actions[f.kind](f.target, f.value)

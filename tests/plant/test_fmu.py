@@ -491,7 +491,9 @@ def test_mapping_table_other_names_and_units(fmus: Fmus, fmi: int, tmp_path: Pat
     assert validate_fmu(str(third)) == []
     with pytest.raises(FmuError, match="missing input 'omega0'"):
         FmuPlant(third, AF, SIM)
-    mapping = FmuMapping(names=renames,
+    # the renamed FMU still declares rad/s on its rotor inputs (only the names changed), so the rpm
+    # scales contradict its units: flown as given on the user's word (trust_scale), as a mapping must say
+    mapping = FmuMapping(names=renames, trust_scale=True,
                          scale={**{f"omega{i}": rpm for i in range(4)}, "a": rpm**-2, "b": rpm**-2,
                                 "c": rpm**-2, "qw": -1.0, "qx": -1.0, "qy": -1.0, "qz": -1.0})
     builtin = BuiltinPlant(AF, SIM, sigma=SIGMA)
