@@ -84,8 +84,19 @@ COPY --from=meta /tmp/prefix/ /prefix/
 COPY . /prefix/share/quadcascade/src/
 
 # ---------------------------------------------------------------------------------------------
+# compiled: the stages' and the built-in plant's generated C code, compiled at build time (`quadcascade
+# prebuild`), so that no service compiles at container start and a cold `up` does not race the peers'
+# timeouts. The final image finds them through QC_PREBUILT_CACHE (read-only; a config whose code
+# differs still compiles into the qc-cache volume at first use). Re-run on every source change (tens
+# of seconds of gcc).
+FROM ${DEPS_IMAGE} AS compiled
+COPY --from=src /prefix/ /opt/venv/
+RUN /opt/venv/bin/quadcascade prebuild --out /prebuilt
+
+# ---------------------------------------------------------------------------------------------
 FROM ${DEPS_IMAGE}
 ARG UID=1000
+ENV QC_PREBUILT_CACHE=/opt/venv/share/quadcascade/prebuilt
 RUN useradd --create-home --uid "${UID}" --user-group --shell /bin/bash quad
 # the compose file's one-shot "init" (ownership of the mounts) and "check" (the FMU) services
 COPY docker/compose-init.sh /usr/local/bin/qc-compose-init
@@ -95,3 +106,4 @@ CMD ["quadcascade", "--help"]
 # Last, so that a source change only redoes the "src" stage and this one layer
 # (files are owned by root; the venv is read-only for "quad").
 COPY --from=src /prefix/ /opt/venv/
+COPY --from=compiled /prebuilt/ /opt/venv/share/quadcascade/prebuilt/

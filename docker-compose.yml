@@ -56,7 +56,8 @@
 # Security is on by default (docs/security.md): on its first start the bridge makes a fresh
 # set of credentials (`quadcascade secrets init /secrets --keep`) in the qc-secrets volume, which
 # the other services mount read-only and use once the bridge is healthy. `docker-compose down -v`
-# deletes the set (and the qc-cache volume of compiled code). Nothing is baked into the image.
+# deletes the set (and the qc-cache volume of code compiled for a non-default config; the default
+# config's solvers are built into the image). No secret is baked into the image.
 # SECRETS_DIR=folder takes a set made beforehand with `quadcascade secrets init` (by default in
 # ~/.config/quadcascade/secrets: outside the source tree, the build refuses a context holding credentials).
 #

@@ -5,7 +5,8 @@ built-in plant's step (:mod:`plant.simulator`), the attitude RTI and the positio
 SQP-RTI. CasADi's code generator writes the C; gcc compiles it with :data:`CFLAGS` into a shared
 library under ``~/.cache/quadcascade/<kind>/<hash>/`` (``$XDG_CACHE_HOME`` honoured), the hash
 taken over the generated sources, the compiler, its version, the flags and the machine, so an
-identical build never runs gcc twice and a fresh clone builds at first use.
+identical build never runs gcc twice and a fresh clone builds at first use. Libraries built
+beforehand (``quadcascade prebuild``; the container image's) are found through ``$QC_PREBUILT_CACHE``.
 
 :class:`CompiledFunction` calls a generated function through :mod:`ctypes` with every buffer
 (inputs, outputs, integer and real work vectors, the argument pointer arrays) allocated once:
@@ -52,6 +53,11 @@ _SOLVER_LIBS = {"hpipm": ("hpipm", "blasfeo"), "daqp": ("daqp",)}
 
 class CompileError(RunError):
     """A C compiler is missing or failed, or a compiled library does not load."""
+
+
+#: folders (``os.pathsep``-separated) laid out as ``$XDG_CACHE_HOME`` that hold libraries built
+#: beforehand (``quadcascade prebuild --out DIR``; the container image sets it): searched, never written
+PREBUILT_ENV = "QC_PREBUILT_CACHE"
 
 
 def cache_root(kind: str) -> Path:
@@ -111,6 +117,10 @@ def compile_library(so_name: str, files: dict[str, str], c_files: Sequence[str],
     target = cache_dir / key / so_name
     if target.is_file():
         return target
+    for root in filter(None, os.environ.get(PREBUILT_ENV, "").split(os.pathsep)):
+        built = Path(root) / "quadcascade" / cache_dir.name / key / so_name
+        if built.is_file():  # built beforehand (the image's, read-only): the same key, so the same code
+            return built
     compiler = gcc()
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="qc_build_", dir=target.parent) as tmp:

@@ -70,7 +70,17 @@ class PositionHandler:
         return [m for m in msgs if m.tick > hi or m is newest]
 
     def end_fits(self, msg: ControlMsg, planned: int) -> str | None:
-        """Why the plant's end-of-run message does not fit the run this stage flies (None: it fits)."""
+        """Why the plant's end-of-run message does not fit the run this stage flies (None: it fits).
+
+        A realtime stage that has taken no state yet (restarted mid-flight, still joining) takes a
+        completion at the run's planned end: it cannot check the tick against states it never saw,
+        and the word reaches it only over the authenticated Zenoh session, whose access control lets
+        the bridge alone put it (docs/security.md). Refusing it would count the late start as a
+        rejected input; the run's verdict says that the stage was lost, if it was."""
+        if (self.mode == "realtime" and self.newest_state_tick is None and msg.complete
+                and msg.planned == planned and msg.tick == planned):
+            self.events.append(f"the run ended (tick {msg.tick}) before this stage took a state")
+            return None
         return control_fits(msg, planned, self.newest_state_tick, self.window.slack_ticks, self._horizon())
 
     def _horizon(self) -> int:

@@ -4,6 +4,7 @@
 * :mod:`quadcascade.cosim` -- the deterministic in-process co-simulation of the three handlers.
 * :mod:`quadcascade.result` -- ``RunResult``: the record of a run that the whole top layer shares.
 * :mod:`quadcascade.launch` -- the launcher: the four services as OS processes on loopback.
+* :mod:`quadcascade.prebuild` -- the compiled libraries built before any service starts (``quadcascade prebuild``).
 * :mod:`quadcascade.recorder` -- merges a distributed run's records into ``metrics.json``.
 * :mod:`quadcascade.metrics` -- eq. 12's MSE, motor-limit violations, compute times, the verdict.
 * :mod:`quadcascade.report` -- runs to disk (npz, JSON, PNG) and printed tables.

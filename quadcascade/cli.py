@@ -21,7 +21,7 @@ from foundation import config as config_mod
 from foundation import realtime, runargs
 from foundation.errors import EXIT_INTERRUPTED, EXIT_USAGE, QuadcascadeError, UsageError
 from foundation.verdict import Verdict, combine
-from quadcascade import bench_memory
+from quadcascade import bench_memory, prebuild
 from quadcascade import secrets as secrets_mod
 from quadcascade.paper import command as paper_command
 
@@ -132,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench_memory.add_parser(sub)
     secrets_mod.add_parser(sub)
+    prebuild.add_parser(sub)
 
     p = sub.add_parser("paper", help="the paper's figures and tables on Dask, resumable, with a report "
                        "(docs/paper.md)")
@@ -338,7 +339,7 @@ def cmd_fmu(ns: argparse.Namespace, out: TextIO) -> int:
 
 COMMANDS = {"sim": cmd_sim, "run": cmd_run, "compare": cmd_compare, "bench": cmd_bench, "paper": cmd_paper,
             "study": cmd_study, "bench-wire": cmd_bench_wire, "bench-memory": bench_memory.main,
-            "secrets": secrets_mod.main,
+            "secrets": secrets_mod.main, "prebuild": prebuild.cmd_prebuild,
             "params": cmd_params, "fmu": cmd_fmu}
 
 

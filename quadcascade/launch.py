@@ -39,12 +39,16 @@ from typing import Any
 
 from foundation.errors import RunError
 from foundation.runargs import RunSpec
-from foundation.service import PARENT_ENV, PDEATHSIG_ENV, write_json
+from foundation.service import PARENT_ENV, PDEATHSIG_ENV, READY_FILE_ENV, write_json
 from foundation.ticks import ticks_for
-from quadcascade import secrets
+from quadcascade import prebuild, secrets
 from quadcascade.faults import INSIDER_FORGERIES, Fault, Injector, Tap
 
 SERVICES = ("bridge", "position", "attitude", "plant")  #: start order
+#: the plant starts once these say they are ready (sockets and sessions open, solvers loaded), so
+#: that the peers' timeouts count from a start that does not race their start-up (compose's
+#: healthchecks do the same)
+READY_BEFORE_PLANT = ("bridge", "position", "attitude")
 #: each service's module (its ``main``); ``python -m <package>`` runs the same
 MODULES = {"bridge": "bridge.gateway", "position": "position_ctrl.node", "attitude": "attitude_ctrl.node",
            "plant": "plant.node"}
@@ -175,12 +179,30 @@ class Launcher:
                   "bridge.json", "faults.json", "pids.json"):
             (self.out / f).unlink(missing_ok=True)
         for s in SERVICES:
+            if s == "plant":
+                self.wait_ready(READY_BEFORE_PLANT, max(60.0, 6 * self.spec.peer_timeout))
             self._spawn(s, "wb")
+
+    def ready_file(self, s: str) -> Path:
+        return self.out / f".ready-{s}"
+
+    def wait_ready(self, services: tuple[str, ...], timeout: float) -> None:
+        """Until each of ``services`` has written its ready file, one has exited (:meth:`wait` then
+        says why) or ``timeout`` s have passed (the plant then starts anyway and the peers'
+        timeouts tell who never answered)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(self.ready_file(s).exists() for s in services):
+                return
+            if any(self.procs[s].poll() is not None for s in services if s in self.procs):
+                return
+            time.sleep(0.02)
 
     def _spawn(self, s: str, mode: str) -> None:
         main_thread = threading.current_thread() is threading.main_thread()  # else no PDEATHSIG (it is per thread)
+        self.ready_file(s).unlink(missing_ok=True)
         env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid()),
-               PDEATHSIG_ENV: "1" if main_thread else "0"}
+               PDEATHSIG_ENV: "1" if main_thread else "0", READY_FILE_ENV: str(self.ready_file(s))}
         log = open(self.out / f"{s}.log", mode)  # closed in stop()
         old = self._logs.get(s)
         if old is not None:
@@ -292,6 +314,8 @@ class Launcher:
 
     def stop(self, grace: float = 5.0) -> dict[str, int | None]:
         """SIGINT every service still running, SIGKILL after ``grace`` s; return the exit codes."""
+        for s in SERVICES:
+            self.ready_file(s).unlink(missing_ok=True)
         for p in self.procs.values():
             if p.poll() is None:
                 try:
@@ -342,6 +366,7 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
     """
     if check:
         preflight(spec)
+    prebuild.warm(spec.config, spec.controller)  # no service compiles at start-up (quadcascade.prebuild)
     timeout = timeout if timeout is not None else 60.0 + 10.0 * spec.run_duration + 3 * spec.peer_timeout
     forged = {f.target for f in faults if f.kind == "forge"}
     launcher = Launcher(spec, out, extra, insecure=insecure, insider=bool(forged & set(INSIDER_FORGERIES)),

@@ -314,3 +314,16 @@ def test_the_position_stage_gets_its_samples_and_four_spares_and_ends_with_the_p
     assert pos.end_fits(ControlMsg(planned, CONTROL_COMPLETE, planned), planned) is None
     beyond = tp + ta  # the plant cannot pass tick tp without this stage's answer
     assert pos.end_fits(ControlMsg(beyond, CONTROL_COMPLETE, beyond), beyond) is not None
+
+
+def test_a_position_stage_restarted_too_late_takes_the_runs_end_without_a_rejection(cfg: Config) -> None:
+    """Restarted mid-flight, the run ends before it took a state: the completion at the planned end
+    ends it (an event, no rejected input); any other word is still refused."""
+    planned = 40 * cfg.ticks_p
+    pos = PositionHandler(cfg, get("step").setpoint, "realtime")
+    assert pos.end_fits(ControlMsg(planned - 10, CONTROL_COMPLETE, planned), planned) is not None  # not the end
+    assert pos.end_fits(ControlMsg(planned, CONTROL_COMPLETE, planned + 1), planned) is not None  # another run
+    assert pos.end_fits(ControlMsg(planned, CONTROL_COMPLETE, planned), planned) is None
+    assert "before this stage took a state" in pos.events[-1]
+    lockstep = PositionHandler(cfg, get("step").setpoint, "lockstep")
+    assert lockstep.end_fits(ControlMsg(planned, CONTROL_COMPLETE, planned), planned) is not None

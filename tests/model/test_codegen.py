@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import casadi as ca
@@ -216,3 +217,21 @@ def test_without_a_compiler_the_same_functions_run_in_casadi(tmp_path: Path, mon
     np.testing.assert_allclose(compiled[2], interpreted[2], rtol=0, atol=1e-7)  # the position prediction
     np.testing.assert_array_equal(compiled[3], interpreted[3])  # the attitude RTI, 6 steps
     np.testing.assert_array_equal(compiled[4], interpreted[4])
+
+
+def test_a_library_built_beforehand_is_found_read_only_and_never_rebuilt(tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """``quadcascade prebuild --out DIR`` lays DIR out as $XDG_CACHE_HOME; with $QC_PREBUILT_CACHE=DIR
+    a run whose own cache is empty loads that library (no compiler run, nothing written)."""
+    src = {"o.c": "int g(void) { return 7; }"}
+    built = codegen.compile_library("o.so", src, ["o.c"], "key1", tmp_path / "pre" / "quadcascade" / "compiled")
+    own = tmp_path / "own" / "quadcascade" / "compiled"
+    monkeypatch.setenv(codegen.PREBUILT_ENV, f"{tmp_path / 'nothing'}{os.pathsep}{tmp_path / 'pre'}")
+
+    def no_compiler(cmd: list[str], cwd: Path) -> None:
+        raise AssertionError(f"compiled again: {cmd}")
+
+    assert codegen.compile_library("o.so", src, ["o.c"], "key1", own, run=no_compiler) == built
+    assert not own.exists()
+    other = codegen.compile_library("o.so", src, ["o.c"], "key2", own)  # another key: built in the own cache
+    assert other.parent.parent == own and other.is_file()

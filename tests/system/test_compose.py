@@ -57,7 +57,7 @@ class Project:
         self.results = tmp / "results"
         self.results.mkdir()
         self.env = {**os.environ, "RESULTS_DIR": str(self.results), "FMU_DIR": str(tmp / "fmus"),
-                    "PEER_TIMEOUT": "60", **env}
+                    **env}  # the default PEER_TIMEOUT, on a cold cache volume: the solvers come built in the image
         (tmp / "fmus").mkdir(exist_ok=True)
 
     def run(self, *args: str, timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -138,6 +138,10 @@ def test_compose_up_flies_the_step_in_realtime(tmp_path: Path, project: list[Pro
     assert abs(m["mse_cm2"] - lockstep) / lockstep < 0.25, (m["mse_cm2"], lockstep)
     assert m["latency_ms"]["control"]["n"] > 0 and m["latency_ms"]["control"]["median"] > 0
     assert m["latency_ms"]["reference"]["n"] > 0
+    # a cold start compiled nothing: every library the run loaded was built into the image
+    cache = subprocess.run(["docker", "run", "--rm", "--user", "0:0", "-v", f"{p.name}_qc-cache:/cache",
+                            "quadcascade:latest", "find", "/cache", "-name", "*.so"], capture_output=True, text=True)
+    assert cache.returncode == 0 and cache.stdout.strip() == "", (cache.stdout, cache.stderr)
     for f in ("plant.npz", "step-cascade-realtime.png", "events.log", "logs/plant.log", "logs/attitude.log",
               "logs/position.log", "logs/bridge.log"):
         assert (p.results / f).exists(), f
@@ -237,7 +241,9 @@ def test_init_refuses_the_default_uid_for_another_users_folder(tmp_path: Path, i
 
 def test_stopping_the_position_container_holds_and_restarting_resumes(
         tmp_path: Path, project: list[Project]) -> None:
-    p = Project(tmp_path, SCENARIO="step", DURATION="14", RUN_MODE="realtime")
+    # the flight outlasts the restart: a restarted position stage needs 5-10 s on a loaded 2-core
+    # host to come back (container start, imports, Zenoh session; its solver is in the image)
+    p = Project(tmp_path, SCENARIO="step", DURATION="24", RUN_MODE="realtime")
     project.append(p)
     fly_detached(p, 3.0)
     p.run("stop", "-t", "5", "position")
@@ -245,8 +251,8 @@ def test_stopping_the_position_container_holds_and_restarting_resumes(
     time.sleep(2.0)
     p.run("start", "position")
     rc = bridge_exit(p)
-    assert rc == "0", (p.results / "logs" / "bridge.log").read_text()[-2000:]
     m = json.loads((p.results / "metrics.json").read_text())
+    assert rc == "0", (m["verdict"], m.get("rejected"), (p.results / "events.log").read_text()[-3000:])
     assert m["complete"]
     events = (p.results / "events.log").read_text()
     assert "flying the last prediction" in events and "reference back" in events
