@@ -26,10 +26,14 @@
 # Hardened: every service but init runs as QC_UID:QC_GID (default 1000:1000; init refuses the
 # default when the project folder belongs to another non-root user), with cap_drop ALL,
 # no-new-privileges, a read-only root file system and a tmpfs /tmp (exec: the compiled solvers
-# and plant are loaded from there or from the qc-cache volume). plant and attitude (the 2 ms loop)
-# get cpu_shares 4096 against the default 1024: a weight under contention that docker-compose 1.29
-# and compose v2 both pass to the engine (deploy.resources.reservations.cpus has no engine
-# equivalent outside Swarm).
+# and plant are loaded from there or from the qc-cache volume). CPU under contention: plant and
+# attitude (the 2 ms loop) get cpu_shares 4096, position and bridge 2048, against a process's 1024
+# (docker-compose 1.29 and compose v2 both pass it to the engine; deploy.resources.reservations.cpus
+# has no engine equivalent outside Swarm). These weights count against the host's other work only
+# where the containers' cgroups sit beside it: with Docker's cgroupfs driver on cgroup v1 they sit
+# in /docker, which weighs all of them together like ONE process; QC_CGROUP_PARENT=/ puts them at
+# the top level (docs/realtime.md, "Containers on a shared host"; each realtime service says at
+# start-up when its group is capped so).
 #
 # Settings (environment or an .env file next to this file):
 #   QC_UID, QC_GID  the user the services run as (default 1000:1000): export QC_UID=$(id -u) QC_GID=$(id -g)
@@ -52,6 +56,8 @@
 #   SECRETS_DIR=folder  the deployment's credentials (default: the qc-secrets volume, docs/security.md)
 #   GCS_KEY_FILE=/secrets/gcs.key  sign the ground-station link (a key file in the secrets folder)
 #   QC_INSECURE=1  no MAVLink signing, no Zenoh authentication: for debugging only
+#   QC_CGROUP_PARENT=/  the services' cgroups beside the host's processes, each with its own CPU weight
+#     (cgroupfs driver; with the systemd driver a slice, e.g. qc.slice; default: Docker's)
 #
 # Security is on by default (docs/security.md): on its first start the bridge makes a fresh
 # set of credentials (`quadcascade secrets init /secrets --keep`) in the qc-secrets volume, which
@@ -112,6 +118,7 @@ x-ready: &ready
 
 x-service: &service
   <<: *hardened
+  cgroup_parent: ${QC_CGROUP_PARENT:-}
   pull_policy: never  # built by the "init" service (compose v2; docker-compose 1.29 builds init first)
   environment:
     <<: *environment
@@ -174,6 +181,7 @@ services:
       GCS: ${GCS:-}
       QC_GCS_KEY_FILE: ${GCS_KEY_FILE:-}
       QC_ZENOH_CONFIG: /secrets/zenoh/bridge.json5
+    cpu_shares: 2048
     volumes:
       - ${RESULTS_DIR:-./results}:/results
       - ${SECRETS_DIR:-qc-secrets}:/secrets
@@ -199,6 +207,7 @@ services:
     environment:
       <<: *environment
       QC_ZENOH_CONFIG: /secrets/zenoh/position.json5
+    cpu_shares: 2048
     command: ["quadcascade", "position", "--mode", "client", "--connect", "tcp/bridge:7447"]
 
   attitude:

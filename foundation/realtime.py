@@ -12,6 +12,12 @@
   and, on a cgroup-v1 host with RT group scheduling, realtime time for the process's cgroup (Docker:
   the daemon's ``--cpu-rt-runtime`` and the container's ``cpu_rt_runtime``). Where it is refused the
   service stops at start-up with a one-line error saying which of the two is missing.
+* **The CPU weight a container gets** (:func:`cgroup_note`, said once at start-up in a container):
+  on a cgroup-v1 host with Docker's cgroupfs driver every container sits in ``/docker``, whose
+  ``cpu.shares`` (1024) weighs the four containers together like ONE process against the host's
+  other work; a container's own ``cpu_shares`` only splits that share among them. Compose's
+  ``QC_CGROUP_PARENT=/`` puts each container beside the host's processes with its own weight
+  (docs/realtime.md, "Containers on a shared host").
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import ctypes
 import ctypes.util
 import os
 import threading
+from pathlib import Path
 
 from foundation.errors import UsageError
 
@@ -152,7 +159,44 @@ def tune(ns: argparse.Namespace, realtime: bool) -> str:
         done.append(f"SCHED_FIFO priority {prio}")
     if realtime and _set_timer_slack(TIMER_SLACK_NS):
         done.append(f"timer slack {TIMER_SLACK_NS // 1000} us")
-    return ", ".join(done) or "default scheduling"
+    note = cgroup_note() if realtime else None
+    return ", ".join([*done, *([note] if note else [])]) or "default scheduling"
+
+
+def cgroup_note(proc_cgroup: str = "/proc/self/cgroup", root: str = "/sys/fs/cgroup",
+                marker: str = "/.dockerenv") -> str | None:
+    """One line when this process runs in a container whose CPU weight is capped by a shared parent
+    group (the containers together weigh like one process against the host's others); None when it
+    is not in a container, its group sits at the top level, or nothing can be read."""
+    if not Path(marker).exists():
+        return None
+    try:
+        lines = Path(proc_cgroup).read_text().splitlines()
+    except OSError:
+        return None
+    v1 = next((ln.split(":", 2)[2] for ln in lines if ln.count(":") >= 2 and "cpu" in ln.split(":")[1].split(",")),
+              None)
+    path, base, key, default = ((v1, Path(root) / "cpu", "cpu.shares", 1024) if v1 is not None else
+                                (next((ln.split(":", 2)[2] for ln in lines if ln.startswith("0::")), ""),
+                                 Path(root), "cpu.weight", 100))
+    parts = [x for x in path.split("/") if x]
+    if len(parts) < 2:
+        return None  # a child of the root (or a private cgroup namespace): it competes with its own weight
+    own = _read_int(base / path.lstrip("/") / key) or _read_int(base / key)  # inside, the group is mounted at base
+    top = _read_int(base / parts[0] / key)  # the parent is not visible from inside a container
+    if top is not None and top > default:
+        return None
+    weights = f"{key} {own if own is not None else '?'} inside /{parts[0]}"
+    weights += f" ({key} {top})" if top is not None else f" (the host's; Docker's default {key} {default})"
+    return (f"cpu: this container's group has {weights}: under host load the containers together weigh like one "
+            f"process (compose: QC_CGROUP_PARENT=/ on a cgroupfs host, docs/realtime.md)")
+
+
+def _read_int(path: Path) -> int | None:
+    try:
+        return int(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _set_timer_slack(ns: int) -> bool:

@@ -241,3 +241,31 @@ def test_the_fifo_probe_tries_in_its_own_thread_and_says_why_not(monkeypatch: py
     assert "its cgroup has no realtime time" in (realtime.fifo_refusal(50) or "")
     monkeypatch.setattr(os, "sched_setscheduler", lambda *_args: None)
     assert realtime.fifo_refusal(50) is None
+
+
+def test_a_container_capped_by_a_shared_parent_group_says_so_once(tmp_path: Path) -> None:
+    """cgroup v1 with Docker's cgroupfs driver: /docker/<id> weighs the containers together like one
+    process; the note names the weights. Outside a container, at the top level or in a private
+    cgroup namespace: no note."""
+    from foundation import realtime
+
+    marker = tmp_path / "dockerenv"
+    marker.touch()
+    cg = tmp_path / "cgroup"
+    cpu = tmp_path / "sys" / "cpu"
+    (cpu / "docker" / "abc").mkdir(parents=True)
+    (cpu / "docker" / "abc" / "cpu.shares").write_text("4096\n")
+    (cpu / "docker" / "cpu.shares").write_text("1024\n")
+    cg.write_text("3:cpuset:/docker/abc\n1:cpu,cpuacct:/docker/abc\n")
+    note = realtime.cgroup_note(str(cg), str(tmp_path / "sys"), str(marker))
+    assert note is not None and "cpu.shares 4096 inside /docker (cpu.shares 1024)" in note
+    assert "QC_CGROUP_PARENT" in note
+    (cpu / "docker" / "cpu.shares").write_text("8192\n")  # the host gave the group more: nothing to say
+    assert realtime.cgroup_note(str(cg), str(tmp_path / "sys"), str(marker)) is None
+    (cpu / "docker" / "cpu.shares").unlink()  # seen from inside: the parent is not mounted
+    assert "Docker's default" in str(realtime.cgroup_note(str(cg), str(tmp_path / "sys"), str(marker)))
+    cg.write_text("1:cpu,cpuacct:/abc\n")  # QC_CGROUP_PARENT=/: beside the host's processes
+    assert realtime.cgroup_note(str(cg), str(tmp_path / "sys"), str(marker)) is None
+    cg.write_text("0::/\n")  # cgroup v2, private namespace
+    assert realtime.cgroup_note(str(cg), str(tmp_path / "sys"), str(marker)) is None
+    assert realtime.cgroup_note(str(cg), str(tmp_path / "sys"), str(tmp_path / "none")) is None

@@ -108,6 +108,13 @@ def health(p: Project) -> dict[str, str]:
     return out
 
 
+def beside_the_host() -> dict[str, str]:
+    """``QC_CGROUP_PARENT=/`` where Docker's cgroupfs driver allows it: the containers' CPU weights
+    then count against the host's other work (docs/realtime.md); elsewhere Docker's default."""
+    r = subprocess.run(["docker", "info", "--format", "{{.CgroupDriver}}"], capture_output=True, text=True)
+    return {"QC_CGROUP_PARENT": "/"} if r.stdout.strip() == "cgroupfs" else {}
+
+
 def fly_detached(p: Project, seconds: float) -> None:
     """``up -d``, then wait until the plant's clock has run ``seconds`` (about)."""
     p.run("up", "-d", timeout=300)
@@ -243,7 +250,7 @@ def test_stopping_the_position_container_holds_and_restarting_resumes(
         tmp_path: Path, project: list[Project]) -> None:
     # the flight outlasts the restart: a restarted position stage needs 5-10 s on a loaded 2-core
     # host to come back (container start, imports, Zenoh session; its solver is in the image)
-    p = Project(tmp_path, SCENARIO="step", DURATION="24", RUN_MODE="realtime")
+    p = Project(tmp_path, SCENARIO="step", DURATION="24", RUN_MODE="realtime", **beside_the_host())
     project.append(p)
     fly_detached(p, 3.0)
     p.run("stop", "-t", "5", "position")
