@@ -7,6 +7,7 @@
 With ``--gcs`` it is the vehicle's MAVLink router towards the ground station (docs/gcs.md,
 :class:`bridge.relay.GroundStation`): the newest state as the vehicle's telemetry, its own
 heartbeat, the attitude stage's messages out (``gcs/down``), the ground station's up (``gcs/up``).
+With ``--out`` that stream also goes into ``flight.tlog`` (:mod:`bridge.tlog`), with or without ``--gcs``.
 
 It opens the Zenoh session in router mode (no separate ``zenohd``). Routes and timers only
 (:mod:`foundation.runtime`); the decisions (acceptance window, end of the run, events,
@@ -25,6 +26,7 @@ from bridge.links import MavLink, ZenohLink, listen, open_zenoh, publisher, zeno
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
 from bridge.relay import GCS_BEAT_S, GroundStation, TelemetryRelay
 from bridge.session import add_zenoh_args, zenoh_default
+from bridge.tlog import TLOG, TelemetryLog
 from foundation import runargs, runtime, scenarios
 from foundation.rejects import RejectCounter
 from foundation.service import run_service
@@ -50,13 +52,17 @@ def main(argv: list[str] | None = None) -> int:
     cfg = spec.config
     sg = security.signing(ns, mav.BRIDGE)  # no key, no authentication and ACL: one line, before any socket
     keys, zenoh_security = zenoh_start(ns)
-    gcs = GroundStation(ns, cfg.sim.dt_us, scenarios.get(spec.scenario).setpoint) if ns.gcs else None
+    # the ground-station stream: to the ground station (--gcs) and into flight.tlog (with --out), or neither
+    tlog = TelemetryLog(spec.out / TLOG) if spec.out is not None else None
+    gcs = GroundStation(ns, cfg.sim.dt_us, scenarios.get(spec.scenario).setpoint, tlog) \
+        if ns.gcs or tlog is not None else None
     counter = RejectCounter()
     rx = MavConnection(ns.mavlink, mav.BRIDGE, counter, impairment=spec.impairment("bridge"), signing=sg,
                        senders=security.ids(mav.PLANT))
     session = open_zenoh(ns, rt)
     relay = TelemetryRelay(rt, counter, ticks_for(cfg, spec.run_duration), keys.state, publisher(session, keys.state),
                            publisher(session, keys.control), publisher(session, keys.event("bridge")), gcs)
+    relay.tlog = tlog
     listen(session, keys.events_all, rt, relay.on_event)
     listen(session, keys.metrics_all, rt, relay.on_metrics)
     rt.route(MavLink(rx), relay.on_telemetry)  # -> Zenoh states, run control
@@ -65,12 +71,14 @@ def main(argv: list[str] | None = None) -> int:
     if gcs is not None:
         gcs.put_up = publisher(session, keys.gcs_up)
         rt.route(ZenohLink(session, keys.gcs_down, rt), gcs.on_down)  # the vehicle's -> the ground station
-        rt.route(MavLink(gcs.conn), gcs.on_ground)  # the ground station's -> the vehicle (gcs/up)
+        if ns.gcs:  # without a ground station nobody sends up: the stream is for the log only
+            rt.route(MavLink(gcs.conn), gcs.on_ground)  # the ground station's -> the vehicle (gcs/up)
         rt.every(GCS_BEAT_S, gcs.beat)
     rt.log.sink = lambda text: relay.record_event("bridge", text)
     rt.log(f"Zenoh {ns.mode} on {', '.join(ns.listen or ['default'])}; telemetry on {ns.mavlink} -> {keys.state}"
-           + (f"; ground station {ns.gcs}" if ns.gcs else ""))
-    rt.log(f"{security.describe(sg, (mav.PLANT,))}; {zenoh_security}" + ("" if gcs is None else "; " + gcs.describe()))
+           + (f"; ground station {ns.gcs}" if ns.gcs else "") + (f"; telemetry log {tlog.path}" if tlog else ""))
+    rt.log(f"{security.describe(sg, (mav.PLANT,))}; {zenoh_security}"
+           + ("; " + gcs.describe() if ns.gcs and gcs else ""))
     return rt.serve(relay.finish)
 
 

@@ -195,15 +195,20 @@ class UdpLink:
 
 class MavConnection:
     """A :class:`UdpLink` plus a :class:`MavCodec`: send messages, receive validated messages
-    (``signing``, ``senders``, ``refuse_unsigned``: see :class:`MavCodec`)."""
+    (``signing``, ``senders``, ``refuse_unsigned``: see :class:`MavCodec`); ``link``: a link that
+    stands in for the UDP link of ``endpoint`` (:class:`bridge.tlog.TeeLink`)."""
 
-    def __init__(self, endpoint: str | Endpoint, component: Component, counter: RejectCounter | None = None,
+    def __init__(self, endpoint: str | Endpoint | None, component: Component, counter: RejectCounter | None = None,
                  *, remote: tuple[str, int] | None = None, impairment: Impairment[bytes] | None = None,
                  signing: Signing | None = None, senders: Iterable[tuple[int, int]] | None = None,
-                 refuse_unsigned: frozenset[int] = frozenset()) -> None:
+                 refuse_unsigned: frozenset[int] = frozenset(), link: Any = None) -> None:
         # the codec first: its start (MavCodec.since) is before the socket can receive anything
         self.codec = MavCodec(component, counter, signing=signing, senders=senders, refuse_unsigned=refuse_unsigned)
-        self.link = UdpLink(endpoint, remote=remote)
+        if link is None:
+            if endpoint is None:
+                raise EndpointError("a MAVLink connection needs an endpoint or a link")
+            link = UdpLink(endpoint, remote=remote)
+        self.link: UdpLink = link
         #: the fault harness's loss / delay at this receiver (None or inactive: none)
         self.impairment = impairment if impairment is not None and impairment.active else None
         #: wall-clock time (ns) the first datagram of the last :meth:`poll` was in hand (foundation.hops)

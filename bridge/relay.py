@@ -5,7 +5,8 @@
   those the position stage can solve from (:func:`foundation.ticks.position_input`: its samples
   and a few h_a after each; the ground station's telemetry at its own rate), the plant's
   end of the run -> the stages on ``.../control``, every service's events -> stderr and
-  ``events.log``, the stages' statistics as heard on Zenoh, and at the end ``bridge.json``.
+  ``events.log``, the stages' statistics as heard on Zenoh, and at the end ``bridge.json`` (and
+  ``flight.tlog`` closed).
 * :class:`GroundStation`: the vehicle's MAVLink router towards a ground station (docs/gcs.md).
 """
 
@@ -24,8 +25,9 @@ from typing import Any
 from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec
-from bridge.mavlink_udp import MavConnection
+from bridge.mavlink_udp import MavConnection, UdpLink
 from bridge.messages import RUN_FAILED, StateMsg, encode
+from bridge.tlog import TeeLink, TelemetryLog
 from foundation import service
 from foundation.errors import EXIT_OK, EXIT_RUNTIME
 from foundation.rejects import RejectCounter
@@ -50,14 +52,18 @@ class GroundStation:
     once a second; the attitude stage's HEARTBEAT, SYS_STATUS and replies (``gcs/down``) out as
     component 1; the ground station's accepted messages up to the attitude stage (``put_up``,
     ``gcs/up``) with their signed flag. The bridge acts on none of them, and the plant's
-    heartbeat is not forwarded (the simulator is no part of the vehicle)."""
+    heartbeat is not forwarded (the simulator is no part of the vehicle). With ``log`` every frame
+    it sends also goes into ``flight.tlog`` (:mod:`bridge.tlog`); without ``--gcs`` the stream
+    exists for that log only (no socket)."""
 
-    def __init__(self, ns: argparse.Namespace, dt_us: int, setpoint: Setpoint) -> None:
+    def __init__(self, ns: argparse.Namespace, dt_us: int, setpoint: Setpoint,
+                 log: TelemetryLog | None = None) -> None:
         sg = security.gcs_signing(ns)
         self.signed = sg is not None
         self.counter = RejectCounter()
         # signed with its own key if given; never a vehicle-moving command unsigned
         self.conn = MavConnection(ns.gcs, mav.BRIDGE, self.counter, refuse_unsigned=VEHICLE_MOVING,
+                                  link=None if log is None else TeeLink(UdpLink(ns.gcs) if ns.gcs else None, log),
                                   signing=None if sg is None else dataclasses.replace(
                                       sg, allow_unsigned=frozenset({mav.mavlink.MAVLINK_MSG_ID_HEARTBEAT})))
         # the vehicle's messages towards the ground station: component 1, signed like the bridge's own
@@ -123,6 +129,7 @@ class TelemetryRelay:
         self.state_key = state_key  #: named in the first telemetry's log line
         self._lock = threading.Lock()
         self.heard: dict[str, dict[str, Any]] = {}
+        self.tlog: TelemetryLog | None = None  #: flight.tlog of the ground-station stream (closed at the end)
         self.event_log: Path | None = (spec.out / "events.log") if spec.out is not None else None
         if self.event_log is not None:
             self.event_log.parent.mkdir(parents=True, exist_ok=True)
@@ -214,6 +221,8 @@ class TelemetryRelay:
             stages = dict(self.heard)
         gcs = self.gcs
         out = self.rt.spec.out
+        if self.tlog is not None:
+            self.tlog.close()
         if out is not None:
             service.write_json(out / "bridge.json", {
                 "service": "bridge", "relayed": self.relayed, "status": status,
@@ -222,6 +231,7 @@ class TelemetryRelay:
                                                                    if gcs is not None else {})},
                 "gcs_heard": {} if gcs is None else gcs.heard,
                 "gcs_relayed": {"up": 0, "down": 0} if gcs is None else gcs.relayed,
+                "tlog": None if self.tlog is None else self.tlog.record(),
                 "stages_heard": sorted(stages), "stages": stages})
         if status is None:
             if end.failure is None:

@@ -5,6 +5,7 @@
 * :mod:`quadcascade.result` -- ``RunResult``: the record of a run that the whole top layer shares.
 * :mod:`quadcascade.launch` -- the launcher: the four services as OS processes on loopback.
 * :mod:`quadcascade.recorder` -- merges a distributed run's records into ``metrics.json``.
+* :mod:`quadcascade.flightlog` -- ``flight.mcap`` (Foxglove's MCAP) from a run's records; ``quadcascade log``.
 * :mod:`quadcascade.metrics` -- eq. 12's MSE, motor-limit violations, compute times, the verdict.
 * :mod:`quadcascade.report` -- runs to disk (npz, JSON, PNG) and printed tables.
 * :mod:`quadcascade.faults` -- the fault-injection harness of ``quadcascade run --inject``.

@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("params", help="list every parameter with its default, unit and range")
 
+    p = sub.add_parser("log", help="summarise a flight log: a .tlog (MAVLink) or an .mcap (docs/logs.md)")
+    p.add_argument("file", type=Path, metavar="FILE", help="flight.tlog or flight.mcap of a run (or any such log)")
+
     p = sub.add_parser("fmu", help="build or check a plant FMU", add_help=False)
     p.add_argument("fmu_args", nargs=argparse.REMAINDER)
     return parser
@@ -328,6 +331,13 @@ def cmd_params(ns: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
+def cmd_log(ns: argparse.Namespace, out: TextIO) -> int:
+    from quadcascade import flightlog
+
+    out.write("\n".join(flightlog.summary(ns.file)) + "\n")
+    return 0
+
+
 def cmd_fmu(ns: argparse.Namespace, out: TextIO) -> int:
     try:
         from plant.fmu import fmu_main
@@ -339,7 +349,7 @@ def cmd_fmu(ns: argparse.Namespace, out: TextIO) -> int:
 COMMANDS = {"sim": cmd_sim, "run": cmd_run, "compare": cmd_compare, "bench": cmd_bench, "paper": cmd_paper,
             "study": cmd_study, "bench-wire": cmd_bench_wire, "bench-memory": bench_memory.main,
             "secrets": secrets_mod.main,
-            "params": cmd_params, "fmu": cmd_fmu}
+            "params": cmd_params, "fmu": cmd_fmu, "log": cmd_log}
 
 
 SERVICES = ("plant", "attitude", "position", "bridge")

@@ -5,8 +5,10 @@ trajectory) and ``plant.json``, the attitude stage ``attitude.json`` and ``attit
 controls it computed), the position stage ``position.json``, the bridge ``bridge.json``.
 :func:`finalize` merges them -- the same fields as ``quadcascade sim --json`` plus
 ``latency_ms`` and ``deadline_misses`` -- and writes ``metrics.json``, the trajectory and the
-plot beside them. The launcher calls it after the services stop; ``quadcascade bridge`` (in
-compose) calls it when the relay has seen the run end.
+plot beside them, and the flight's time-series log ``flight.mcap`` (:mod:`quadcascade.flightlog`,
+docs/logs.md; the bridge wrote the ground-station log ``flight.tlog``). The launcher calls it
+after the services stop; ``quadcascade bridge`` (in compose) calls it when the relay has seen the
+run end.
 
 The ground-station link's refusals (``rejected.gcs`` of the bridge and the attitude stage:
 unsigned commands, replays, malformed frames from whoever reaches the GCS port) are counted
@@ -28,7 +30,7 @@ from foundation.runargs import RunSpec
 from foundation.service import write_json
 from foundation.stats import summary
 from model import quadrotor
-from quadcascade import metrics, report
+from quadcascade import flightlog, metrics, report
 from quadcascade.faults import load_record as load_faults
 from quadcascade.result import RunResult, controls_per_tick
 
@@ -109,6 +111,17 @@ def _disarmed(plant: dict[str, Any]) -> tuple[str, ...]:
             + (f" (armed again at t = {', '.join(f'{t:.3f}' for t in back)} s)" if back else ""),)
 
 
+def _logs(r: RunResult, m: dict[str, Any], folder: Path, bridge: dict[str, Any]) -> dict[str, Any]:
+    """Write ``flight.mcap``; what went into it and into the bridge's ``flight.tlog`` (``metrics.json`` ``logs``)."""
+    try:
+        counts = flightlog.write_mcap(folder / flightlog.MCAP, r, folder, m.get("events", []), m.get("verdict"))
+        mcap: dict[str, Any] = {"file": flightlog.MCAP, "messages": counts}
+    except (OSError, ValueError, RuntimeError) as exc:  # the run's record stands without it
+        print(f"[recorder] {flightlog.MCAP} not written: {exc}", flush=True)
+        mcap = {"file": None, "error": str(exc)}
+    return {"mcap": mcap, "tlog": bridge.get("tlog")}
+
+
 def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     """Merge the services' records in ``out`` (default ``spec.out``) into ``metrics.json``; return it.
 
@@ -175,6 +188,8 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     m["plant_stats"] = plant
     m["missing_services"] = sorted(set(STAGES) - set(services))
     paths = report.write_run(r, m, folder, stem=f"{spec.scenario}-{spec.controller}-{spec.mode}")
-    m["files"] = [str(p) for p in paths]
+    m["logs"] = _logs(r, m, folder, bridge)
+    m["files"] = [str(p) for p in paths] + [str(folder / f) for f in (flightlog.MCAP, flightlog.TLOG)
+                                            if (folder / f).exists()]
     write_json(folder / "metrics.json", m)
     return m
