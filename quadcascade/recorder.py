@@ -116,7 +116,7 @@ def _logs(r: RunResult, m: dict[str, Any], folder: Path, bridge: dict[str, Any])
     try:
         counts = flightlog.write_mcap(folder / flightlog.MCAP, r, folder, m.get("events", []), m.get("verdict"))
         mcap: dict[str, Any] = {"file": flightlog.MCAP, "messages": counts}
-    except (OSError, ValueError, RuntimeError) as exc:  # the run's record stands without it
+    except (OSError, ValueError, RuntimeError, ImportError) as exc:  # the run's record stands without it
         print(f"[recorder] {flightlog.MCAP} not written: {exc}", flush=True)
         mcap = {"file": None, "error": str(exc)}
     return {"mcap": mcap, "tlog": bridge.get("tlog")}
