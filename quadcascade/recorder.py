@@ -19,6 +19,7 @@ flight. Every other refused input counts towards ``rejected_inputs`` and the ver
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -113,9 +114,11 @@ def _disarmed(plant: dict[str, Any]) -> tuple[str, ...]:
 
 def _logs(r: RunResult, m: dict[str, Any], folder: Path, bridge: dict[str, Any]) -> dict[str, Any]:
     """Write ``flight.mcap``; what went into it and into the bridge's ``flight.tlog`` (``metrics.json`` ``logs``)."""
+    start = time.perf_counter()
     try:
         counts = flightlog.write_mcap(folder / flightlog.MCAP, r, folder, m.get("events", []), m.get("verdict"))
-        mcap: dict[str, Any] = {"file": flightlog.MCAP, "messages": counts}
+        mcap: dict[str, Any] = {"file": flightlog.MCAP, "messages": counts,
+                                "write_s": round(time.perf_counter() - start, 3)}  # a figure, after the flight
     except (OSError, ValueError, RuntimeError, ImportError) as exc:  # the run's record stands without it
         print(f"[recorder] {flightlog.MCAP} not written: {exc}", flush=True)
         mcap = {"file": None, "error": str(exc)}
