@@ -18,7 +18,7 @@
 * :mod:`bridge.relay` -- the bridge's decisions: telemetry -> Zenoh states in the acceptance window, the end
   of the run, events and the stages' statistics, ``bridge.json``; the ground-station link.
 * :mod:`bridge.tlog` -- ``flight.tlog``: the ground-station stream as a standard MAVLink telemetry log
-  (``TelemetryLog``, ``TeeLink``, ``frames``).
+  (``TelemetryLog``, ``TeeLink``, ``tee``, ``frames``).
 * :mod:`bridge.gateway` -- the bridge service (routes and timers): Zenoh router and MAVLink -> Zenoh relay.
 * :mod:`bridge.__main__` -- ``python -m bridge``: the relay.
 

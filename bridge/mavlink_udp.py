@@ -12,7 +12,7 @@ from __future__ import annotations
 import select
 import socket
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, NamedTuple
 
 from bridge.mavlink_codec import MavCodec, Signing
@@ -195,20 +195,21 @@ class UdpLink:
 
 class MavConnection:
     """A :class:`UdpLink` plus a :class:`MavCodec`: send messages, receive validated messages
-    (``signing``, ``senders``, ``refuse_unsigned``: see :class:`MavCodec`); ``link``: a link that
-    stands in for the UDP link of ``endpoint`` (:class:`bridge.tlog.TeeLink`)."""
+    (``signing``, ``senders``, ``refuse_unsigned``: see :class:`MavCodec`); ``link``: makes a link
+    that stands in for the UDP link of ``endpoint`` (:class:`bridge.tlog.TeeLink`), after the codec."""
 
     def __init__(self, endpoint: str | Endpoint | None, component: Component, counter: RejectCounter | None = None,
                  *, remote: tuple[str, int] | None = None, impairment: Impairment[bytes] | None = None,
                  signing: Signing | None = None, senders: Iterable[tuple[int, int]] | None = None,
-                 refuse_unsigned: frozenset[int] = frozenset(), link: Any = None) -> None:
+                 refuse_unsigned: frozenset[int] = frozenset(), link: Callable[[], Any] | None = None) -> None:
         # the codec first: its start (MavCodec.since) is before the socket can receive anything
         self.codec = MavCodec(component, counter, signing=signing, senders=senders, refuse_unsigned=refuse_unsigned)
         if link is None:
             if endpoint is None:
                 raise EndpointError("a MAVLink connection needs an endpoint or a link")
-            link = UdpLink(endpoint, remote=remote)
-        self.link: UdpLink = link
+            self.link = UdpLink(endpoint, remote=remote)
+        else:
+            self.link = link()
         #: the fault harness's loss / delay at this receiver (None or inactive: none)
         self.impairment = impairment if impairment is not None and impairment.active else None
         #: wall-clock time (ns) the first datagram of the last :meth:`poll` was in hand (foundation.hops)

@@ -25,9 +25,9 @@ from typing import Any
 from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec
-from bridge.mavlink_udp import MavConnection, UdpLink
+from bridge.mavlink_udp import MavConnection
 from bridge.messages import RUN_FAILED, StateMsg, encode
-from bridge.tlog import TeeLink, TelemetryLog
+from bridge.tlog import TelemetryLog, tee
 from foundation import service
 from foundation.errors import EXIT_OK, EXIT_RUNTIME
 from foundation.rejects import RejectCounter
@@ -63,7 +63,7 @@ class GroundStation:
         self.counter = RejectCounter()
         # signed with its own key if given; never a vehicle-moving command unsigned
         self.conn = MavConnection(ns.gcs, mav.BRIDGE, self.counter, refuse_unsigned=VEHICLE_MOVING,
-                                  link=None if log is None else TeeLink(UdpLink(ns.gcs) if ns.gcs else None, log),
+                                  link=None if log is None else tee(ns.gcs, log),
                                   signing=None if sg is None else dataclasses.replace(
                                       sg, allow_unsigned=frozenset({mav.mavlink.MAVLINK_MSG_ID_HEARTBEAT})))
         # the vehicle's messages towards the ground station: component 1, signed like the bridge's own

@@ -4,8 +4,8 @@ The standard tlog format (MAVProxy's, QGroundControl's, pymavlink's ``mavlogfile
 an 8-byte big-endian count of microseconds since the UNIX epoch (when the bridge sent it), then
 one raw MAVLink frame. :class:`TelemetryLog` writes every frame of every datagram
 :class:`bridge.relay.GroundStation` sends -- the vehicle's telemetry, the bridge's heartbeat, the
-attitude stage's ``gcs/down`` frames -- through :class:`TeeLink`, which stands in for its UDP
-link: the datagram goes to the ground station if there is one (``--gcs``) and into the log in
+attitude stage's ``gcs/down`` frames -- through :class:`TeeLink` (made by :func:`tee`), which
+stands in for its UDP link: the datagram goes to the ground station if there is one (``--gcs``) and into the log in
 any case. The stream is the bridge's own (20 Hz telemetry, 1 Hz heartbeats, wall clock), so the
 log adds nothing to the 500 Hz loop. Frames with a signature (``--gcs-key``) are logged as sent.
 """
@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import struct
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from bridge.mavlink_udp import UdpLink
 
 TLOG = "flight.tlog"  #: its name in the results folder
 STX_V1, STX_V2 = 0xFE, 0xFD
@@ -111,3 +113,9 @@ class TeeLink:
         if self.link is None:
             raise AttributeError(name)
         return getattr(self.link, name)
+
+
+def tee(endpoint: str | None, log: TelemetryLog) -> Callable[[], TeeLink]:
+    """What makes the ground-station link (``MavConnection(link=...)``, after its codec): the UDP
+    link of ``endpoint`` (None: none) teed into ``log``."""
+    return lambda: TeeLink(UdpLink(endpoint) if endpoint else None, log)
