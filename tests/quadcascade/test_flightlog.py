@@ -238,3 +238,24 @@ def test_log_refuses_a_bad_file_in_one_line_with_exit_2(tmp_path: Path, capfd: p
     assert cli.main(["log", str(path)]) == 2
     err = capfd.readouterr().err
     assert err.count("\n") == 1 and err.startswith("quadcascade log: error: ") and says in err, err
+
+
+def test_signed_frames_are_logged_as_sent_and_read_back_without_the_key(tmp_path: Path) -> None:
+    """--gcs-key: the stream is signed; the tlog keeps the signatures, and a reader without the key reads it."""
+    codec = MavCodec(mav.ATTITUDE_CTRL, signing=Signing(bytes(range(32)), 3))
+    log = TelemetryLog(tmp_path / "flight.tlog")
+    for i in range(5):
+        log.write(codec.pack(*mav.gcs_telemetry(StateMsg(i, 0, hover(i, 1e-3)), 1000, scenarios.get("step").setpoint)),
+                  now_us=T0_US + i)
+    log.close()
+    conn = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    got = []
+    while (m := conn.recv_match()) is not None:
+        got.append(m.get_type())
+    assert got == list(mav.TELEMETRY) * 5
+    data, i, flags = (tmp_path / "flight.tlog").read_bytes(), 0, []
+    while i < len(data):  # the records: 8 bytes of time, then the frame as sent (its signature kept)
+        _, frame = next(frames(data[i + 8:]))
+        flags.append(frame[2])
+        i += 8 + len(frame)
+    assert len(flags) == 20 and all(f & 0x01 for f in flags)
