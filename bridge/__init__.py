@@ -8,6 +8,8 @@
 * :mod:`bridge.session` -- the one Zenoh config builder, the shared CLI flags, ``open_session``
   and ``open_retrying``.
 * :mod:`bridge.security` -- the security flags every service shares and the MAVLink signing they give.
+* :mod:`bridge.sessions_log` -- the Zenoh sessions the router accepted and refused, counted from
+  Zenoh's own log (``SessionWatch``: no certificate, another CA's, wrong credentials, plain TCP).
 * :mod:`bridge.mavlink_mapping` -- what each MAVLink 2 field means: components and HEARTBEAT,
   ODOMETRY, HIL_ACTUATOR_CONTROLS, the exact TUNNEL, run control, the ground station's
   telemetry, PARAM_VALUE and the ``gcs/up`` envelope.

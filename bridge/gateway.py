@@ -8,7 +8,8 @@ With ``--gcs`` it is the vehicle's MAVLink router towards the ground station (do
 :class:`bridge.relay.GroundStation`): the newest state as the vehicle's telemetry, its own
 heartbeat, the attitude stage's messages out (``gcs/down``), the ground station's up (``gcs/up``).
 
-It opens the Zenoh session in router mode (no separate ``zenohd``). Routes and timers only
+It opens the Zenoh session in router mode (no separate ``zenohd``), and counts the sessions
+it refuses from Zenoh's log (:mod:`bridge.sessions_log`: ``bridge.json``'s ``zenoh_sessions``). Routes and timers only
 (:mod:`foundation.runtime`); the decisions (acceptance window, end of the run, events,
 ``bridge.json``, the exit code: 0 if the plant completed the run, 4 if not) are :mod:`bridge.relay`'s.
 Merging the record into ``metrics.json`` is the top layer's recorder's (``quadcascade.recorder``).
@@ -25,6 +26,7 @@ from bridge.links import MavLink, ZenohLink, listen, open_zenoh, publisher, zeno
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
 from bridge.relay import GCS_BEAT_S, GroundStation, TelemetryRelay
 from bridge.session import add_zenoh_args, zenoh_default
+from bridge.sessions_log import SessionWatch
 from foundation import runargs, runtime, scenarios
 from foundation.rejects import RejectCounter
 from foundation.service import run_service
@@ -54,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     counter = RejectCounter()
     rx = MavConnection(ns.mavlink, mav.BRIDGE, counter, impairment=spec.impairment("bridge"), signing=sg,
                        senders=security.ids(mav.PLANT))
+    sessions = SessionWatch(rt.log).start()  # the sessions the router accepts and refuses (Zenoh's log)
     session = open_zenoh(ns, rt)
     relay = TelemetryRelay(rt, counter, ticks_for(cfg, spec.run_duration), keys.state, publisher(session, keys.state),
                            publisher(session, keys.control), publisher(session, keys.event("bridge")), gcs)
@@ -71,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     rt.log(f"Zenoh {ns.mode} on {', '.join(ns.listen or ['default'])}; telemetry on {ns.mavlink} -> {keys.state}"
            + (f"; ground station {ns.gcs}" if ns.gcs else ""))
     rt.log(f"{security.describe(sg, (mav.PLANT,))}; {zenoh_security}" + ("" if gcs is None else "; " + gcs.describe()))
-    return rt.serve(relay.finish)
+    return rt.serve(lambda end: sessions.finish(spec.out, relay.finish(end)))
 
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@
 Every service adds the same command-line flags with :func:`add_zenoh_args`::
 
     --mode {peer,client,router}   Zenoh mode (default peer)
-    --connect ENDPOINT            endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)
-    --listen ENDPOINT             endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)
+    --connect ENDPOINT            endpoint to connect to, e.g. tls/10.0.0.2:7447 (repeatable)
+    --listen ENDPOINT             endpoint to listen on, e.g. tls/0.0.0.0:7447 (repeatable)
     --vehicle ID                  vehicle id of the key expressions (default uav0)
     --zenoh-config FILE           a Zenoh JSON5 config file; the flags above override it
     --multicast-scouting          turn multicast scouting on (it is off by default)
@@ -20,7 +20,7 @@ Choices:
   other peers from it and connects to them directly.
 * There is no ``zenohd`` binary here: any service (or a tiny script) can be the router, since
   the Python package opens sessions in ``router`` mode too. Typical deployment: one process in
-  ``--mode router --listen tcp/0.0.0.0:7447`` and all others ``--connect tcp/<host>:7447``.
+  ``--mode router --listen tls/0.0.0.0:7447`` and all others ``--connect tls/<host>:7447``.
 * ``client`` mode needs ``--connect`` and ``zenoh.open`` fails at once if no router answers;
   ``peer`` mode opens even if the endpoint is not up yet and keeps retrying in the background
   (useful when containers start in any order).
@@ -28,13 +28,16 @@ Choices:
   ``scouting/delay`` (500 ms by default) before returning; pass ``scouting_delay_ms`` to
   :func:`build_config` to shorten that (tests use 0).
 
-Security (docs/security.md): the bridge's router requires user/password authentication
+Security (docs/security.md): every link is TLS with client certificates (mutual TLS,
+``transport/link/tls`` with the set's CA; ``transport/link/protocols`` ``["tls"]``), the bridge's
+router requires user/password authentication
 (``transport/auth/usrpwd`` with a ``dictionary_file``) and enforces an ACL
 (``access_control``, :func:`access_control`: each service puts only its own keys, everything
 else denied); every client carries its own user and password. The files come from
 ``quadcascade secrets init`` (:mod:`quadcascade.secrets`) and are given with
 ``--zenoh-config`` (env ``QC_ZENOH_CONFIG``). :func:`check_security` refuses a configuration
-without them unless ``--insecure``.
+without them unless ``--insecure``; a ``tcp/`` endpoint with a TLS configuration is refused too.
+``--insecure`` turns ``tls/`` endpoints into plain ``tcp/`` and drops the TLS section (debugging only).
 """
 
 from __future__ import annotations
@@ -54,7 +57,10 @@ import zenoh
 from bridge.keys import DEFAULT_VEHICLE, KeyExprError, Keys, keys, validate_vehicle
 from foundation.errors import PeerError, UsageError
 
-DEFAULT_ZENOH = "tcp/127.0.0.1:7447"  #: the bridge's Zenoh router on the loopback layout
+DEFAULT_ZENOH = "tls/127.0.0.1:7447"  #: the bridge's Zenoh router on the loopback layout (tcp/ with --insecure)
+#: the files of ``transport/link/tls`` (a relative path is resolved beside the config file)
+TLS_FILES: tuple[str, ...] = ("root_ca_certificate", "listen_private_key", "listen_certificate",
+                              "connect_private_key", "connect_certificate")
 ZENOH_CONFIG_ENV = "QC_ZENOH_CONFIG"  #: env default of --zenoh-config
 
 MODES: tuple[str, ...] = ("peer", "client", "router")  #: accepted Zenoh modes
@@ -179,10 +185,10 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--mode", choices=MODES, default=None,
                    help="Zenoh mode (default: peer, or the mode of --zenoh-config)")
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", type=_endpoint_arg,
-                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 "
+                   help="Zenoh endpoint to connect to, e.g. tls/127.0.0.1:7447 (tcp/ with --insecure) "
                         "(repeatable or comma-separated)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", type=_endpoint_arg,
-                   help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable or "
+                   help="Zenoh endpoint to listen on, e.g. tls/0.0.0.0:7447 (repeatable or "
                         "comma-separated; default: Zenoh's, router tcp/[::]:7447, peer tcp/[::]:0)")
     g.add_argument("--vehicle", default=DEFAULT_VEHICLE, type=_vehicle_arg, metavar="ID",
                    help=f"vehicle id used in the key expressions (default {DEFAULT_VEHICLE})")
@@ -194,7 +200,8 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(ns: argparse.Namespace) -> zenoh.Config:
-    """The ``zenoh.Config`` described by the flags of :func:`add_zenoh_args`."""
+    """The ``zenoh.Config`` described by the flags of :func:`add_zenoh_args` (and ``--insecure``:
+    :func:`transport_security`)."""
     path = getattr(ns, "zenoh_config", None)
     base = load_config(path) if path else None
     mode = getattr(ns, "mode", None)
@@ -202,21 +209,71 @@ def config_from_args(ns: argparse.Namespace) -> zenoh.Config:
     if base is None:
         mode = mode or "peer"
         multicast = bool(multicast)
-    return build_config(mode, getattr(ns, "connect", None) or (), getattr(ns, "listen", None),
+    conf = build_config(mode, getattr(ns, "connect", None) or (), getattr(ns, "listen", None),
                         multicast_scouting=multicast, base=base)
+    return transport_security(conf, bool(getattr(ns, "insecure", False)))
+
+
+def _has_tls(conf: zenoh.Config) -> bool:
+    tls = _get(conf, "transport/link/tls") or {}
+    return any(tls.get(k) for k in TLS_FILES)
+
+
+def transport_security(conf: zenoh.Config, insecure: bool) -> zenoh.Config:
+    """The links' protocol follows the security. Secure: a configuration with TLS takes only
+    ``tls/`` endpoints (a ``tcp/`` one is a one-line error, never a silent downgrade). ``insecure``:
+    plain TCP for debugging: ``tls/`` endpoints become ``tcp/``, the TLS section and the ACL's binding
+    of certificate names are dropped (user/password and the ACL stay if the config has them)."""
+    def plain(eps: Any) -> Any:  # a list, or Zenoh's per-mode {"router": [...], "peer": [...]}
+        if isinstance(eps, dict):
+            return {m: plain(v) for m, v in eps.items()}
+        return [("tcp/" + e[4:]) if isinstance(e, str) and e.startswith("tls/") else e for e in eps or ()]
+
+    mode = _get(conf, "mode") or "peer"
+
+    def flat(eps: Any) -> list[str]:  # the endpoints of this mode
+        if isinstance(eps, dict):
+            return flat(eps.get(mode))
+        return [str(e) for e in eps or ()]
+
+    if insecure:
+        for key in ("connect/endpoints", "listen/endpoints"):
+            eps = _get(conf, key)
+            if eps and plain(eps) != eps:
+                _insert(conf, key, plain(eps))
+        if _get(conf, "transport/link/protocols") is not None:
+            _insert(conf, "transport/link/protocols", None)
+        for k in TLS_FILES:
+            if _get(conf, f"transport/link/tls/{k}") is not None:
+                _insert(conf, f"transport/link/tls/{k}", None)
+        if _get(conf, "transport/link/tls/enable_mtls") is not None:
+            _insert(conf, "transport/link/tls/enable_mtls", None)
+        subjects = _get(conf, "access_control/subjects")
+        if subjects and any("cert_common_names" in x for x in subjects):
+            _insert(conf, "access_control/subjects",
+                    [{k: v for k, v in x.items() if k != "cert_common_names"} for x in subjects])
+        return conf
+    if _has_tls(conf):
+        for key in ("connect/endpoints", "listen/endpoints"):
+            other = [e for e in flat(_get(conf, key)) if not e.startswith("tls/")]
+            if other:
+                raise SessionConfigError(f"Zenoh endpoint {other[0]!r} is not TLS, but the configuration is: use "
+                                         f"tls/{other[0].split('/', 1)[-1]} (--insecure: plain tcp, debugging only)")
+    return conf
 
 
 def load_config(path: str | Path) -> zenoh.Config:
-    """A Zenoh config file; a relative ``transport/auth/usrpwd/dictionary_file`` is taken relative
-    to the file's folder (so a secrets folder can be mounted anywhere)."""
+    """A Zenoh config file; a relative ``transport/auth/usrpwd/dictionary_file`` or TLS file
+    (:data:`TLS_FILES`) is taken relative to the file's folder (so a secrets folder can be mounted
+    anywhere)."""
     try:
         conf = zenoh.Config.from_file(str(path))
     except (zenoh.ZError, OSError) as exc:
         raise SessionConfigError(f"cannot load Zenoh config file {str(path)!r}: {_zerr(exc)}") from None
-    key = "transport/auth/usrpwd/dictionary_file"
-    dictionary = _get(conf, key)
-    if isinstance(dictionary, str) and dictionary and not Path(dictionary).is_absolute():
-        _insert(conf, key, str(Path(path).resolve().parent / dictionary))
+    for key in ("transport/auth/usrpwd/dictionary_file", *(f"transport/link/tls/{k}" for k in TLS_FILES)):
+        value = _get(conf, key)
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            _insert(conf, key, str(Path(path).resolve().parent / value))
     return conf
 
 
@@ -227,10 +284,34 @@ def _get(conf: zenoh.Config, key: str) -> Any:
         return None
 
 
+RESEED_HINT = ("run `quadcascade secrets init DIR --keep` to add them (a set made before TLS), or --insecure "
+               "(plain tcp, debugging only)")
+
+
+def _tls_line(conf: zenoh.Config, mode: str) -> str | None:
+    """How the links are secured (``None``: no TLS); a one-line error if a TLS file is missing or
+    mutual TLS is half configured."""
+    tls = _get(conf, "transport/link/tls") or {}
+    if not any(tls.get(k) for k in TLS_FILES):
+        return None
+    side = "listen" if mode == "router" else "connect"
+    need = ["root_ca_certificate", f"{side}_private_key", f"{side}_certificate"]
+    missing = [k for k in need if not tls.get(k)]
+    if missing or tls.get("enable_mtls") is not True:
+        what = ", ".join(f"transport/link/tls/{k}" for k in missing) or "transport/link/tls/enable_mtls: true"
+        raise SessionConfigError(f"the Zenoh {mode} configuration has TLS without {what}: mutual TLS needs the CA, "
+                                 f"the {side} key and certificate; {RESEED_HINT}")
+    for k in need:
+        if not Path(tls[k]).is_file():
+            raise SessionConfigError(f"Zenoh TLS file {tls[k]!r} ({k}) does not exist; {RESEED_HINT}")
+    return f"mutual TLS (certificate {Path(tls[need[2]]).stem!r}, CA {Path(tls['root_ca_certificate']).name})"
+
+
 def check_security(conf: zenoh.Config, insecure: bool = False) -> str:
     """One start-up line saying how this session is secured; a one-line :class:`SessionConfigError`
-    if it is not (a router without required authentication and an ACL that denies by default, a
-    client without credentials) and ``insecure`` is not set."""
+    if it is not (a router without TLS, required authentication and an ACL that denies by default, a
+    client without TLS or credentials) and ``insecure`` is not set. (With ``insecure`` the config
+    has been through :func:`transport_security`: plain tcp.)"""
     mode = _get(conf, "mode") or "peer"
     user = _get(conf, "transport/auth/usrpwd/user")
     password = _get(conf, "transport/auth/usrpwd/password")
@@ -238,6 +319,8 @@ def check_security(conf: zenoh.Config, insecure: bool = False) -> str:
     acl = _get(conf, "access_control") or {}
     hint = (f"give --zenoh-config FILE (or {ZENOH_CONFIG_ENV}) from `quadcascade secrets init DIR` "
             "(`quadcascade run` makes its own), or --insecure (debugging only)")
+    tls = _tls_line(conf, mode)
+    plain = "plain TCP, NOT encrypted (--insecure: debugging only)"
     if mode == "router":
         secured = bool(dictionary) and acl.get("enabled") is True and acl.get("default_permission") == "deny"
         if secured:
@@ -245,16 +328,28 @@ def check_security(conf: zenoh.Config, insecure: bool = False) -> str:
                 users = sum(1 for ln in Path(dictionary).read_text().splitlines() if ":" in ln)
             except OSError as exc:
                 raise SessionConfigError(f"Zenoh credentials file {dictionary!r}: {exc}") from None
-            return (f"Zenoh authentication required (user/password, {users} users), access control on "
+            line = (f"Zenoh authentication required (user/password, {users} users), access control on "
                     f"({len(acl.get('rules', []))} rules, everything else denied)")
+            if tls is not None:
+                return f"{line}, over {tls}"
+            if insecure:
+                return f"{line}, {plain}"
+            raise SessionConfigError(f"the Zenoh router configuration has no TLS certificates "
+                                     f"(transport/link/tls); {RESEED_HINT}")
         what = ("authentication (transport/auth/usrpwd/dictionary_file)" if not dictionary
                 else "an access_control that denies by default")
     else:
         if user and password:
-            return f"Zenoh authenticated as {user!r} (user/password)"
+            line = f"Zenoh authenticated as {user!r} (user/password)"
+            if tls is not None:
+                return f"{line}, over {tls}"
+            if insecure:
+                return f"{line}, {plain}"
+            raise SessionConfigError(f"the Zenoh {mode} configuration has no TLS certificates "
+                                     f"(transport/link/tls); {RESEED_HINT}")
         what = "credentials (transport/auth/usrpwd user and password)"
     if insecure:
-        return "Zenoh UNAUTHENTICATED, no access control (--insecure: debugging only)"
+        return "Zenoh UNAUTHENTICATED, no access control, plain TCP (--insecure: debugging only)"
     raise SessionConfigError(f"the Zenoh {mode} configuration has no {what}: {hint}")
 
 
@@ -281,9 +376,11 @@ def rights(k: Keys, insider: bool = False) -> dict[str, dict[str, list[str]]]:
     return r
 
 
-def access_control(k: Keys, insider: bool = False) -> dict[str, Any]:
+def access_control(k: Keys, insider: bool = False, tls: bool = False) -> dict[str, Any]:
     """The router's ``access_control`` section: default deny; each user puts only its keys
-    (ingress), subscribes only to its keys, and receives only those (egress)."""
+    (ingress), subscribes only to its keys, and receives only those (egress). ``tls``: a subject is
+    its user name *and* its certificate's common name (one identity's certificate with another's
+    password gets nothing)."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -303,7 +400,7 @@ def access_control(k: Keys, insider: bool = False) -> dict[str, Any]:
             rules.append({"id": f"{user}-receive", "permission": "allow", "flows": ["egress"], "messages": ["put"],
                           "key_exprs": r["subscribe"]})
             ids += [f"{user}-subscribe", f"{user}-receive"]
-        subjects.append({"id": user, "usernames": [user]})
+        subjects.append({"id": user, "usernames": [user], **({"cert_common_names": [user]} if tls else {})})
         policies.append({"id": user, "rules": ids, "subjects": [user]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

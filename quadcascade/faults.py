@@ -273,20 +273,37 @@ class Injector:
         except Exception as exc:  # the run goes on; the record says the injection failed
             self.error = f"{type(exc).__name__}: {exc}"
 
-    def _config(self, identity: str | None) -> Any:
-        """The client config of ``identity`` (None: no credentials at all)."""
+    def _config(self, identity: str | None, tls: str = "own") -> Any:
+        """The client config of ``identity`` (None: no credentials at all). ``tls``: ``own`` (its
+        certificate), ``none`` (its password and the CA, but no client certificate), ``foreign`` (its
+        password, the CA, and a certificate of the same name from another CA)."""
         from bridge.session import build_config, load_config
 
         base = load_config(self.secrets.zenoh(identity)) if identity and self.secrets is not None else None
-        return build_config("client", [self.zenoh_endpoint], [], base=base)
+        conf = build_config("client", [self.zenoh_endpoint], [], base=base)
+        if base is not None and tls != "own":
+            path = "transport/link/tls/"
+            if tls == "none":
+                for k, v in (("enable_mtls", False), ("connect_private_key", None), ("connect_certificate", None)):
+                    conf.insert_json5(path + k, json.dumps(v))
+            else:
+                from quadcascade.secrets import SecretsSet, make_certificates
 
-    def _open(self, identity: str | None, retry: bool = True) -> Any:
+                assert identity is not None and self.secrets is not None
+                other = SecretsSet(self.secrets.root / "foreign-ca")
+                if not other.cert(identity).exists():
+                    make_certificates(other, [identity])
+                conf.insert_json5(path + "connect_private_key", json.dumps(str(other.key(identity))))
+                conf.insert_json5(path + "connect_certificate", json.dumps(str(other.cert(identity))))
+        return conf
+
+    def _open(self, identity: str | None, retry: bool = True, tls: str = "own") -> Any:
         """A Zenoh session as ``identity``, retrying (the router may not be up yet) if ``retry``."""
         import zenoh as z
 
         while not self._stop.is_set():
             try:
-                return z.open(self._config(identity))
+                return z.open(self._config(identity, tls))
             except z.ZError:
                 if not retry:
                     raise
@@ -343,11 +360,16 @@ class Injector:
         #: the identity that holds credentials but not the right to put this
         identity = {"reference": "attitude", "state": "position", "metrics": "observer"}[what]
         out: dict[str, Any] = {}
-        for who in (None, identity):
-            label = "unauthenticated" if who is None else f"as {who}"
+        # over TLS also: the identity's password without a client certificate, and with another CA's
+        attempts: list[tuple[str | None, str, str]] = [(None, "own", "unauthenticated")]
+        if self.secrets is not None:
+            attempts += [(identity, "none", f"as {identity} without certificate"),
+                         (identity, "foreign", f"as {identity} with another CA's certificate")]
+        attempts.append((identity, "own", f"as {identity}"))
+        for who, tls, label in attempts:
             puts = self._zenoh_forgery(what, self._tick, keys)
             try:
-                s = self._open(who, retry=False) if (who or self.secrets is not None) else None
+                s = self._open(who, retry=False, tls=tls) if (who or self.secrets is not None) else None
                 if s is None:  # insecure run: an unauthenticated session is just a session
                     s = z.open(self._config(None))
             except z.ZError as exc:

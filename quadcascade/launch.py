@@ -138,7 +138,7 @@ class Launcher:
         names = ("plant", "attitude", "bridge", *(("tap",) if tap else ()))
         udp = dict(zip(names, free_ports(socket.SOCK_DGRAM, len(names)), strict=True))
         zenoh_port = free_ports(socket.SOCK_STREAM, 1)[0]
-        self.zenoh = f"tcp/127.0.0.1:{zenoh_port}"
+        self.zenoh = f"{'tcp' if insecure else 'tls'}/127.0.0.1:{zenoh_port}"  # TLS unless --insecure
         self.ports = udp
         self.commands = self._commands(udp)
 

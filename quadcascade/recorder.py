@@ -11,7 +11,10 @@ compose) calls it when the relay has seen the run end.
 The ground-station link's refusals (``rejected.gcs`` of the bridge and the attitude stage:
 unsigned commands, replays, malformed frames from whoever reaches the GCS port) are counted
 apart (``rejected_gcs``) and do not fail the run: they were refused before they reached the
-flight. Every other refused input counts towards ``rejected_inputs`` and the verdict.
+flight. Every other refused input counts towards ``rejected_inputs`` and the verdict. The Zenoh
+sessions the router refused (``bridge.json``'s ``zenoh_sessions``: no certificate, another CA's,
+wrong credentials, plain TCP on the TLS port) are ``zenoh_refused``, apart too: a refused session
+never reached the flight.
 """
 
 from __future__ import annotations
@@ -127,6 +130,10 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     att, pos = services.get("attitude", {}), services.get("position", {})
     rejected = sum(_rejections(d) for d in (*services.values(), plant, bridge))
     rejected_gcs = sum(_rejections(d, GCS_LINK) for d in (*services.values(), bridge))
+    sessions: dict[str, Any] = bridge.get("zenoh_sessions") or {}
+    if not isinstance(sessions, dict):
+        sessions = {}
+    zenoh_refused = int(sessions.get("refused_total", 0) or 0)
     incomplete, failsafe, lost = _reasons(plant, att, services)
     run_counts = verdict.Counts(position_solves=int(pos.get("solves", 0)),
                                 solver_failures=int(pos.get("solver_failures", 0)),
@@ -139,7 +146,8 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
                           failsafe=failsafe, stages_lost=lost, disarmed=_disarmed(plant))
         m: dict[str, Any] = {"scenario": spec.scenario, "controller": spec.controller, "mode": spec.mode,
                              "complete": False, "mse_cm2": None, "samples": 0, "verdict": v.to_dict(),
-                             "rejected_inputs": rejected, "rejected_gcs": rejected_gcs, "faults": faults,
+                             "rejected_inputs": rejected, "rejected_gcs": rejected_gcs,
+                             "zenoh_refused": zenoh_refused, "zenoh_sessions": sessions, "faults": faults,
                              "plant_stats": plant,
                              "services": services, "missing_services": sorted(set(STAGES) - set(services)),
                              "files": []}
@@ -154,6 +162,8 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
                                                  disarmed=_disarmed(plant)))
     m["rejected_inputs"] = rejected
     m["rejected_gcs"] = rejected_gcs
+    m["zenoh_refused"] = zenoh_refused  # sessions the router refused (bridge.sessions_log): not the flight's
+    m["zenoh_sessions"] = sessions
     m["position_overruns"] = run_counts.overruns
     none = summary([])
     m["mode"] = spec.mode

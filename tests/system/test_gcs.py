@@ -425,7 +425,7 @@ def test_only_the_bridge_speaks_for_the_ground_station_and_only_the_attitude_sta
 
     s = secrets.init(tmp_path / "s")
     k = keys()
-    endpoint = f"tcp/127.0.0.1:{free_ports(socket.SOCK_STREAM, 1)[0]}"
+    endpoint = f"tls/127.0.0.1:{free_ports(socket.SOCK_STREAM, 1)[0]}"
     router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0,
                                      base=load_config(s.zenoh("bridge"))))
     sessions: list[Any] = []

@@ -166,7 +166,7 @@ def test_the_router_refuses_strangers_and_its_acl_lets_each_identity_put_only_it
 
     s = secrets.init(tmp_path / "s")
     k = keys()
-    endpoint = f"tcp/127.0.0.1:{free_ports(__import__('socket').SOCK_STREAM, 1)[0]}"
+    endpoint = f"tls/127.0.0.1:{free_ports(__import__('socket').SOCK_STREAM, 1)[0]}"
     router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0,
                                      base=load_config(s.zenoh("bridge"))))
     try:
