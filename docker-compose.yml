@@ -19,7 +19,7 @@
 # Start order (healthchecks, both compose implementations): init (root with CHOWN, DAC_OVERRIDE and
 # FOWNER only: makes ./results and hands it, the secrets and the compile cache to QC_UID:QC_GID) ->
 # check (`quadcascade fmu check` of PLANT_FMU and PLANT_MAP; nothing for the built-in plant) ->
-# bridge (healthy: Zenoh router accepting TCP on 7447 and MAVLink socket open) -> position and
+# bridge (healthy: Zenoh router listening for TLS on 7447 and MAVLink socket open) -> position and
 # attitude (healthy: session and sockets open) -> plant. A bad FMU or mapping stops `up` before any
 # co-simulation service starts.
 #
@@ -51,11 +51,14 @@
 #   INJECT_LOSS=P  INJECT_DELAY_MS=MS  every receiver drops (seeded by SEED) / delays its inputs
 #   SECRETS_DIR=folder  the deployment's credentials (default: the qc-secrets volume, docs/security.md)
 #   GCS_KEY_FILE=/secrets/gcs.key  sign the ground-station link (a key file in the secrets folder)
-#   QC_INSECURE=1  no MAVLink signing, no Zenoh authentication: for debugging only
+#   QC_INSECURE=1  no MAVLink signing, Zenoh over plain tcp instead of TLS: for debugging only
 #
 # Security is on by default (docs/security.md): on its first start the bridge makes a fresh
-# set of credentials (`quadcascade secrets init /secrets --keep`) in the qc-secrets volume, which
-# the other services mount read-only and use once the bridge is healthy. `docker-compose down -v`
+# set of credentials (`quadcascade secrets init /secrets --keep`: MAVLink key, Zenoh passwords,
+# a CA and a TLS certificate per service) in the qc-secrets volume, which the other services
+# mount read-only and use once the bridge is healthy. Zenoh runs over mutual TLS (the endpoints
+# are tls/...; the router's certificate is valid for the name "bridge"); a volume made before TLS
+# gets its certificates added by the same `--keep` on the next `up`. `docker-compose down -v`
 # deletes the set (and the qc-cache volume of compiled code). Nothing is baked into the image.
 # SECRETS_DIR=folder takes a set made beforehand with `quadcascade secrets init` (by default in
 # ~/.config/quadcascade/secrets: outside the source tree, the build refuses a context holding credentials).
@@ -181,14 +184,15 @@ services:
       - "host.docker.internal:host-gateway"
     healthcheck:
       <<: *ready
-      # ready, and the Zenoh router accepts TCP
-      test: ["CMD", "bash", "-c", "test -f /tmp/qc-ready && exec 3<>/dev/tcp/127.0.0.1/7447"]
+      # ready: written once the router listens (zenoh.open returns only then). No TCP probe of
+      # 7447: a connection closed before the TLS handshake is a refused session in the bridge's count
+      test: ["CMD", "test", "-f", "/tmp/qc-ready"]
     command:
       - sh
       - -c
       - >-
         quadcascade secrets init /secrets --keep >/dev/null &&
-        exec quadcascade bridge --mode router --listen tcp/0.0.0.0:7447
+        exec quadcascade bridge --mode router --listen tls/0.0.0.0:7447
         --mavlink-listen udpin:0.0.0.0:14562
 
   position:
@@ -198,7 +202,7 @@ services:
     environment:
       <<: *environment
       QC_ZENOH_CONFIG: /secrets/zenoh/position.json5
-    command: ["quadcascade", "position", "--mode", "client", "--connect", "tcp/bridge:7447"]
+    command: ["quadcascade", "position", "--mode", "client", "--connect", "tls/bridge:7447"]
 
   attitude:
     <<: *service
@@ -208,7 +212,7 @@ services:
     environment:
       <<: *environment
       QC_ZENOH_CONFIG: /secrets/zenoh/attitude.json5
-    command: ["quadcascade", "attitude", "--mode", "client", "--connect", "tcp/bridge:7447",
+    command: ["quadcascade", "attitude", "--mode", "client", "--connect", "tls/bridge:7447",
               "--mavlink-listen", "udpin:0.0.0.0:14561", "--mavlink-plant", "udpout:plant:14560"]
 
   plant:

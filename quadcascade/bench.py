@@ -371,8 +371,10 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
     The scenario is ``step``: hover, then the 1 m step at t = 1 s, flown for ``duration`` s. Beside
     the default realtime cascade it flies it pinned (``--pin-cpus``), with the plant and the attitude
     stage at SCHED_FIFO priority :data:`BENCH_RT_PRIORITY` ("fifo"; only where that is permitted,
-    else listed in ``skipped`` with the reason) and without security ("insecure"). ``hot_us``: the
-    codec hops of :mod:`foundation.hops` timed in a hot loop (:func:`hot_hops_us`), after the runs.
+    else listed in ``skipped`` with the reason) and without security ("insecure": unsigned MAVLink,
+    Zenoh over plain tcp instead of mutual TLS). ``hot_us``: the codec hops of :mod:`foundation.hops`
+    timed in a hot loop (:func:`hot_hops_us`), after the runs; ``zenoh_rtt_ms``: a Zenoh round trip
+    over mutual TLS and over plain tcp, alternated in the same run (:func:`zenoh_round_trips`).
     """
     from foundation import realtime
     from quadcascade import floor, launch
@@ -407,8 +409,85 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
                       "verdict": "ok" if m["verdict"]["ok"] else ", ".join(r["kind"] for r in m["verdict"]["reasons"])}
         if progress:
             print(f"bench wire: {name} done", file=sys.stderr, flush=True)
+    zenoh_rtt = zenoh_round_trips(out / "zenoh-rtt")
+    if progress:
+        print("bench wire: Zenoh round trips, TLS and plain tcp, done", file=sys.stderr, flush=True)
     return {"duration_s": duration, "floor_ms": base, "runs": runs, "skipped": skipped,
-            "hot_us": {"signed": hot_hops_us(signed=True), "insecure": hot_hops_us(signed=False)}}
+            "hot_us": {"signed": hot_hops_us(signed=True), "insecure": hot_hops_us(signed=False)},
+            "zenoh_rtt_ms": zenoh_rtt}
+
+
+ZENOH_RTT_BYTES = 256 + 136 * 20  #: a reference (Prediction, N = 20) on the wire: the round trip's payload
+ZENOH_RTT_LINKS = ("tls", "tcp")  #: mutual TLS with the run's credentials, and plain tcp without any (--insecure)
+
+
+def zenoh_round_trip(link: str, n: int, folder: Path) -> list[float]:
+    """``n`` round trips, ms, of a :data:`ZENOH_RTT_BYTES` payload between a client and the router
+    on loopback: the client puts it as the position stage does its references, the router's own
+    session puts it back on the state key, the client takes it as the position stage its states.
+    ``link``: ``tls`` (a fresh secrets set in ``folder``: mutual TLS, user/password, the ACL) or
+    ``tcp`` (no credentials, as ``--insecure``)."""
+    import socket
+    import threading
+
+    import zenoh
+
+    from bridge.keys import keys
+    from bridge.session import build_config, load_config
+    from quadcascade import launch
+    from quadcascade import secrets as secrets_mod
+
+    port = launch.free_ports(socket.SOCK_STREAM, 1)[0]
+    endpoint = f"{link}/127.0.0.1:{port}"
+    router_base = client_base = None
+    if link == "tls":
+        s = secrets_mod.init(folder, force=True)
+        router_base, client_base = load_config(s.zenoh("bridge")), load_config(s.zenoh("position"))
+    k = keys()
+    router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0, base=router_base))
+    try:
+        echo = router.declare_publisher(k.state)
+        back = router.declare_subscriber(k.reference, lambda sample: echo.put(sample.payload))
+        client = zenoh.open(build_config("client", [endpoint], [], base=client_base))
+        try:
+            got = threading.Event()
+            sub = client.declare_subscriber(k.state, lambda _sample: got.set())
+            pub = client.declare_publisher(k.reference)
+            payload = bytes(ZENOH_RTT_BYTES)
+            deadline = time.monotonic() + 10.0
+            while not got.is_set() and time.monotonic() < deadline:  # the routes are up once one comes back
+                pub.put(payload)
+                got.wait(0.05)
+            if not got.is_set():
+                raise RuntimeError(f"no round trip over {endpoint} within 10 s")
+            times: list[float] = []
+            for _ in range(n):
+                got.clear()
+                t0 = time.perf_counter_ns()
+                pub.put(payload)
+                if got.wait(1.0):
+                    times.append((time.perf_counter_ns() - t0) / 1e6)
+                time.sleep(0.002)  # the position stage's pace is slower still; a burst would only queue
+            sub.undeclare()
+        finally:
+            client.close()
+        back.undeclare()
+    finally:
+        router.close()
+    return times
+
+
+def zenoh_round_trips(folder: Path, n: int = 2000, rounds: int = 4) -> dict[str, Any]:
+    """Mutual TLS against plain tcp (:func:`zenoh_round_trip`) in the same run, alternated in
+    ``rounds`` blocks so that a change of the machine's load falls on both: per link, the summary
+    of every round trip (ms) and how many were lost (none came back within 1 s)."""
+    per = max(1, n // rounds)
+    times: dict[str, list[float]] = {link: [] for link in ZENOH_RTT_LINKS}
+    for r in range(rounds):
+        for link in ZENOH_RTT_LINKS if r % 2 == 0 else ZENOH_RTT_LINKS[::-1]:
+            times[link] += zenoh_round_trip(link, per, folder / f"secrets-{r}")
+    return {"bytes": ZENOH_RTT_BYTES, "n": per * rounds,
+            **{link: {**summary(v), "lost": per * rounds - len(v)} for link, v in times.items()}}
 
 
 FLOOR_S = 10.0  #: the longest the floor's echo pairs fly (each)
@@ -511,6 +590,16 @@ def format_wire(res: dict[str, Any]) -> str:
                          f"{f(s['max'])} {s['n']:7d}{tail}")
     for name, why in res.get("skipped", {}).items():
         lines.append(f"{name:22s} not flown: {why}")
+    rtt = res.get("zenoh_rtt_ms")
+    if rtt:
+        lines.append(f"Zenoh round trip client <-> router on loopback, {rtt['bytes']} B each way (a reference), "
+                     f"n = {rtt['n']} per link, alternated:")
+        for link, label in (("tls", "mutual TLS (secure)"), ("tcp", "plain tcp (--insecure)")):
+            t = rtt[link]
+            lines.append(f"  {label:24s} median {f(t['median'])} ms  q3 {f(t['q3'])}  p99 {f(t['p99'])}  "
+                         f"max {f(t['max'])}  lost {t['lost']}")
+        ratio = _ratio(rtt["tls"]["median"], rtt["tcp"]["median"])
+        lines.append(f"  TLS / tcp median: {_x(ratio)}")
     hot = res.get("hot_us", {})
     for name, r in res["runs"].items():
         if r.get("hops_us"):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,3 +147,14 @@ def test_the_floor_flies_an_echo_pair_in_python_and_in_c_where_gcc_is() -> None:
         assert res["c"] is not None and res["c"]["n"] == 10
     else:
         assert res["c"] is None and res["c_skipped"] == "no gcc on PATH"
+
+
+def test_bench_wire_times_zenoh_over_tls_and_plain_tcp_in_the_same_run(tmp_path: Path) -> None:
+    """The secure and the insecure link both carry every round trip (their times are printed, not asserted)."""
+    res = bench.zenoh_round_trips(tmp_path, n=40, rounds=2)
+    assert res["n"] == 40 and res["bytes"] == bench.ZENOH_RTT_BYTES
+    for link in ("tls", "tcp"):
+        assert res[link]["n"] + res[link]["lost"] == 40 and res[link]["n"] >= 30, res[link]
+    assert (tmp_path / "secrets-0" / "tls" / "ca.pem").is_file()  # the TLS case flew with a set of its own
+    text = bench.format_wire({"duration_s": 1.0, "runs": {}, "zenoh_rtt_ms": res})
+    assert "mutual TLS (secure)" in text and "plain tcp (--insecure)" in text and "TLS / tcp median" in text

@@ -1,4 +1,4 @@
-"""The services as real processes on loopback (MAVLink over UDP, Zenoh over TCP). Marked slow.
+"""The services as real processes on loopback (MAVLink over UDP, Zenoh over TLS). Marked slow.
 
 Each test starts its own four processes on free ports and stops them, whatever happens.
 """

@@ -1,14 +1,20 @@
-"""Authenticated wires (docs/security.md): MAVLink 2 signing, Zenoh authentication and ACL, on by default.
+"""Authenticated wires (docs/security.md): MAVLink 2 signing, Zenoh over mutual TLS with authentication
+and ACL, on by default.
 
-The first tests check the pieces in process (the codec, the key files, the secrets set, a
-router with the generated ACL); the slow ones fly ``quadcascade run --inject forge:...`` and
-compare with a clean run: lockstep bit-identical, realtime MSE within 5 %.
+The first tests check the pieces in process (the codec, the key files, the secrets set and its
+certificates, a router with the generated ACL and TLS, the bridge's count of refused sessions);
+the slow ones fly ``quadcascade run --inject forge:...`` and compare with a clean run: lockstep
+bit-identical, realtime MSE within 5 %.
 """
 
 from __future__ import annotations
 
+import datetime
 import json
 import os
+import shutil
+import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -19,14 +25,14 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from helpers import rejected_by
+from helpers import rejected_by, wait_for_line
 
 from bridge import mavlink_mapping as mav
 from bridge.keys import keys
 from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec, Signing
 from bridge.messages import ActuatorMsg
 from bridge.security import KeyFileError, read_key
-from bridge.session import SessionConfigError, build_config, check_security, load_config
+from bridge.session import ZENOH_USERS, SessionConfigError, build_config, check_security, load_config
 from foundation import errors
 from quadcascade import secrets
 
@@ -201,6 +207,208 @@ def test_the_router_refuses_strangers_and_its_acl_lets_each_identity_put_only_it
         router.close()
 
 
+# -- TLS: the certificates, the router's refusals, the bridge's count -------------------------------
+
+
+def test_secrets_init_makes_a_ca_and_a_valid_certificate_per_identity(tmp_path: Path) -> None:
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    s = secrets.init(tmp_path / "s", router_hosts=["gw.example", "10.1.2.3"])
+    ca = x509.load_pem_x509_certificate(s.ca.read_bytes())
+    assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    now = datetime.datetime.now(datetime.UTC)
+    identities = ("bridge", *ZENOH_USERS)
+    for who in identities:
+        cert = x509.load_pem_x509_certificate(s.cert(who).read_bytes())
+        cert.verify_directly_issued_by(ca)  # signed by the set's CA (raises otherwise)
+        key = serialization.load_pem_private_key(s.key(who).read_bytes(), None)
+        assert key.public_key().public_numbers() == cert.public_key().public_numbers()  # type: ignore[union-attr]
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == who
+        assert cert.not_valid_before_utc <= now <= cert.not_valid_after_utc
+        assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+        eku = list(cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value)
+        assert eku == [ExtendedKeyUsageOID.SERVER_AUTH if who == "bridge" else ExtendedKeyUsageOID.CLIENT_AUTH]
+        for f in (s.cert(who), s.key(who)):
+            assert stat.S_IMODE(f.stat().st_mode) == 0o600, f
+    router = x509.load_pem_x509_certificate(s.cert("bridge").read_bytes())
+    alt = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert set(alt.get_values_for_type(x509.DNSName)) == {"bridge", "localhost", "gw.example"}
+    assert {str(a) for a in alt.get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "::1", "10.1.2.3"}
+    # the CA's private key is not kept: nothing in tls/ but the CA's certificate and the identities' files
+    assert sorted(p.name for p in s.ca.parent.iterdir()) == sorted(
+        ["ca.pem", *(f"{who}.{ext}" for who in identities for ext in ("pem", "key"))])
+    assert stat.S_IMODE(s.ca.parent.stat().st_mode) == 0o700
+    if shutil.which("openssl"):  # and OpenSSL agrees
+        r = subprocess.run(["openssl", "verify", "-CAfile", str(s.ca), *(str(s.cert(w)) for w in identities)],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+    other = secrets.init(tmp_path / "other")  # every set its own CA
+    assert other.ca.read_bytes() != s.ca.read_bytes()
+    with pytest.raises(Exception):  # noqa: B017 (cryptography raises InvalidSignature or ValueError)
+        x509.load_pem_x509_certificate(other.cert("position").read_bytes()).verify_directly_issued_by(ca)
+
+
+def _strip_tls(s: secrets.SecretsSet) -> None:
+    """Make ``s`` look like a set from before TLS: no tls/, configs without their TLS section."""
+    shutil.rmtree(s.ca.parent)
+    for who in ("bridge", *ZENOH_USERS):
+        conf = json.loads(s.zenoh(who).read_text())
+        del conf["transport"]["link"]
+        for subject in conf.get("access_control", {}).get("subjects", []):
+            subject.pop("cert_common_names", None)
+        s.zenoh(who).write_text(json.dumps(conf))
+
+
+def test_a_set_made_before_tls_is_refused_with_one_line_and_secrets_init_keep_adds_the_certificates(
+        tmp_path: Path) -> None:
+    d = tmp_path / "s"
+    s = secrets.init(d)
+    _strip_tls(s)
+    key, creds = s.mavlink_key.read_text(), s.credentials.read_text()
+    assert not s.complete() and s.before_tls()
+    r = qc("position", "--out", str(tmp_path / "out"), "--peer-timeout", "1",
+           "--zenoh-config", str(s.zenoh("position")))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == errors.EXIT_USAGE and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "no TLS certificates" in lines[0] and "secrets init DIR --keep" in lines[0] and "--insecure" in lines[0]
+    with pytest.raises(SessionConfigError, match="no TLS certificates"):
+        check_security(load_config(s.zenoh("bridge")))
+    r = qc("secrets", "init", str(d), "--keep")
+    assert r.returncode == 0 and "added TLS certificates" in r.stderr, r.stderr
+    assert s.complete() and s.mavlink_key.read_text() == key and s.credentials.read_text() == creds
+    assert "mutual TLS" in check_security(load_config(s.zenoh("position")))
+    assert "mutual TLS" in check_security(load_config(s.zenoh("bridge")))
+
+
+def test_a_tls_configuration_refuses_a_plain_tcp_endpoint_and_insecure_turns_tls_into_tcp(tmp_path: Path) -> None:
+    import argparse
+
+    from bridge.session import config_from_args
+
+    s = secrets.init(tmp_path / "s")
+
+    def ns(endpoint: str, insecure: bool) -> argparse.Namespace:
+        return argparse.Namespace(zenoh_config=str(s.zenoh("position")), mode=None, connect=[endpoint], listen=None,
+                                  multicast_scouting=None, insecure=insecure)
+    with pytest.raises(SessionConfigError, match=r"'tcp/127\.0\.0\.1:7447' is not TLS.*use tls/127\.0\.0\.1:7447"):
+        config_from_args(ns("tcp/127.0.0.1:7447", False))
+    conf = config_from_args(ns("tls/127.0.0.1:7447", True))
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(conf.get_json("transport/link/tls/connect_certificate")) is None
+    assert "plain TCP, NOT encrypted" in check_security(conf, insecure=True)
+
+
+def test_the_router_refuses_a_session_without_a_certificate_or_with_another_cas(tmp_path: Path) -> None:
+    """The right password is not enough: no client certificate, or one of another CA (with the
+    same name), and the session is refused (so it can neither subscribe to the state nor put a
+    reference); one identity's certificate with another's password is denied everything."""
+    from quadcascade.launch import free_ports
+
+    s, other = secrets.init(tmp_path / "s"), secrets.init(tmp_path / "other")
+    k = keys()
+    endpoint = f"tls/127.0.0.1:{free_ports(socket.SOCK_STREAM, 1)[0]}"
+    router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0,
+                                     base=load_config(s.zenoh("bridge"))))
+
+    def client(identity: str, **tls: Any) -> zenoh.Session:
+        conf = build_config("client", [endpoint], [], base=load_config(s.zenoh(identity)))
+        for key, value in tls.items():
+            conf.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
+        return zenoh.open(conf)
+
+    opened: list[zenoh.Session] = []
+    try:
+        refused = {"no certificate": {"enable_mtls": False, "connect_private_key": None, "connect_certificate": None},
+                   "another CA's certificate": {"connect_private_key": str(other.key("position")),
+                                                "connect_certificate": str(other.cert("position"))},
+                   "trusting another CA": {"root_ca_certificate": str(other.ca)}}
+        for why, tls in refused.items():
+            with pytest.raises(zenoh.ZError):
+                opened.append(client("position", **tls))
+                pytest.fail(f"a session with {why} was opened")
+        states: list[bytes] = []
+        refs: list[bytes] = []
+        crossed = client("position", connect_private_key=str(s.key("attitude")),
+                         connect_certificate=str(s.cert("attitude")))
+        genuine, attitude = client("position"), client("attitude")
+        opened += [crossed, genuine, attitude]
+        subs = [crossed.declare_subscriber(k.state, lambda x: states.append(x.payload.to_bytes())),
+                attitude.declare_subscriber(k.reference, lambda x: refs.append(x.payload.to_bytes()))]
+        time.sleep(0.5)
+        router.put(k.state, b"state")
+        crossed.put(k.reference, b"crossed")
+        genuine.put(k.reference, b"genuine")
+        deadline = time.monotonic() + 3.0
+        while not refs and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        assert refs == [b"genuine"] and states == []
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        for c in opened:
+            c.close()
+        router.close()
+
+
+def test_the_bridge_logs_and_counts_the_sessions_it_refuses(tmp_path: Path) -> None:
+    """The real bridge service, refusing a session without a certificate, one with another CA's,
+    one with a wrong password and a plain tcp client: one line each in its log, counted by reason
+    in ``bridge.json`` beside the sessions it accepted."""
+    from quadcascade.launch import free_ports
+
+    s, other = secrets.init(tmp_path / "s"), secrets.init(tmp_path / "other")
+    port = free_ports(socket.SOCK_STREAM, 1)[0]
+    endpoint = f"tls/127.0.0.1:{port}"
+    udp = free_ports(socket.SOCK_DGRAM, 1)[0]
+    log = tmp_path / "bridge.log"
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("QC_") and k != "RUST_LOG"}
+    with log.open("wb") as f:
+        cmd = [sys.executable, "-m", "quadcascade", "bridge", "--mode", "router", "--listen", endpoint,
+               "--mavlink-listen", f"udpin:127.0.0.1:{udp}", "--zenoh-config", str(s.zenoh("bridge")),
+               "--mavlink-key", str(s.mavlink_key), "--out", str(tmp_path), "--peer-timeout", "120"]
+        proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=clean)
+    try:
+        wait_for_line(log, "Zenoh router on", timeout=60)
+
+        def attempt(base: Path | None, link: str = "tls", **inserts: Any) -> bool:
+            conf = build_config("client", [f"{link}/127.0.0.1:{port}"], [],
+                                base=load_config(base) if base is not None else None)
+            for key, value in inserts.items():
+                conf.insert_json5(key, json.dumps(value))
+            try:
+                zenoh.open(conf).close()
+            except zenoh.ZError:
+                return False
+            return True
+
+        tls = "transport/link/tls/"
+        assert attempt(s.zenoh("position"))  # accepted
+        assert not attempt(s.zenoh("position"), **{tls + "enable_mtls": False, tls + "connect_private_key": None,
+                                                   tls + "connect_certificate": None})
+        assert not attempt(s.zenoh("position"), **{tls + "connect_private_key": str(other.key("position")),
+                                                   tls + "connect_certificate": str(other.cert("position"))})
+        assert not attempt(s.zenoh("position"), **{"transport/auth/usrpwd/password": "wrong"})
+        assert not attempt(None, link="tcp")  # plain tcp on the TLS port
+        for reason in ("tls_no_certificate", "tls_bad_certificate", "zenoh_bad_credentials", "tls_not_tls"):
+            wait_for_line(log, f"Zenoh session refused ({reason})", timeout=30)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+    text = log.read_text()
+    sessions = json.loads((tmp_path / "bridge.json").read_text())["zenoh_sessions"]
+    assert sessions["refused"] == {"tls_no_certificate": 1, "tls_bad_certificate": 1, "zenoh_bad_credentials": 1,
+                                   "tls_not_tls": 1}, (sessions, text[-3000:])
+    assert sessions["refused_total"] == 4 and sessions["accepted"] == 1
+    assert sessions["tls_accepted"] == {"position": 2}  # the wrong password came with the right certificate
+    assert "Zenoh refused 4 session(s)" in text
+    passwords = [line.split(":", 1)[1] for line in s.credentials.read_text().splitlines()]
+    assert not any(pw in text for pw in passwords)  # Zenoh's log at these targets never prints its config
+    assert "Traceback" not in text
+
+
 # -- the fault harness: forgeries through the command line (slow) --------------------------------
 
 LOCKSTEP_S, REALTIME_S = "3", "5"
@@ -251,10 +459,13 @@ def test_quadcascade_run_is_signed_and_authenticated_without_flags(
     assert secrets.SecretsSet(out / "secrets").complete()
     assert "MAVLink signed" in (out / "plant.log").read_text()
     att = (out / "attitude.log").read_text()
-    assert "MAVLink signed" in att and "Zenoh authenticated as 'attitude'" in att
-    assert "Zenoh authenticated as 'position'" in (out / "position.log").read_text()
+    assert "MAVLink signed" in att and "Zenoh authenticated as 'attitude'" in att and "over mutual TLS" in att
+    assert "Zenoh authenticated as 'position' (user/password), over mutual TLS" in (out / "position.log").read_text()
     bridge = (out / "bridge.log").read_text()
     assert "MAVLink signed" in bridge and "Zenoh authentication required" in bridge and "access control on" in bridge
+    assert "Zenoh router on tls/127.0.0.1:" in bridge and "over mutual TLS (certificate 'bridge'" in bridge
+    m = clean["lockstep"][1]
+    assert m["zenoh_refused"] == 0 and m["zenoh_sessions"]["tls_accepted"] == {"attitude": 1, "position": 1}
     # the ACL lets through what must pass: the stages' events and statistics reach the bridge
     events = (out / "events.log").read_text()
     assert "[attitude]" in events and "[position]" in events
@@ -267,8 +478,9 @@ def test_an_insecure_run_says_so_and_flies_the_same_trajectory(
     rc, m, _ = run(tmp_path, "lockstep", "--insecure")
     assert rc == 0 and not (tmp_path / "secrets").exists()
     assert "MAVLink UNSIGNED" in (tmp_path / "plant.log").read_text()
-    assert "Zenoh UNAUTHENTICATED" in (tmp_path / "bridge.log").read_text()
-    same_flight(tmp_path, m, "lockstep", clean)
+    bridge = (tmp_path / "bridge.log").read_text()
+    assert "Zenoh UNAUTHENTICATED" in bridge and "plain TCP" in bridge and "Zenoh router on tcp/127.0.0.1:" in bridge
+    same_flight(tmp_path, m, "lockstep", clean)  # plain tcp flies what mutual TLS flew, bit for bit
 
 
 #: forgery -> the plant's rejection reason
@@ -300,8 +512,17 @@ def test_zenoh_forgeries_are_refused_or_denied_and_change_nothing(
     rc, m, _ = run(tmp_path, mode, "--inject", f"forge:{forgery}@1")
     z = m["faults"]["injected"][0]["zenoh"]
     assert z["unauthenticated"]["refused"], z  # the session was refused
+    # the identity's password over TLS without its certificate, or with another CA's: refused too
+    for how in ("without certificate", "with another CA's certificate"):
+        assert z[f"as {identity} {how}"]["refused"] and z[f"as {identity} {how}"]["sent"] == 0, z
     assert z[f"as {identity}"]["refused"] is None and z[f"as {identity}"]["sent"] > 0, z
     assert z[f"as {identity}"]["delivered"] == 0, z  # denied by the ACL: nobody received it
+    # the router logged and counted the refusals (apart: they do not fail the run)
+    refused = m["zenoh_sessions"]["refused"]
+    assert refused.get("tls_no_certificate") == 1 and refused.get("tls_bad_certificate") == 1, refused
+    assert refused.get("tls_peer_refused") == 1, refused  # the unauthenticated client refused the router's CA
+    assert m["zenoh_refused"] == 3 and m["rejected_inputs"] == 0
+    assert "Zenoh session refused (tls_no_certificate)" in (tmp_path / "bridge.log").read_text()
     assert rc == 0 and m["verdict"]["ok"], m["verdict"]
     same_flight(tmp_path, m, mode, clean)
     if forgery == "metrics":  # neither in the stages' statistics as the bridge heard them nor in metrics.json
