@@ -42,6 +42,7 @@ from foundation.service import write_json
 #: Zenoh's log targets that say which sessions were accepted or refused (errors of every other target)
 LOG_FILTER = "error,zenoh_link_tls::unicast=debug,zenoh_transport::unicast::establishment::accept=debug"
 LOGGED_PER_REASON = 10  #: refusals of one reason logged one by one (the rest only counted)
+_LOG_ON = False  #: Zenoh's log turned on in this process
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _TLS = "zenoh_link_tls::unicast:"
@@ -118,7 +119,10 @@ class SessionWatch:
         self._thread = threading.Thread(target=self._pump, args=(read,), name="zenoh-log", daemon=True)
         self._thread.start()
         atexit.register(self.close)  # also if the service fails before its run
-        zenoh.init_log_from_env_or(LOG_FILTER)
+        global _LOG_ON
+        if not _LOG_ON:  # Zenoh's log is process-wide and set up once
+            zenoh.init_log_from_env_or(LOG_FILTER)
+            _LOG_ON = True
         return self
 
     def _pump(self, fd: int) -> None:

@@ -23,6 +23,7 @@ def check(name: str, fn) -> None:
 
 def imports() -> str:
     import casadi
+    import cryptography  # noqa: F401 (`quadcascade secrets init`: the TLS certificates)
     import fmpy
     import matplotlib
     import numpy
