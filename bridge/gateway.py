@@ -9,7 +9,8 @@ With ``--gcs`` it is the vehicle's MAVLink router towards the ground station (do
 heartbeat, the attitude stage's messages out (``gcs/down``), the ground station's up (``gcs/up``).
 With ``--out`` that stream also goes into ``flight.tlog`` (:mod:`bridge.tlog`), with or without ``--gcs``.
 
-It opens the Zenoh session in router mode (no separate ``zenohd``). Routes and timers only
+It opens the Zenoh session in router mode (no separate ``zenohd``), and counts the sessions
+it refuses from Zenoh's log (:mod:`bridge.sessions_log`: ``bridge.json``'s ``zenoh_sessions``). Routes and timers only
 (:mod:`foundation.runtime`); the decisions (acceptance window, end of the run, events,
 ``bridge.json``, the exit code: 0 if the plant completed the run, 4 if not) are :mod:`bridge.relay`'s.
 Merging the record into ``metrics.json`` is the top layer's recorder's (``quadcascade.recorder``).
@@ -26,6 +27,7 @@ from bridge.links import MavLink, ZenohLink, listen, open_zenoh, publisher, zeno
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
 from bridge.relay import GCS_BEAT_S, GroundStation, TelemetryRelay
 from bridge.session import add_zenoh_args, zenoh_default
+from bridge.sessions_log import SessionWatch
 from bridge.tlog import TLOG, TelemetryLog
 from foundation import runargs, runtime, scenarios
 from foundation.rejects import RejectCounter
@@ -59,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     counter = RejectCounter()
     rx = MavConnection(ns.mavlink, mav.BRIDGE, counter, impairment=spec.impairment("bridge"), signing=sg,
                        senders=security.ids(mav.PLANT))
+    sessions = SessionWatch(rt.log).start()  # the sessions the router accepts and refuses (Zenoh's log)
     session = open_zenoh(ns, rt)
     relay = TelemetryRelay(rt, counter, ticks_for(cfg, spec.run_duration), keys.state, publisher(session, keys.state),
                            publisher(session, keys.control), publisher(session, keys.event("bridge")), gcs)
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
            + (f"; ground station {ns.gcs}" if ns.gcs else "") + (f"; telemetry log {tlog.path}" if tlog else ""))
     rt.log(f"{security.describe(sg, (mav.PLANT,))}; {zenoh_security}"
            + ("; " + gcs.describe() if ns.gcs and gcs else ""))
-    return rt.serve(relay.finish)
+    return rt.serve(lambda end: sessions.finish(spec.out, relay.finish(end)))
 
 
 if __name__ == "__main__":
