@@ -222,7 +222,7 @@ class TelemetryRelay:
                                                                    if gcs is not None else {})},
                 "gcs_heard": {} if gcs is None else gcs.heard,
                 "gcs_relayed": {"up": 0, "down": 0} if gcs is None else gcs.relayed,
-                "stages_heard": sorted(stages), "stages": stages})
+                "stages_heard": sorted(stages), "stages": stages, "host": self.rt.host_record()})
         if status is None:
             if end.failure is None:
                 self.rt.log("stopped before the run ended")

@@ -18,6 +18,7 @@
 * :mod:`foundation.record` -- growing per-sample records in bounded memory (the plant's trajectory).
 * :mod:`foundation.hops` -- where the control latency goes: per-hop timing of realtime runs.
 * :mod:`foundation.realtime` -- scheduling of the 500 Hz loop: timer slack, CPU affinity, SCHED_FIFO.
+* :mod:`foundation.host` -- did the host keep real time: each service's CPU starvation, the plant's step lateness.
 * :mod:`foundation.strategies` -- interchangeable implementations (the stages' solvers) found by module name.
 
 It imports nothing of ours (``import-linter`` checks it); only the standard library and numpy.

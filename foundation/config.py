@@ -266,7 +266,8 @@ class VerdictBounds:
 
     The failure tolerances are **fractions** (of the position solves, of the attitude RTI
     steps); the rejected-input tolerance is a **count** over the whole run. A run is ``ok``
-    only if it stays within every bound.
+    only if it stays within every bound. The host bounds (``min_realtime_factor`` to
+    ``max_cpu_wait``) say whether a realtime run's host kept real time (``host_overloaded``).
     """
 
     max_position_error_m: float = param(2.0, unit="m", doc="largest distance from the set point at any tick",
@@ -281,6 +282,19 @@ class VerdictBounds:
                                 lo=0.0, hi=1.0)
     max_rejected_inputs: int = param(0, unit="count", doc="tolerated number of inputs refused over the run",
                                      lo=0, hi=1e12)
+    # did the host keep real time (realtime runs only; foundation.host, ``host_overloaded``)
+    min_realtime_factor: float = param(0.9, unit="ratio", doc="realtime: least simulated time / wall time of the "
+                                       "plant's clock for a host that kept real time", lo=0.0, hi=1.0)
+    late_step_s: float = param(0.002, unit="s", doc="realtime: a plant step that runs later than this after its "
+                               "deadline is late (default Table 1's h_a)", lo=0.0, lo_open=True, hi=10.0)
+    max_late_steps: float = param(0.25, unit="fraction", doc="realtime: tolerated fraction of the plant's steps "
+                                  "that ran later than late_step_s", lo=0.0, hi=1.0)
+    max_step_lateness_s: float = param(0.2, unit="s", doc="realtime: the latest any one plant step may run after "
+                                       "its deadline (below [sim] command_timeout: a plant stalled that long cuts "
+                                       "the motors as it catches up)", lo=0.0, lo_open=True, hi=1e6)
+    max_cpu_wait: float = param(0.6, unit="fraction", doc="realtime: tolerated share of a service's wall time "
+                                "spent waiting for a CPU (on the run queue, or its cgroup throttled)",
+                                lo=0.0, hi=1.0)
 
     def __post_init__(self) -> None:
         _validate(self, "verdict")

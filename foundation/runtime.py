@@ -25,6 +25,8 @@ the service's ``finish`` with the :class:`Outcome` (it writes the record), close
 registered with :meth:`Runtime.closing` (newest first), re-raises the error (for
 :func:`foundation.service.run_service`'s one line and exit code) or stays up ``--linger``
 seconds and returns ``finish``'s exit code.
+From the loop's start to the record the runtime meters the service's CPU starvation
+(:meth:`Runtime.host_record`, :mod:`foundation.host`): each record carries it as ``host``.
 
 The per-pass cost is one ``select`` and, per link with data, one ``recv`` and one bound-method
 call: the 2 ms loop of the plant and the attitude stage runs on it.
@@ -39,7 +41,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from foundation import runargs
+from foundation import host, runargs
 from foundation.errors import QuadcascadeError
 from foundation.runargs import RunSpec
 from foundation.service import Logger, StopFlag, Waker, linger, ready
@@ -111,6 +113,7 @@ class Runtime:
         self._watches: list[Watch] = []
         self._events: list[list[str]] = []
         self._closers: list[Callable[[], Any]] = [self.waker.close]
+        self.meter = host.Meter()  #: this service's CPU starvation (restarted when the loop starts)
 
     # -- declarations -------------------------------------------------------------------------
     def route(self, link: Link, handler: Callable[[Sequence[Any]], None]) -> None:
@@ -149,6 +152,11 @@ class Runtime:
         pass's routes are done (no timer fires after it)."""
         if self.status is None:
             self.status = status
+
+    def host_record(self) -> dict[str, Any]:
+        """This service's CPU starvation since its loop started (:class:`foundation.host.Meter`):
+        the ``host`` entry of its end-of-run record."""
+        return self.meter.figures()
 
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> None:
@@ -205,6 +213,7 @@ class Runtime:
         code = 0
         try:
             ready()  # links and sessions open: the container's healthcheck passes
+            self.meter = host.Meter()
             self.run()
         except QuadcascadeError as exc:
             failure = str(exc)

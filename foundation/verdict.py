@@ -8,14 +8,19 @@ It returns a :class:`Verdict`: ``ok`` and the :class:`Reason` s it is not, most 
 Every reason kind has an exit code (:data:`EXIT_CODES`, in ``foundation.errors``); a verdict's
 exit code is that of its most severe reason, 0 when it is ok. Severity, most severe first::
 
-    failsafe > disarmed > diverged > stage_lost > incomplete > solver_failures > overruns > rejected_input
+    host_overloaded > failsafe > disarmed > diverged > stage_lost > incomplete > solver_failures
+        > overruns > rejected_input
 
-(the plant had to cut the motors -- the vehicle is lost, and the cut says why > the motors
-were idled because the flight controller was disarmed (a ground station's command): not a
-fault of the controllers, but no run to call ok either > the vehicle is lost > a part of the
-system is missing > the record is partial > the controllers did not do their job as
-specified > the inputs were dirty). Every kind keeps its own code (10 to 17,
-:data:`EXIT_CODES`): a run whose motors were cut exits 11 even though it also diverged.
+(a realtime run whose host did not keep real time (:class:`HostFigures`, :mod:`foundation.host`)
+recorded its host, not its flight: whatever else went wrong, the experiment is invalid > the
+plant had to cut the motors -- the vehicle is lost, and the cut says why > the motors were idled
+because the flight controller was disarmed (a ground station's command): not a fault of the
+controllers, but no run to call ok either > the vehicle is lost > a part of the system is
+missing > the record is partial > the controllers did not do their job as specified > the inputs
+were dirty). Every kind keeps its own code (10 to 18, :data:`EXIT_CODES`): a run whose motors
+were cut exits 11 even though it also diverged, and a starved realtime run exits 18 whatever its
+flight did. Lockstep and in-process runs are never ``host_overloaded``: they do not need real
+time.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from foundation import errors
 from foundation.config import VerdictBounds
 from foundation.state import NX, P, Q
 
+HOST_OVERLOADED = "host_overloaded"  #: realtime: the host did not keep real time
 DIVERGED = "diverged"  #: non-finite state, position error or tilt beyond its bound
 FAILSAFE = "failsafe"  #: the plant cut the motors
 DISARMED = "disarmed"  #: the flight controller was disarmed: the plant idled the motors
@@ -42,6 +48,7 @@ REJECTED_INPUT = "rejected_input"  #: more inputs refused than tolerated
 
 #: every reason kind with its exit code, most severe first
 EXIT_CODES: dict[str, int] = {
+    HOST_OVERLOADED: errors.EXIT_HOST_OVERLOADED,
     FAILSAFE: errors.EXIT_FAILSAFE,
     DISARMED: errors.EXIT_DISARMED,
     DIVERGED: errors.EXIT_DIVERGED,
@@ -144,6 +151,51 @@ class Counts:
     rejected_inputs: int = 0  #: inputs refused by the receivers (malformed, non-finite, out of window)
 
 
+@dataclass(frozen=True)
+class HostFigures:
+    """What a run measured of its host (:mod:`foundation.host`); judged only when ``realtime``.
+
+    ``late_steps`` counts the plant's steps that ran later than ``late_step_s`` (the plant's
+    ``[verdict] late_step_s``) after their deadline; ``runqueue_wait`` and ``throttled`` are
+    each service's share of its wall time spent on the run queue / with its cgroup throttled.
+    """
+
+    realtime: bool = False
+    realtime_factor: float | None = None  #: simulated time / wall time of the plant's clock
+    steps: int = 0  #: plant steps timed
+    late_steps: int = 0
+    late_step_s: float = 0.0
+    worst_late_s: float = 0.0
+    p99_late_s: float = 0.0
+    runqueue_wait: Mapping[str, float] = field(default_factory=dict)
+    throttled: Mapping[str, float] = field(default_factory=dict)
+
+
+def host_reasons(bounds: VerdictBounds, host: HostFigures | None) -> list[Reason]:
+    """``host_overloaded`` reasons, one per bound the host broke (none for a run that is not realtime)."""
+    if host is None or not host.realtime:
+        return []
+    out: list[str] = []
+    rtf = host.realtime_factor
+    if rtf is not None and rtf < bounds.min_realtime_factor:
+        out.append(f"real-time factor {rtf:.2f} (simulated / wall time of the plant's clock), below [verdict] "
+                   f"min_realtime_factor = {bounds.min_realtime_factor:g}")
+    if host.steps > 0 and host.late_steps > bounds.max_late_steps * host.steps:
+        out.append(f"{host.late_steps} of {host.steps} plant steps ({100.0 * host.late_steps / host.steps:.3g} %) "
+                   f"ran more than {host.late_step_s * 1e3:g} ms late (worst {host.worst_late_s * 1e3:.0f} ms, "
+                   f"p99 {host.p99_late_s * 1e3:.1f} ms), above [verdict] max_late_steps = {bounds.max_late_steps:g}")
+    if host.worst_late_s > bounds.max_step_lateness_s:
+        out.append(f"a plant step ran {host.worst_late_s * 1e3:.0f} ms late (the plant was stalled), above "
+                   f"[verdict] max_step_lateness_s = {bounds.max_step_lateness_s:g} s")
+    for figures, how in ((host.runqueue_wait, "waiting on the run queue"),
+                         (host.throttled, "with its cgroup throttled")):
+        for service, share in sorted(figures.items()):
+            if share > bounds.max_cpu_wait:
+                out.append(f"the {service} service spent {100.0 * share:.0f} % of its wall time {how}, above "
+                           f"[verdict] max_cpu_wait = {bounds.max_cpu_wait:g}")
+    return [Reason(HOST_OVERLOADED, f"the host did not keep real time: {d}") for d in out]
+
+
 def tilt_deg(quaternions: npt.ArrayLike) -> np.ndarray:
     """Angle between the body z axis and the world z axis, degrees, per (w, x, y, z) row (need not be unit)."""
     q = np.atleast_2d(np.asarray(quaternions, dtype=float))
@@ -158,7 +210,8 @@ def tilt_deg(quaternions: npt.ArrayLike) -> np.ndarray:
 def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.ArrayLike | None = None,
           positions: npt.ArrayLike | None = None, setpoints: npt.ArrayLike | None = None,
           counts: Counts | None = None, incomplete: str | None = None, failsafe: Sequence[str] = (),
-          stages_lost: Sequence[str] = (), disarmed: Sequence[str] = ()) -> Verdict:
+          stages_lost: Sequence[str] = (), disarmed: Sequence[str] = (),
+          host: HostFigures | None = None) -> Verdict:
     """Judge a run from plain data against ``bounds``.
 
     * ``states`` (n, 13): a row with a non-finite entry, a tilt above ``max_tilt_deg`` or
@@ -170,9 +223,11 @@ def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.
       ``rejected_input``;
     * ``incomplete``, ``failsafe``, ``stages_lost``, ``disarmed``: what the run's services
       reported, each a one-line detail (``incomplete`` None if the run reached its end;
-      ``disarmed``: the plant idled the motors because the flight controller was disarmed).
+      ``disarmed``: the plant idled the motors because the flight controller was disarmed);
+    * ``host``: what a realtime run measured of its host (:func:`host_reasons`): a host that did
+      not keep real time is ``host_overloaded``, ahead of every other reason.
     """
-    reasons: list[Reason] = []
+    reasons: list[Reason] = host_reasons(bounds, host)
     times = None if t is None else np.asarray(t, dtype=float).reshape(-1)
 
     def at(i: int) -> str:

@@ -8,7 +8,8 @@ service's routes and timers call.
   waits (:class:`Retransmit`: a timeout that adapts to the measured round trip and backs off).
 * :class:`Realtime`: it re-sends the initial state until the first command answers it, then
   steps every ``dt`` of wall-clock time with the command it holds (timing each hop,
-  :mod:`foundation.hops`).
+  :mod:`foundation.hops`, and how late each step ran against its deadline,
+  :class:`foundation.host.Lateness`: the host verdict's figures).
 
 Either clock's :meth:`finish` writes the record (``plant.npz``, ``plant.json``) and tells the
 peers the run is over.
@@ -30,6 +31,7 @@ from bridge.messages import CONTROL_COMPLETE, CONTROL_FAILED, ControlMsg, StateM
 from foundation import hops, service
 from foundation.errors import PeerError
 from foundation.hops import HopLog
+from foundation.host import Lateness
 from foundation.rejects import RejectCounter
 from foundation.runtime import Outcome, Runtime, Timer
 from foundation.stats import summary
@@ -160,6 +162,7 @@ class _Clock:
         self.resend = {"sample": Retransmit(), "solve": Retransmit()}  # position-sample ticks wait for a solve too
         self.events: list[str] = []  #: the events logged as they happen (lockstep: none; they are in the record)
         self.watches: list[Any] = []  #: the clock's peer watchdogs
+        self.lateness: Lateness | None = None  #: realtime: how late each step ran (foundation.host)
 
     def beat(self, now: float) -> None:
         self.links.send(mav.heartbeat(mav.PLANT))
@@ -180,7 +183,8 @@ class _Clock:
             self.save(out)
         wall = time.perf_counter() - (h.clock_start or self.wall0)
         if out is not None:
-            write_record(out, h, links.rx.counter, self.name, wall, end, self.resends())
+            host = {**self.rt.host_record(), "lateness": None if self.lateness is None else self.lateness.figures()}
+            write_record(out, h, links.rx.counter, self.name, wall, end, self.resends(), host)
         h.log.close()
         msgs = links.end_messages(h)
         for _ in range(3):
@@ -268,6 +272,7 @@ class Realtime(_Clock):
         self.since = rt.clock()
         self.t0: float | None = None  #: the loop's time the clock started (None: waiting for the first command)
         self.dt = h.cfg.sim.dt
+        self.lateness = Lateness(h.cfg.verdict.late_step_s)
         out = rt.spec.out
         self.hops_out = HopLog(hops.PLANT_OUT, None if out is None else out / ".plant.hops.f64")
         self.hops_in = HopLog(hops.PLANT_IN, None if out is None else out / ".plant.in.hops.f64")
@@ -294,6 +299,8 @@ class Realtime(_Clock):
         """A step of the clock (before it started: the initial state again)."""
         if self.t0 is None:
             return self._wait_first(now)
+        assert self.timer is not None and self.lateness is not None
+        self.lateness.add(now - self.timer.due)  # the deadline of this step (the clock catches up after a stall)
         perf_ns = time.perf_counter_ns
         p0 = perf_ns()
         h = self.h
@@ -337,7 +344,9 @@ CLOCKS: dict[str, type[Lockstep] | type[Realtime]] = {"lockstep": Lockstep, "rea
 
 
 def write_record(out: Path, h: PlantHandler, counter: RejectCounter, plant_name: str, wall: float,
-                 end: Outcome, resends: dict[str, int]) -> None:
+                 end: Outcome, resends: dict[str, int], host: dict[str, Any] | None = None) -> None:
+    """``plant.npz`` and ``plant.json``; ``host``: what the plant measured of its host (foundation.host:
+    its CPU starvation and, realtime, its steps' lateness)."""
     out.mkdir(parents=True, exist_ok=True)
     h.log.write_npz(out / "plant.npz", h.cfg.sim.dt)
     rec = h.rec
@@ -355,5 +364,5 @@ def write_record(out: Path, h: PlantHandler, counter: RejectCounter, plant_name:
         "disarmed": {"ticks": rec.disarmed_ticks, "s": rec.disarmed_ticks * h.cfg.sim.dt,
                      "disarmed_at": [t * h.cfg.sim.dt for t in rec.disarms],
                      "armed_at": [t * h.cfg.sim.dt for t in rec.arms]},
-        "rejected": counter.counts(),
+        "rejected": counter.counts(), "host": host,
     })

@@ -53,7 +53,8 @@ class PositionRelay:
         h = self.h
         stats = {"service": "position", "mode": h.mode, "solve_ms": summary(h.solve_ms),
                  "solves": len(h.solve_ms), "solver_failures": h.solver_failures,
-                 "overruns": h.overruns, "events": h.events, "rejected": self.counter.counts()}
+                 "overruns": h.overruns, "events": h.events, "rejected": self.counter.counts(),
+                 "host": self.rt.host_record()}
         service.publish_summary(self.put_metrics, self.rt.spec, "position", stats)
         self.rt.log(f"stopping ({end.reason}); {len(h.solve_ms)} solves, {h.solver_failures} not converged, "
                     f"{h.overruns} overruns")

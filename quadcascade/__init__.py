@@ -6,6 +6,7 @@
 * :mod:`quadcascade.launch` -- the launcher: the four services as OS processes on loopback.
 * :mod:`quadcascade.recorder` -- merges a distributed run's records into ``metrics.json``.
 * :mod:`quadcascade.metrics` -- eq. 12's MSE, motor-limit violations, compute times, the verdict.
+* :mod:`quadcascade.host` -- the ``host`` section of ``metrics.json``: the services' host figures, the verdict's.
 * :mod:`quadcascade.report` -- runs to disk (npz, JSON, PNG) and printed tables.
 * :mod:`quadcascade.faults` -- the fault-injection harness of ``quadcascade run --inject``.
 * :mod:`quadcascade.bench` -- the measured experiments: Table 2, the horizon sweep, the disturbance study.

@@ -39,13 +39,14 @@ def counts(r: RunResult) -> verdict.Counts:
 
 def judge(r: RunResult, *, run_counts: verdict.Counts | None = None, incomplete: str | None = None,
           failsafe: tuple[str, ...] = (), stages_lost: tuple[str, ...] = (),
-          disarmed: tuple[str, ...] = ()) -> verdict.Verdict:
+          disarmed: tuple[str, ...] = (), host: verdict.HostFigures | None = None) -> verdict.Verdict:
     """The verdict of ``r``: its trajectory against its set points and ``[verdict]`` bounds, and its counters
-    (:func:`counts` unless given; a distributed run passes what its services reported)."""
+    (:func:`counts` unless given; a distributed run passes what its services reported, and what
+    they measured of their host: ``host``, judged in realtime runs only)."""
     return verdict.judge(r.config.verdict, t=r.t, states=r.X, setpoints=r.P_ref,
                          counts=counts(r) if run_counts is None else run_counts, incomplete=incomplete,
                          failsafe=failsafe or ((r.failsafe,) if r.failsafe else ()), stages_lost=stages_lost,
-                         disarmed=disarmed)
+                         disarmed=disarmed, host=host)
 
 
 def summarize(r: RunResult, judged: verdict.Verdict | None = None) -> dict[str, Any]:

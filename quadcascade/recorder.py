@@ -4,9 +4,10 @@ Each service writes its own record into the results folder: the plant ``plant.np
 trajectory) and ``plant.json``, the attitude stage ``attitude.json`` and ``attitude.npz`` (the
 controls it computed), the position stage ``position.json``, the bridge ``bridge.json``.
 :func:`finalize` merges them -- the same fields as ``quadcascade sim --json`` plus
-``latency_ms`` and ``deadline_misses`` -- and writes ``metrics.json``, the trajectory and the
-plot beside them. The launcher calls it after the services stop; ``quadcascade bridge`` (in
-compose) calls it when the relay has seen the run end.
+``latency_ms``, ``deadline_misses`` and ``host`` (did the host keep real time:
+:mod:`quadcascade.host`) -- and writes ``metrics.json``, the trajectory and the plot beside
+them. The launcher calls it after the services stop; ``quadcascade bridge`` (in compose) calls
+it when the relay has seen the run end.
 
 The ground-station link's refusals (``rejected.gcs`` of the bridge and the attitude stage:
 unsigned commands, replays, malformed frames from whoever reaches the GCS port) are counted
@@ -28,7 +29,7 @@ from foundation.runargs import RunSpec
 from foundation.service import write_json
 from foundation.stats import summary
 from model import quadrotor
-from quadcascade import metrics, report
+from quadcascade import host, metrics, report
 from quadcascade.faults import load_record as load_faults
 from quadcascade.result import RunResult, controls_per_tick
 
@@ -134,13 +135,15 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
                                 qp_failures=int(att.get("qp_failures", 0)), overruns=int(pos.get("overruns", 0)),
                                 rejected_inputs=rejected)
     faults = load_faults(folder)
+    host_section = host.section(spec.mode, plant, {**services, **({"bridge": bridge} if bridge else {})})
+    host_figures = host.figures(host_section)
     if not (folder / "plant.npz").exists():
         v = verdict.judge(spec.config.verdict, counts=run_counts, incomplete=incomplete or "no plant record",
-                          failsafe=failsafe, stages_lost=lost, disarmed=_disarmed(plant))
+                          failsafe=failsafe, stages_lost=lost, disarmed=_disarmed(plant), host=host_figures)
         m: dict[str, Any] = {"scenario": spec.scenario, "controller": spec.controller, "mode": spec.mode,
                              "complete": False, "mse_cm2": None, "samples": 0, "verdict": v.to_dict(),
                              "rejected_inputs": rejected, "rejected_gcs": rejected_gcs, "faults": faults,
-                             "plant_stats": plant,
+                             "plant_stats": plant, "host": host_section,
                              "services": services, "missing_services": sorted(set(STAGES) - set(services)),
                              "files": []}
         write_json(folder / "metrics.json", m)
@@ -151,7 +154,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     r.position_solver_failures = run_counts.solver_failures
     m = metrics.summarize(r, judged=metrics.judge(r, run_counts=run_counts, incomplete=incomplete,
                                                  failsafe=failsafe, stages_lost=lost,
-                                                 disarmed=_disarmed(plant)))
+                                                 disarmed=_disarmed(plant), host=host_figures))
     m["rejected_inputs"] = rejected
     m["rejected_gcs"] = rejected_gcs
     m["position_overruns"] = run_counts.overruns
@@ -166,6 +169,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     m["hops_us"] = hops.breakdown(folder)  # realtime: where the control latency goes (None in lockstep)
     m["complete"] = plant.get("complete", False)
     m["realtime_factor"] = plant.get("realtime_factor")
+    m["host"] = host_section
     m["wall_s"] = plant.get("wall_s", m["wall_s"])
     m["failsafe"] = plant.get("failsafe")
     m["attitude_hold_s"] = att.get("hold_s", 0.0)

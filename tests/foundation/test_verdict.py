@@ -123,10 +123,10 @@ def test_counts_within_their_tolerance_are_ok(cfg: Config) -> None:
 
 
 def test_exit_codes_are_distinct_documented_and_ordered_by_severity() -> None:
-    assert vd.KINDS == ("failsafe", "disarmed", "diverged", "stage_lost", "incomplete", "solver_failures",
-                        "overruns", "rejected_input")
+    assert vd.KINDS == ("host_overloaded", "failsafe", "disarmed", "diverged", "stage_lost", "incomplete",
+                        "solver_failures", "overruns", "rejected_input")
     codes = [vd.EXIT_CODES[k] for k in vd.KINDS]
-    assert sorted(codes) == list(range(10, 18))  # each kind its own code; a failsafe run also diverges
+    assert sorted(codes) == list(range(10, 19))  # each kind its own code; a failsafe run also diverges
     assert not set(codes) & {errors.EXIT_OK, errors.EXIT_USAGE, errors.EXIT_PEER, errors.EXIT_RUNTIME,
                              errors.EXIT_INTERRUPTED}
     assert (errors.EXIT_OK, errors.EXIT_USAGE, errors.EXIT_PEER, errors.EXIT_RUNTIME) == (0, 2, 3, 4)
