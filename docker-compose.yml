@@ -33,6 +33,7 @@
 #
 # Settings (environment or an .env file next to this file):
 #   QC_UID, QC_GID  the user the services run as (default 1000:1000): export QC_UID=$(id -u) QC_GID=$(id -g)
+#     (0, e.g. exported as root: the services run as root, and init warns in one line)
 #   SCENARIO=step|rectangle|hover  CONTROLLER=cascade|monolithic  RUN_MODE=realtime|lockstep
 #   DURATION=seconds (default: the scenario's)  DISTURBANCE=sigma in rad/s^2  SEED=n
 #   WIRE=exact|standard  MAVLink between plant and flight controller (standard: ODOMETRY and

@@ -9,14 +9,26 @@
 #
 # With QC_UID unset the services run as 1000:1000; if the compose project's folder (mounted at
 # /project) belongs to another non-root user, that user would not own ./results, so `owners` stops
-# with one line telling them to export QC_UID and QC_GID.
+# with one line telling them to export QC_UID and QC_GID. With QC_UID=0 (`export QC_UID=$(id -u)` run
+# as root) or QC_GID=0 it goes on, but warns in one loud line that the services will run as root.
 set -euo pipefail
 
 die() { echo "init: error: $*" >&2; exit 2; }
 
+# one line on stderr when the services would run as root (uid or gid 0): they lose the hardening of a
+# non-root user (a service that is broken into owns the container's root, the mounts' files as root)
+root_warning() {
+    local uid="$1" gid="$2"
+    if [[ $uid == 0 || $gid == 0 ]]; then
+        echo "init: WARNING: QC_UID=$uid QC_GID=$gid: every service will run as ROOT, not as an unprivileged user; export QC_UID and QC_GID of a non-root user (e.g. QC_UID=1000 QC_GID=1000) unless you mean it" >&2
+    fi
+}
+
 owners() {
     local uid="${QC_UID:-1000}" gid="${QC_GID:-1000}" dir owner
     [[ $uid =~ ^[0-9]+$ && $gid =~ ^[0-9]+$ ]] || die "QC_UID=$uid / QC_GID=$gid: not numeric ids (export QC_UID=\$(id -u) QC_GID=\$(id -g))"
+    uid=$((10#$uid)) gid=$((10#$gid))  # "00" is root too
+    root_warning "$uid" "$gid"
     if [[ -z ${QC_UID_GIVEN:-} && -d /project ]]; then
         owner="$(stat -c %u /project)"
         if [[ $owner != 0 && $owner != "$uid" ]]; then
@@ -44,6 +56,7 @@ check() {
     quadcascade fmu check "$fmu" "${map[@]}"
 }
 
+[[ ${BASH_SOURCE[0]} == "$0" ]] || return 0  # sourced (a test calls the functions): no command
 case "${1:-}" in
     owners) owners ;;
     check) check ;;

@@ -218,6 +218,25 @@ def test_scripts_are_strict_executable_bash(script: Path):
     subprocess.run(["bash", "-n", str(script)], check=True)
 
 
+def _owners(uid: str, gid: str = "1000") -> subprocess.CompletedProcess[str]:
+    """compose-init's ``owners`` as compose runs it (QC_UID given), its file writes stubbed out."""
+    script = ROOT / "docker" / "compose-init.sh"
+    stubs = "mkdir() { :; }; find() { :; }; chmod() { :; }"
+    return subprocess.run(["bash", "-c", f'source "{script}"; {stubs}; owners'], capture_output=True, text=True,
+                          env={**os.environ, "QC_UID": uid, "QC_GID": gid, "QC_UID_GIVEN": uid}, check=True)
+
+
+def test_init_warns_in_one_loud_line_when_the_services_would_run_as_root():
+    for uid, gid in (("0", "0"), ("0", "1000"), ("1000", "0"), ("00", "1000")):
+        r = _owners(uid, gid)
+        lines = r.stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("init: WARNING: ") and "ROOT" in lines[0], r.stderr
+        assert f"QC_UID={int(uid)} QC_GID={int(gid)}" in lines[0]
+        assert f"the services run as {int(uid)}:{int(gid)}" in r.stdout
+    quiet = _owners("1000", "1000")
+    assert quiet.stderr == "" and "the services run as 1000:1000" in quiet.stdout
+
+
 def test_scripts_hard_code_no_mirror_or_registry_host():
     for script in [*SCRIPTS, DOCKERFILE, DEPS_DOCKERFILE]:
         text = script.read_text()
