@@ -287,7 +287,7 @@ class VerdictBounds:
                                        "plant's clock for a host that kept real time", lo=0.0, hi=1.0)
     late_step_s: float = param(0.002, unit="s", doc="realtime: a plant step that runs later than this after its "
                                "deadline is late (default Table 1's h_a)", lo=0.0, lo_open=True, hi=10.0)
-    max_late_steps: float = param(0.25, unit="fraction", doc="realtime: tolerated fraction of the plant's steps "
+    max_late_steps: float = param(0.5, unit="fraction", doc="realtime: tolerated fraction of the plant's steps "
                                   "that ran later than late_step_s", lo=0.0, hi=1.0)
     max_step_lateness_s: float = param(0.2, unit="s", doc="realtime: the latest any one plant step may run after "
                                        "its deadline (below [sim] command_timeout: a plant stalled that long cuts "

@@ -179,11 +179,14 @@ def _verdict_exit(command: str, v: Verdict) -> int:
 
 
 def cmd_sim(ns: argparse.Namespace, out: TextIO) -> int:
-    from quadcascade import metrics, report
+    from foundation.host import Meter
+    from quadcascade import host, metrics, report
 
     cfg = _load_config(ns.config)
+    meter = Meter()
     r = _run_one(ns, cfg, ns.controller)
     m = metrics.summarize(r)
+    m["host"] = host.in_process(meter.figures(), float(r.t[-1]), r.wall_s)
     folder = ns.out or Path("results") / f"{r.scenario}-{r.controller}"
     paths = report.write_run(r, m, folder)
     m["files"] = [str(p) for p in paths]

@@ -12,7 +12,8 @@ Each service's end-of-run record carries what it measured of its host (``host``:
   (share of its wall time) and ``cgroup`` (throttling: ``nr_throttled``, ``throttled_s``,
   ``throttled``), None where the host does not give them.
 
-:func:`figures` turns the section into the verdict's :class:`foundation.verdict.HostFigures`.
+:func:`figures` turns the section into the verdict's :class:`foundation.verdict.HostFigures`;
+:func:`in_process` is the section of a ``sim`` run (recorded, never judged).
 """
 
 from __future__ import annotations
@@ -35,6 +36,13 @@ def section(mode: str, plant: Mapping[str, Any], services: Mapping[str, Mapping[
     lateness = plant_host.get("lateness") if isinstance(plant_host, Mapping) else None
     return {"judged": mode == "realtime", "realtime_factor": plant.get("realtime_factor"),
             "plant_steps": lateness if isinstance(lateness, Mapping) else None, "services": per_service}
+
+
+def in_process(figures: Mapping[str, Any], simulated_s: float, wall_s: float) -> dict[str, Any]:
+    """The ``host`` section of an in-process run (``sim``): never judged (it needs no real time), its
+    process's figures (:meth:`foundation.host.Meter.figures`) and its speed as a real-time factor."""
+    return {"judged": False, "realtime_factor": simulated_s / wall_s if wall_s > 0 else None, "plant_steps": None,
+            "services": {"sim": dict(figures)}}
 
 
 def _share(v: Any) -> float | None:

@@ -31,6 +31,8 @@ def test_sim_json_is_one_object_with_the_metrics(tmp_path: Path) -> None:
         assert key in m
     assert m["duration_s"] == 2.0 and set(m["mse_axis_cm2"]) == {"x", "y", "z"}
     assert m["verdict"] == {"ok": True, "reasons": []}
+    assert m["host"]["judged"] is False and m["host"]["plant_steps"] is None  # recorded, never judged
+    assert m["host"]["services"]["sim"]["wall_s"] > 0 and m["host"]["realtime_factor"] > 0
     for stage in ("position", "attitude"):
         assert set(m["solve_ms"][stage]) >= {"median", "q1", "q3", "min", "max"}
     assert "qpOASES" not in r.stdout

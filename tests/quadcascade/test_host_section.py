@@ -15,7 +15,7 @@ from foundation import errors
 from foundation.config import Config
 from foundation.runargs import RunSpec
 from foundation.state import hover_state
-from foundation.verdict import Verdict
+from foundation.verdict import Verdict, judge
 from model import quadrotor
 from quadcascade import host, recorder
 
@@ -94,3 +94,13 @@ def test_records_without_host_figures_give_an_empty_section_and_no_host_reason()
     assert section == {"judged": True, "realtime_factor": None, "plant_steps": None, "services": {}}
     f = host.figures(section)
     assert f.realtime and f.steps == 0 and not f.runqueue_wait and f.realtime_factor is None
+
+
+def test_an_in_process_run_records_its_host_and_is_never_judged_on_it(cfg: Config) -> None:
+    starved_process = service_host(0.95, 0.9)
+    section = host.in_process(starved_process, simulated_s=10.0, wall_s=40.0)
+    assert section["judged"] is False and section["realtime_factor"] == 0.25 and section["plant_steps"] is None
+    assert section["services"] == {"sim": starved_process}
+    f = host.figures(section)
+    assert not f.realtime and f.runqueue_wait == {"sim": 0.95} and f.throttled == {"sim": 0.9}
+    assert judge(cfg.verdict, host=f).ok

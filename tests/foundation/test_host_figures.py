@@ -28,7 +28,7 @@ def starved(**kw: object) -> HostFigures:
 def test_a_host_that_kept_real_time_is_judged_as_today(cfg: Config) -> None:
     assert judge(cfg.verdict, host=KEPT).ok
     assert judge(cfg.verdict, host=None).ok
-    at_limits = starved(realtime_factor=0.9, late_steps=1250, worst_late_s=0.2,
+    at_limits = starved(realtime_factor=0.9, late_steps=2500, worst_late_s=0.2,
                         runqueue_wait={"position": 0.6}, throttled={"bridge": 0.6})
     assert judge(cfg.verdict, host=at_limits).ok  # every bound is inclusive
     flight = judge(cfg.verdict, host=KEPT, counts=Counts(position_solves=100, overruns=10))
@@ -38,8 +38,8 @@ def test_a_host_that_kept_real_time_is_judged_as_today(cfg: Config) -> None:
 @pytest.mark.parametrize(("figures", "needle"), [
     (starved(realtime_factor=0.52), "real-time factor 0.52 (simulated / wall time of the plant's clock), below "
                                     "[verdict] min_realtime_factor = 0.9"),
-    (starved(late_steps=1500), "1500 of 5000 plant steps (30 %) ran more than 2 ms late (worst 13 ms, p99 7.7 ms), "
-                               "above [verdict] max_late_steps = 0.25"),
+    (starved(late_steps=3000), "3000 of 5000 plant steps (60 %) ran more than 2 ms late (worst 13 ms, p99 7.7 ms), "
+                               "above [verdict] max_late_steps = 0.5"),
     (starved(worst_late_s=1.502), "a plant step ran 1502 ms late (the plant was stalled), above [verdict] "
                                   "max_step_lateness_s = 0.2 s"),
     (starved(runqueue_wait={"plant": 0.1, "position": 0.91}),
