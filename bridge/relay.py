@@ -232,7 +232,7 @@ class TelemetryRelay:
                 "gcs_heard": {} if gcs is None else gcs.heard,
                 "gcs_relayed": {"up": 0, "down": 0} if gcs is None else gcs.relayed,
                 "tlog": None if self.tlog is None else self.tlog.record(),
-                "stages_heard": sorted(stages), "stages": stages})
+                "stages_heard": sorted(stages), "stages": stages, "host": self.rt.host_record()})
         if status is None:
             if end.failure is None:
                 self.rt.log("stopped before the run ended")
