@@ -98,8 +98,10 @@ def _stages() -> dict[str, list[str]]:
     return stages
 
 
-def test_the_main_build_never_sees_the_wheels_and_no_project_step_runs_on_the_deps_image():
-    """The wheels reach only the deps image's build; a source change re-runs cheap steps only."""
+def test_the_main_build_never_sees_the_wheels_and_only_the_solver_build_runs_on_the_deps_image():
+    """The wheels reach only the deps image's build; a source change re-runs cheap steps only, and
+    the one project step on the deps image: the default config's solvers compiled at build time
+    (the "compiled" stage, ``quadcascade prebuild``), which the final image copies last."""
     ins = _instructions()
     assert not any("whl" in i or "wheelhouse" in i for i in ins), "the main Dockerfile must not touch the wheels"
     stages = _stages()
@@ -107,7 +109,11 @@ def test_the_main_build_never_sees_the_wheels_and_no_project_step_runs_on_the_de
     assert all(not re.match(r"COPY\s+(?!--from)", i) or "compose-init.sh" in i for i in stages["final"])
     assert [i for i in stages["final"] if i.startswith("RUN")] == [
         'RUN useradd --create-home --uid "${UID}" --user-group --shell /bin/bash quad']
-    assert stages["final"][-1] == "COPY --from=src /prefix/ /opt/venv/"
+    assert stages["final"][-2:] == ["COPY --from=src /prefix/ /opt/venv/",
+                                    "COPY --from=compiled /prebuilt/ /opt/venv/share/quadcascade/prebuilt/"]
+    assert stages["compiled"] == ["COPY --from=src /prefix/ /opt/venv/",
+                                  "RUN /opt/venv/bin/quadcascade prebuild --out /prebuilt"]
+    assert "ENV QC_PREBUILT_CACHE=/opt/venv/share/quadcascade/prebuilt" in stages["final"]
     assert next(i for i in ins if i.startswith("FROM scratch"))
     assert any(re.match(r"USER\s+(?!root\b|0\b)", s) for s in stages["final"]), "runs as a non-root user"
     assert "MPLBACKEND=Agg" in " ".join(_instructions(DEPS_DOCKERFILE))
