@@ -18,7 +18,7 @@ import argparse
 
 from attitude_ctrl.handler import AttitudeHandler
 from attitude_ctrl.relay import AttitudeRelay
-from attitude_ctrl.vehicle import Vehicle
+from attitude_ctrl.vehicle import GCS_PACE_S, Vehicle
 from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.links import MavLink, ZenohLink, open_zenoh, publisher, zenoh_start
@@ -64,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     rt.route(ZenohLink(session, keys.gcs_up, rt), relay.on_gcs)  # the ground station's, relayed by the bridge
     rt.route(MavLink(rx), relay.on_states)  # -> the plant: commands
     rt.every(1.0, relay.beat)
+    rt.every(GCS_PACE_S, relay.serve_gcs)  # the ground station's queue and paced parameter lists
     rt.every(runtime.MAX_WAIT_S, relay.watch_end)
     rt.watch(*relay.watches)
     rt.events(h.rec.events)

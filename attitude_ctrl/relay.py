@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from attitude_ctrl.handler import AttitudeHandler
-from attitude_ctrl.vehicle import Vehicle
+from attitude_ctrl.vehicle import Vehicle, VehicleQueue
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_udp import MavConnection
 from bridge.messages import RUN_FAILED, ActuatorMsg, Prediction, StateMsg, try_decode
@@ -83,6 +83,7 @@ class AttitudeRelay:
         spec: RunSpec = rt.spec
         self.rt, self.h, self.rx, self.tx, self.vehicle, self.planned = rt, h, rx, tx, vehicle, planned
         self.put_gcs, self.put_metrics = put_gcs, put_metrics
+        self.gcs = VehicleQueue(vehicle, put_gcs)  # the ground station's bounded share of the loop
         self.counter, self.ref_counter = rx.counter, RejectCounter()
         self.lockstep, self.exact = spec.mode == "lockstep", spec.wire == "exact"
         self.run_control = mav.RunControl(self.exact, planned)
@@ -107,10 +108,15 @@ class AttitudeRelay:
                     send(self.encode(cmd))
 
     def on_gcs(self, batch: Sequence[bytes]) -> None:
-        """The ground station's messages, relayed by the bridge: the vehicle answers."""
-        for data in batch:
-            for reply in self.vehicle.receive(data, self.h.newest_state_tick):
-                self.put_gcs(reply)
+        """The ground station's messages, relayed by the bridge: queued (bounded), the vehicle answers
+        a few per pass (:class:`attitude_ctrl.vehicle.VehicleQueue`)."""
+        self.gcs.push(batch)
+        self.gcs.serve(self.rt.clock(), self.h.newest_state_tick)
+
+    def serve_gcs(self, now: float) -> None:
+        """The rest of the ground station's queue and the paced parameter lists, a share per pass."""
+        if self.gcs.inbox or self.vehicle.listing:
+            self.gcs.serve(now, self.h.newest_state_tick)
 
     def on_states(self, msgs: Sequence[Any]) -> None:
         perf_ns, now_ns, h = time.perf_counter_ns, service.now_ns(), self.h

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -62,6 +63,11 @@ BASE_MODE = (mavlink.MAV_MODE_FLAG_HIL_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE
              | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 FORCE_DISARM = 21196  #: COMMAND_LONG param2 that forces a disarm in flight (the MAVLink convention)
 PARAMS_PER_DATAGRAM = 16  #: PARAM_VALUEs per gcs/down message (a datagram stays below 1 kB)
+PARAM_LIST_S = 1.0  #: one source's PARAM_REQUEST_LIST starts a list at most once per this many s
+MAX_PARAM_LISTS = 8  #: parameter lists pending at once (one per source); more requests are refused
+GCS_QUEUE = 64  #: gcs/up payloads waiting at most; more are dropped and counted (``gcs_queue_full``)
+GCS_PER_PASS = 4  #: gcs/up payloads answered in one pass of the 2 ms loop (the rest wait for the next)
+GCS_PACE_S = 0.01  #: one gcs/down payload of PARAM_VALUEs at most this often (1600 values/s)
 #: the control loops of SYS_STATUS (the attitude stage's, the position stage's, the motors)
 _ATTITUDE_LOOPS = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION)
@@ -159,10 +165,15 @@ class Vehicle:
         self.counter = RejectCounter()  #: ground-station input refused here (malformed, unsigned commands)
         self._rx = MavCodec(component, self.counter)
         self._tx = MavCodec(component)
+        #: each PARAM_VALUE's frame, packed once (read-only parameters; the bridge re-frames what it relays)
+        self._frames = [self._tx.pack(self._value(i)) for i in range(len(self.params))]
         self._log = log or (lambda _text: None)
         self.events: list[str] = []  #: arming events, with their tick
         self.handled: dict[str, int] = {}  #: ground-station messages taken, by type
         self.disarmed_since: int | None = None if armed else 0
+        #: PARAM_REQUEST_LIST by source (system, component): the next index to send (len(params): done,
+        #: waiting out PARAM_LIST_S), when it started, and whether a request came after it was done
+        self._lists: dict[tuple[int, int], list[Any]] = {}
         self._solves = 0
         self._last_beat: float | None = None
 
@@ -218,10 +229,11 @@ class Vehicle:
         return ActuatorMsg(cmd.tick, cmd.stamp_ns, cmd.state_stamp_ns, np.zeros(NMOTORS))
 
     # -- in -----------------------------------------------------------------------------------
-    def receive(self, payload: bytes, tick: int | None = None) -> list[bytes]:
+    def receive(self, payload: bytes, tick: int | None = None, now: float = 0.0) -> list[bytes]:
         """Answer one gcs/up payload; the gcs/down payloads of the replies (may be empty).
 
-        ``tick``: the newest state tick (for the record of arming events).
+        ``tick``: the newest state tick (for the record of arming events); ``now``: the loop's
+        clock (s), when a PARAM_REQUEST_LIST starts its list (sent by :meth:`paced`).
         """
         if len(payload) < 2 or payload[0] & ~mav.UP_SIGNED:
             self.counter.reject("gcs_envelope", f"gcs/up payload of {len(payload)} bytes, flags "
@@ -230,7 +242,7 @@ class Vehicle:
         signed = bool(payload[0] & mav.UP_SIGNED)
         replies: list[MAVLinkMessage] = []
         for m in self._rx.parse(payload[1:]):
-            replies += self.handle(m, signed, tick)
+            replies += self.handle(m, signed, tick, now)
         return [self.pack(*replies[i:i + PARAMS_PER_DATAGRAM]) for i in range(0, len(replies), PARAMS_PER_DATAGRAM)]
 
     def _for_me(self, m: Any) -> bool:
@@ -238,14 +250,16 @@ class Vehicle:
         tc = getattr(m, "target_component", 0)
         return ts in (0, self.component.system_id) and tc in (0, self.component.component_id)
 
-    def handle(self, m: Any, signed: bool, tick: int | None = None) -> list[MAVLinkMessage]:
-        """The replies to one ground-station message (``signed``: it came over a signed link)."""
+    def handle(self, m: Any, signed: bool, tick: int | None = None, now: float = 0.0) -> list[MAVLinkMessage]:
+        """The replies to one ground-station message (``signed``: it came over a signed link; ``tick``,
+        ``now``: see :meth:`receive`)."""
         typ = m.get_type()
         if typ == "HEARTBEAT" or not self._for_me(m):
             return []
         self.handled[typ] = self.handled.get(typ, 0) + 1
         if typ == "PARAM_REQUEST_LIST":
-            return [self._value(i) for i in range(len(self.params))]
+            self._request_list((m.get_srcSystem(), m.get_srcComponent()), now)
+            return []
         if typ == "PARAM_REQUEST_READ":
             i = self._lookup(m)
             return [] if i is None else [self._value(i)]
@@ -260,7 +274,57 @@ class Vehicle:
             return [self._value(i), self._text(mavlink.MAV_SEVERITY_WARNING, f"{p.id} is read-only: stays {p.value:g}")]
         if typ in ("COMMAND_LONG", "COMMAND_INT"):
             return self._command(m, signed, tick)
+        if typ == "FILE_TRANSFER_PROTOCOL":  # the bridge answers these already; no file server here either
+            return [mav.ftp_nak(m)]
         return []
+
+    # -- the parameter list, paced ----------------------------------------------------------------
+    def _request_list(self, source: tuple[int, int], now: float) -> None:
+        """A PARAM_REQUEST_LIST from ``source``: starts its list unless one is being sent (then
+        nothing: a repeat neither restarts nor doubles it) or it was sent and started less than
+        :data:`PARAM_LIST_S` ago (then it starts once more when that has passed)."""
+        n, lists = len(self.params), self._lists
+        pending = lists.get(source)
+        if pending is not None and pending[0] >= n and now - pending[1] >= PARAM_LIST_S:
+            del lists[source]
+            pending = None
+        if pending is not None:
+            if pending[0] >= n:
+                pending[2] = True
+            return
+        if len(lists) >= MAX_PARAM_LISTS:
+            for other, p in list(lists.items()):  # forget the done ones whose time has passed
+                if p[0] >= n and not p[2] and now - p[1] >= PARAM_LIST_S:
+                    del lists[other]
+        if len(lists) >= MAX_PARAM_LISTS:
+            self.counter.reject("gcs_busy", f"PARAM_REQUEST_LIST from {source}: {MAX_PARAM_LISTS} lists pending")
+            return
+        self._lists[source] = [0, now, False]
+
+    @property
+    def listing(self) -> bool:
+        """A parameter list is being sent (:meth:`paced` has values to send)."""
+        n = len(self.params)
+        return any(p[0] < n or p[2] for p in self._lists.values())
+
+    def paced(self, now: float, count: int = PARAMS_PER_DATAGRAM) -> bytes | None:
+        """The next ``count`` PARAM_VALUEs of the pending lists (the oldest list first), as one gcs/down
+        payload; None if there are none to send now. A list whose source asked again once it was done
+        starts again :data:`PARAM_LIST_S` after its start; a done one is forgotten then."""
+        n, lists = len(self.params), self._lists
+        values: list[bytes] = []
+        for source, pending in list(lists.items()):
+            if pending[0] >= n and now - pending[1] >= PARAM_LIST_S:
+                if pending[2]:
+                    lists[source] = pending = [0, now, False]
+                else:
+                    del lists[source]
+                    continue
+            if pending[0] < n and len(values) < count:
+                take = min(count - len(values), n - pending[0])
+                values += self._frames[pending[0]:pending[0] + take]
+                pending[0] += take
+        return b"".join(values) if values else None
 
     def _value(self, i: int) -> mavlink.MAVLink_param_value_message:
         p = self.params[i]
@@ -273,15 +337,16 @@ class Vehicle:
         return self._by_id.get(mav.param_id_text(m.param_id))
 
     def _text(self, severity: int, text: str) -> mavlink.MAVLink_statustext_message:
-        return mavlink.MAVLink_statustext_message(severity, text.encode()[:50])
+        return mav.statustext(severity, text)
 
     def _ack(self, m: Any, result: int) -> mavlink.MAVLink_command_ack_message:
-        return mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+        return mav.command_ack(m, result)
 
     def _command(self, m: Any, signed: bool, tick: int | None) -> list[MAVLinkMessage]:
-        if not signed:  # the bridge refuses these already; a second line of defence
+        if not signed:  # the bridge refuses (and answers) these already; a second line of defence
             self.counter.reject("mavlink_unsigned_command", f"{m.get_type()} {m.command} on an unsigned link")
-            return [self._ack(m, mavlink.MAV_RESULT_DENIED)]
+            return [self._ack(m, mavlink.MAV_RESULT_DENIED),
+                    self._text(mavlink.MAV_SEVERITY_WARNING, f"command {m.command} denied: link unsigned")]
         if m.get_type() != "COMMAND_LONG" or m.command != mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             return [self._ack(m, mavlink.MAV_RESULT_UNSUPPORTED)]
         want = float(m.param1)
@@ -313,3 +378,38 @@ class Vehicle:
         """The vehicle's part of the stage's statistics."""
         return {"armed": self.armed, "events": self.events, "gcs_handled": self.handled,
                 "parameters": len(self.params)}
+
+
+class VehicleQueue:
+    """The ground station's share of the 2 ms loop: a bounded queue of gcs/up payloads
+    (:data:`GCS_QUEUE`; above it the newest are dropped and counted, ``gcs_queue_full``), of which
+    :meth:`serve` answers at most :data:`GCS_PER_PASS` per call and sends at most one payload of
+    :data:`PARAMS_PER_DATAGRAM` PARAM_VALUEs per :data:`GCS_PACE_S`. ``put``: gcs/down."""
+
+    def __init__(self, vehicle: Vehicle, put: Callable[[bytes], Any]) -> None:
+        self.vehicle, self.put = vehicle, put
+        self.inbox: deque[bytes] = deque()
+        self.served = 0  #: payloads answered
+        self._paced_at = -math.inf
+
+    def push(self, batch: Sequence[bytes]) -> None:
+        """Queue ``batch`` (what fits; the rest is counted and dropped)."""
+        room = GCS_QUEUE - len(self.inbox)
+        if len(batch) > room:
+            for _ in range(len(batch) - max(room, 0)):
+                self.vehicle.counter.reject("gcs_queue_full", f"{GCS_QUEUE} gcs/up payloads waiting")
+            batch = batch[:max(room, 0)]
+        self.inbox.extend(batch)
+
+    def serve(self, now: float, tick: int | None) -> None:
+        """One pass's share: at most :data:`GCS_PER_PASS` payloads, then the next paced PARAM_VALUEs if due."""
+        inbox, put, receive = self.inbox, self.put, self.vehicle.receive
+        for _ in range(min(GCS_PER_PASS, len(inbox))):
+            for reply in receive(inbox.popleft(), tick, now):
+                put(reply)
+            self.served += 1
+        if now - self._paced_at >= GCS_PACE_S:
+            chunk = self.vehicle.paced(now)
+            if chunk is not None:
+                self._paced_at = now
+                put(chunk)

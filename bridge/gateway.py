@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     if gcs is not None:
         gcs.put_up = publisher(session, keys.gcs_up)
         rt.route(ZenohLink(session, keys.gcs_down, rt), gcs.on_down)  # the vehicle's -> the ground station
-        rt.route(MavLink(gcs.conn), gcs.on_ground)  # the ground station's -> the vehicle (gcs/up)
+        rt.route(gcs, gcs.on_ground)  # the ground station's, rate-limited -> the vehicle (gcs/up)
         rt.every(GCS_BEAT_S, gcs.beat)
     rt.log.sink = lambda text: relay.record_event("bridge", text)
     rt.log(f"Zenoh {ns.mode} on {', '.join(ns.listen or ['default'])}; telemetry on {ns.mavlink} -> {keys.state}"

@@ -372,6 +372,9 @@ class MavCodec:
         self.signing = signing
         self.senders = None if senders is None else frozenset(senders)
         self.refuse_unsigned = frozenset() if signing is not None else refuse_unsigned
+        #: called with each message refused by ``refuse_unsigned`` after it is counted (the ground-station
+        #: link answers it: COMMAND_ACK denied, docs/gcs.md); None: refused silently
+        self.on_refused: Callable[[MAVLinkMessage], Any] | None = None
         self._tx = mavlink.MAVLink(None, component.system_id, component.component_id)
         self.since = signing_timestamp()
         if signing is not None:
@@ -464,6 +467,8 @@ class MavCodec:
                 continue
             if m.get_msgId() in self.refuse_unsigned:
                 self._reject("mavlink_unsigned_command", f"{m.get_type()} on an unsigned link")
+                if self.on_refused is not None:
+                    self.on_refused(m)
                 continue
             try:
                 check_mavlink(m)

@@ -398,6 +398,35 @@ def param_value(param_id: str, value: float, index: int, count: int) -> mavlink.
     return mavlink.MAVLink_param_value_message(param_id.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, count, index)
 
 
+#: MAVFTP (FILE_TRANSFER_PROTOCOL): the NAK opcode and the error "unknown command" (the MAVLink FTP
+#: spec's kErrUnknownCommand, MAVProxy's ERR_UnknownCommand): the vehicle has no file server
+FTP_OP_NAK = 129
+FTP_ERR_UNKNOWN_COMMAND = 7
+FTP_HEADER = 12  #: bytes of the MAVFTP header in FILE_TRANSFER_PROTOCOL.payload
+STATUSTEXT_LEN = 50  #: characters of a STATUSTEXT
+
+
+def command_ack(m: Any, result: int) -> mavlink.MAVLink_command_ack_message:
+    """COMMAND_ACK of the COMMAND_LONG / COMMAND_INT ``m`` with ``result``, addressed to its sender."""
+    return mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+
+
+def statustext(severity: int, text: str) -> mavlink.MAVLink_statustext_message:
+    """STATUSTEXT of ``text`` (cut to :data:`STATUSTEXT_LEN` bytes)."""
+    return mavlink.MAVLink_statustext_message(severity, text.encode()[:STATUSTEXT_LEN])
+
+
+def ftp_nak(m: Any, error: int = FTP_ERR_UNKNOWN_COMMAND) -> mavlink.MAVLink_file_transfer_protocol_message:
+    """The MAVFTP answer "not supported" to the request ``m``: a NAK (opcode 129) of its session
+    with ``req_opcode`` its opcode, ``seq`` its seq + 1 and one byte of data, ``error`` (default
+    kErrUnknownCommand), as the MAVLink FTP protocol's servers answer a request they do not serve."""
+    req = bytes(m.payload)[:FTP_HEADER].ljust(FTP_HEADER, b"\x00")
+    seq, session, opcode = int.from_bytes(req[0:2], "little"), req[2], req[3]
+    header = ((seq + 1) % 65536).to_bytes(2, "little") + bytes([session, FTP_OP_NAK, 1, opcode, 0, 0]) + bytes(4)
+    payload = (header + bytes([error])).ljust(251, b"\x00")
+    return mavlink.MAVLink_file_transfer_protocol_message(0, m.get_srcSystem(), m.get_srcComponent(), list(payload))
+
+
 def param_id_text(raw: bytes | str) -> str:
     """A PARAM_* message's ``param_id`` as text (pymavlink gives bytes or str, NUL-terminated or not)."""
     text = raw.decode("ascii", errors="replace") if isinstance(raw, bytes) else str(raw)

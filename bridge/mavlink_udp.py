@@ -131,6 +131,7 @@ class UdpLink:
             self._sock.close()
             raise EndpointError(f"cannot open {ep.kind}:{ep.host}:{ep.port}: {exc}") from None
         self._sock.setblocking(False)
+        self.sender: tuple[Any, ...] | None = None  #: the address the last datagram received came from
 
     @property
     def local_address(self) -> tuple[Any, ...]:
@@ -178,6 +179,7 @@ class UdpLink:
                 continue
             except ConnectionRefusedError:  # ICMP port-unreachable from an earlier send
                 continue
+            self.sender = addr
             if self.endpoint.kind == "udpin":
                 self.remote = addr
             return data

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import threading
 import time
@@ -28,6 +29,7 @@ from bridge.mavlink_udp import MavConnection
 from bridge.messages import RUN_FAILED, StateMsg, encode
 from foundation import service
 from foundation.errors import EXIT_OK, EXIT_RUNTIME
+from foundation.ratelimit import SourceLimiter
 from foundation.rejects import RejectCounter
 from foundation.runend import control_fits
 from foundation.runtime import Outcome, Runtime, next_due
@@ -35,6 +37,22 @@ from foundation.scenarios import Setpoint
 from foundation.ticks import position_input
 from foundation.window import TickWindow
 
+_ANSWERED = frozenset({mav.mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL, mav.mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+                       mav.mavlink.MAVLINK_MSG_ID_COMMAND_INT})  #: refused or answered by GroundStation itself
+GCS_RATE = 50.0  #: ground-station messages a second from one source address (UDP host and port)
+GCS_BURST = 100.0  #: ... saved up (a parameter download's re-reads, MAVProxy's batched MAVFTP frames)
+GCS_TOTAL_RATE = 200.0  #: ... from all sources together: at most this many a second go up to the vehicle
+GCS_TOTAL_BURST = 200.0
+GCS_PER_PASS = 256  #: ground-station datagrams taken in one pass of the bridge's loop (the rest wait)
+GCS_TEXT_S = 1.0  #: at most one STATUSTEXT a second explains the refusals
+#: commands that only ask for information, which the vehicle serves on no link (it answers them
+#: UNSUPPORTED too): unsigned, they get UNSUPPORTED without a STATUSTEXT; every other unsigned
+#: command (arming, moving, configuring the vehicle) DENIED with one
+QUERY_COMMANDS = frozenset(getattr(mav.mavlink, f"MAV_CMD_{name}") for name in (
+    "REQUEST_MESSAGE", "GET_HOME_POSITION", "GET_MESSAGE_INTERVAL", "REQUEST_AUTOPILOT_CAPABILITIES",
+    "REQUEST_PROTOCOL_VERSION", "REQUEST_CAMERA_INFORMATION", "REQUEST_CAMERA_SETTINGS",
+    "REQUEST_STORAGE_INFORMATION", "REQUEST_FLIGHT_INFORMATION", "SET_MESSAGE_INTERVAL")
+    if hasattr(mav.mavlink, f"MAV_CMD_{name}"))
 GCS_PERIOD_S = 1.0 / mav.TELEMETRY_HZ  #: ground-station telemetry period (20 Hz, wall clock)
 GCS_BEAT_S = 1.0 / mav.STATUS_HZ  #: the bridge's own heartbeat to the ground station (1 Hz)
 COLLECT_S = 5.0  #: how long to wait for the stages' statistics after the end of the run
@@ -49,17 +67,28 @@ class GroundStation:
     at :data:`GCS_PERIOD_S`; the bridge's own HEARTBEAT (component 191, MAV_AUTOPILOT_INVALID)
     once a second; the attitude stage's HEARTBEAT, SYS_STATUS and replies (``gcs/down``) out as
     component 1; the ground station's accepted messages up to the attitude stage (``put_up``,
-    ``gcs/up``) with their signed flag. The bridge acts on none of them, and the plant's
-    heartbeat is not forwarded (the simulator is no part of the vehicle)."""
+    ``gcs/up``) with their signed flag. The plant's heartbeat is not forwarded (the simulator is
+    no part of the vehicle).
 
-    def __init__(self, ns: argparse.Namespace, dt_us: int, setpoint: Setpoint) -> None:
+    The link is a route of its own (:meth:`recv`: at most :data:`GCS_PER_PASS` datagrams a pass)
+    with rate limits per source address and in total (:data:`GCS_RATE`, :data:`GCS_TOTAL_RATE`;
+    above them datagrams are dropped before they are parsed and counted, ``gcs_rate_limited``),
+    so at most :data:`GCS_TOTAL_RATE` messages a second go up to the vehicle. The bridge answers
+    for the vehicle what it refuses itself: an unsigned COMMAND_LONG / COMMAND_INT gets
+    COMMAND_ACK DENIED (and, at most once per :data:`GCS_TEXT_S`, a STATUSTEXT saying why);
+    MAVFTP requests a NAK "unknown command" (the vehicle has no file server; never relayed)."""
+
+    def __init__(self, ns: argparse.Namespace, dt_us: int, setpoint: Setpoint,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         sg = security.gcs_signing(ns)
         self.signed = sg is not None
         self.counter = RejectCounter()
-        # signed with its own key if given; never a vehicle-moving command unsigned
-        self.conn = MavConnection(ns.gcs, mav.BRIDGE, self.counter, refuse_unsigned=VEHICLE_MOVING,
+        # signed with its own key if given; never a vehicle-moving message unsigned (MAVFTP and the commands:
+        # answered and, but for queries, counted by on_ground)
+        self.conn = MavConnection(ns.gcs, mav.BRIDGE, self.counter, refuse_unsigned=VEHICLE_MOVING - _ANSWERED,
                                   signing=None if sg is None else dataclasses.replace(
                                       sg, allow_unsigned=frozenset({mav.mavlink.MAVLINK_MSG_ID_HEARTBEAT})))
+        self.conn.codec.on_refused = self._refused
         # the vehicle's messages towards the ground station: component 1, signed like the bridge's own
         self.as_vehicle = MavCodec(mav.ATTITUDE_CTRL, signing=self.conn.codec.signing)
         self.down_counter = RejectCounter()  # the attitude stage's gcs/down frames that do not parse
@@ -68,37 +97,119 @@ class GroundStation:
         self.put_up: Put | None = None
         self.heard: dict[str, int] = {}
         self.relayed = {"up": 0, "down": 0}
+        #: the bridge's own answers for the vehicle: COMMAND_ACK denied, STATUSTEXT, MAVFTP NAK
+        self.answered = {"command_denied": 0, "command_unsupported": 0, "statustext": 0, "ftp_nak": 0}
+        self.bytes = {"in": 0, "out": 0}  #: UDP payload bytes from and to the ground station
+        self.clock = clock
+        self.limits = SourceLimiter(GCS_RATE, GCS_BURST, GCS_TOTAL_RATE, GCS_TOTAL_BURST)
         self._next = 0.0
+        self._text_at = -math.inf
 
     def describe(self) -> str:
-        return "ground station " + ("signed" if self.signed else "UNSIGNED: commands that move the vehicle refused")
+        return ("ground station " + ("signed" if self.signed else "UNSIGNED: commands that move the vehicle refused")
+                + f"; at most {GCS_RATE:g} messages/s per source, {GCS_TOTAL_RATE:g}/s in total")
+
+    def _send(self, data: bytes) -> None:
+        if self.conn.link.send(data):
+            self.bytes["out"] += len(data)
 
     def telemetry(self, states: list[StateMsg]) -> None:
         now = time.monotonic()
         if now >= self._next:
-            self.conn.link.send(self.as_vehicle.pack(*mav.gcs_telemetry(states[-1], self.dt_us, self.setpoint)))
+            self._send(self.as_vehicle.pack(*mav.gcs_telemetry(states[-1], self.dt_us, self.setpoint)))
             self._next = next_due(self._next, now, GCS_PERIOD_S)
 
     def beat(self, now: float) -> None:
-        self.conn.send(mav.heartbeat(mav.BRIDGE))
+        self._send(self.conn.codec.pack(mav.heartbeat(mav.BRIDGE)))
 
     def on_down(self, batch: Sequence[bytes]) -> None:
         """The vehicle's heartbeat, status and replies, as component 1."""
         for data in batch:
             down = self.down_rx.parse(data)
             if down:
-                self.conn.link.send(self.as_vehicle.pack(*down))
+                self._send(self.as_vehicle.pack(*down))
                 self.relayed["down"] += len(down)
+
+    # -- up: the route's link --------------------------------------------------------------------
+    def recv(self) -> list[Any]:
+        """The messages of the datagrams waiting now (at most :data:`GCS_PER_PASS`; the rest wait for
+        the next pass), each datagram and message within its source's and the total rate limits."""
+        link, parse, allow, counter = self.conn.link, self.conn.codec.parse, self.limits.allow, self.counter
+        now = self.clock()
+        out: list[Any] = []
+        for _ in range(GCS_PER_PASS):
+            data = link.recv(0.0)
+            if data is None:
+                break
+            self.bytes["in"] += len(data)
+            source = link.sender
+            if not allow(source, now):  # before parsing: a flood costs a recvfrom and a dict look-up
+                counter.reject("gcs_rate_limited", f"a datagram from {source}")
+                continue
+            msgs = parse(data)
+            for i in range(1, len(msgs)):  # several frames in one datagram: each counts against the limits
+                if not allow(source, now):
+                    counter.reject("gcs_rate_limited", f"{len(msgs) - i} messages from {source}")
+                    msgs = msgs[:i]
+                    break
+            out += msgs
+        return out
+
+    def fileno(self) -> int:
+        return self.conn.link.fileno()
+
+    def close(self) -> None:
+        self.conn.close()
 
     def on_ground(self, msgs: Sequence[Any]) -> None:
         """The accepted messages go to the vehicle (unsigned vehicle-moving commands are refused
-        and counted by the link)."""
+        and counted by the link, and answered by :meth:`_refused`); MAVFTP is answered here."""
         assert self.put_up is not None
         for m in msgs:
-            self.heard[m.get_type()] = self.heard.get(m.get_type(), 0) + 1
-            if m.get_type() != "HEARTBEAT":
-                self.put_up(mav.up_payload(m, self.signed and m.get_signed()))
-                self.relayed["up"] += 1
+            typ = m.get_type()
+            self.heard[typ] = self.heard.get(typ, 0) + 1
+            if typ == "HEARTBEAT":
+                continue
+            if typ == "FILE_TRANSFER_PROTOCOL":
+                if m.target_system in (0, mav.SYSTEM_ID) and m.target_component in (0, mav.ATTITUDE_CTRL.component_id):
+                    self._answer("ftp_nak", mav.ftp_nak(m))
+                continue
+            if not self.signed and typ in ("COMMAND_LONG", "COMMAND_INT"):
+                self._unsigned_command(m)
+                continue
+            self.put_up(mav.up_payload(m, self.signed and m.get_signed()))
+            self.relayed["up"] += 1
+
+    def _answer(self, what: str, *msgs: Any) -> None:
+        self._send(self.as_vehicle.pack(*msgs))
+        self.answered[what] += 1
+
+    def _unsigned_command(self, m: Any) -> None:
+        """A COMMAND_LONG / COMMAND_INT on the unsigned link, never relayed: a query the vehicle serves
+        on no link (:data:`QUERY_COMMANDS`) gets UNSUPPORTED, as the vehicle would answer; any other
+        is refused and counted (``mavlink_unsigned_command``) and gets DENIED and a STATUSTEXT."""
+        if m.command in QUERY_COMMANDS:
+            self._answer("command_unsupported", mav.command_ack(m, mav.mavlink.MAV_RESULT_UNSUPPORTED))
+            return
+        self.counter.reject("mavlink_unsigned_command", f"{m.get_type()} {m.command} on an unsigned link")
+        self._answer("command_denied", mav.command_ack(m, mav.mavlink.MAV_RESULT_DENIED))
+        self._refused(m)
+
+    def _refused(self, m: Any) -> None:
+        """A message that would move the vehicle, refused on the unsigned link: a STATUSTEXT says why
+        (at most once per :data:`GCS_TEXT_S`)."""
+        now = self.clock()
+        if now - self._text_at >= GCS_TEXT_S:
+            self._text_at = now
+            typ = m.get_type()
+            what = f"command {m.command}" if typ.startswith("COMMAND") else typ
+            self._answer("statustext", mav.statustext(mav.mavlink.MAV_SEVERITY_WARNING,
+                                                      f"{what} denied: link unsigned (needs gcs key)"))
+
+    def record(self) -> dict[str, Any]:
+        """The link's part of ``bridge.json``."""
+        return {"gcs_heard": self.heard, "gcs_relayed": self.relayed, "gcs_answered": self.answered,
+                "gcs_bytes": self.bytes}
 
 
 class TelemetryRelay:
@@ -220,8 +331,7 @@ class TelemetryRelay:
                 "rejected": {"mavlink": self.counter.counts(), **({"gcs": gcs.counter.counts(),
                                                                     "gcs_down": gcs.down_counter.counts()}
                                                                    if gcs is not None else {})},
-                "gcs_heard": {} if gcs is None else gcs.heard,
-                "gcs_relayed": {"up": 0, "down": 0} if gcs is None else gcs.relayed,
+                **({"gcs_heard": {}, "gcs_relayed": {"up": 0, "down": 0}} if gcs is None else gcs.record()),
                 "stages_heard": sorted(stages), "stages": stages})
         if status is None:
             if end.failure is None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import os
 import socket
@@ -28,6 +29,7 @@ from helpers import ROOT
 from attitude_ctrl import vehicle
 from bridge import mavlink_codec as mc
 from bridge import mavlink_mapping as mav
+from bridge import relay
 from bridge.mavlink_codec import MavCodec
 from bridge.mavlink_mapping import mavlink
 from bridge.messages import ActuatorMsg
@@ -49,13 +51,21 @@ def arm_cmd(arm: bool, force: bool = False) -> Any:
                                                 float(vehicle.FORCE_DISARM) if force else 0.0, 0, 0, 0, 0, 0)
 
 
+_CLOCK = itertools.count(0.0, 10.0)  # each ask well after the last: no parameter list waits for PARAM_LIST_S
+
+
 def ask(v: vehicle.Vehicle, *msgs: Any, signed: bool = True) -> list[Any]:
-    """What ``v`` answers to ``msgs`` from the ground station (through the gcs/up envelope)."""
+    """What ``v`` answers to ``msgs`` from the ground station (through the gcs/up envelope), a
+    parameter list's paced values included."""
     rx = MavCodec(GCS)
     out = []
     for m in msgs:
         frame = MavCodec(GCS).pack(m)
-        for down in v.receive(bytes([mav.UP_SIGNED if signed else 0]) + frame, tick=500):
+        now = next(_CLOCK)
+        downs = v.receive(bytes([mav.UP_SIGNED if signed else 0]) + frame, tick=500, now=now)
+        while (chunk := v.paced(now)) is not None:
+            downs.append(chunk)
+        for down in downs:
             got = rx.parse(down)
             assert all((r.get_srcSystem(), r.get_srcComponent()) == (1, 1) for r in got)
             out += got
@@ -117,8 +127,8 @@ def test_arming_is_honoured_only_signed_and_a_disarm_in_flight_must_be_forced(cf
     assert v.heartbeat(degraded=True).system_status == mavlink.MAV_STATE_CRITICAL
     cmd = ActuatorMsg(7, 1, 2, np.full(4, 600.0))
     assert v.output(cmd) is cmd
-    [ack] = ask(v, arm_cmd(False, force=True), signed=False)
-    assert (ack.command, ack.result) == (ARM, mavlink.MAV_RESULT_DENIED) and v.armed
+    ack, why = ask(v, arm_cmd(False, force=True), signed=False)  # the bridge refuses it first; a second line
+    assert (ack.command, ack.result) == (ARM, mavlink.MAV_RESULT_DENIED) and "unsigned" in why.text and v.armed
     ack, text = ask(v, arm_cmd(False))
     assert ack.result == mavlink.MAV_RESULT_DENIED and "force" in text.text and v.armed
     [ack] = ask(v, arm_cmd(False, force=True))
@@ -211,13 +221,15 @@ def finish(run: subprocess.Popen[str], out: Path) -> tuple[int, dict[str, Any]]:
 
 
 class MAVProxy:
-    """MAVProxy on ``udpin:127.0.0.1:port``, fed commands on stdin, its output collected."""
+    """MAVProxy on ``udpin:127.0.0.1:port``, fed commands on stdin, its output collected (``modules``
+    empty: MAVProxy's default modules)."""
 
     def __init__(self, port: int, cwd: Path, modules: str, cmd: str = "") -> None:
         exe = Path(sys.executable).with_name("mavproxy.py")
         assert exe.exists(), "MAVProxy is a dev dependency: pip install -e .[dev]"
         self.lines: list[str] = []
-        self.p = subprocess.Popen([str(exe), f"--master=udpin:127.0.0.1:{port}", f"--default-modules={modules}",
+        self.p = subprocess.Popen([str(exe), f"--master=udpin:127.0.0.1:{port}",
+                                   *([f"--default-modules={modules}"] if modules else []),
                                    *([f"--cmd={cmd}"] if cmd else [])], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                   stderr=subprocess.STDOUT, text=True, cwd=cwd)
         threading.Thread(target=self._read, daemon=True).start()
@@ -492,4 +504,191 @@ def test_a_signed_disarm_captured_before_the_run_is_refused_as_a_replay_and_coun
     assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_replay": 3}, m["services"]["bridge"]["rejected"]
     assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["complete"]
     assert m["rejected_gcs"] == 3 and m["rejected_inputs"] == 0  # refused before the flight: counted apart
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+
+
+# -- the edges hold (issue 22): a flood, honest ground stations, an unsigned arm ------------------
+
+FLOOD_HZ, FLOOD_S = 2000, 5.0
+MAX_GAP_MS = 20.0  #: the longest the plant may go without a new command during the flood (h_a = 2 ms)
+
+
+class Listener:
+    """A ground station's UDP socket on ``port`` (where ``--gcs udpout:`` sends): what it received."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.setblocking(False)
+        self.rx = MavCodec(GCS)
+        self.bridge: Any = None  #: the bridge's address (where its telemetry comes from)
+        self.bytes = 0
+        self.msgs: list[Any] = []
+
+    def drain(self) -> None:
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except BlockingIOError:
+                return
+            self.bridge = addr
+            self.bytes += len(data)
+            self.msgs += self.rx.parse(data)
+
+    def wait(self, run: subprocess.Popen[str], what: Any, timeout: float = 120.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not what():
+            assert run.poll() is None and time.monotonic() < deadline, "the run ended first"
+            time.sleep(0.02)
+            self.drain()
+
+    def of(self, typ: str) -> list[Any]:
+        return [m for m in self.msgs if m.get_type() == typ]
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def quiet_run(tmp: Path, duration: float) -> float:
+    """A run with a ground-station link and no ground station: its longest gap between commands (ms)."""
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    _, m = finish(start_run(tmp, port, duration), tmp)
+    return float(m["plant_stats"]["max_command_gap_ms"])
+
+
+@pytest.mark.slow
+def test_a_parameter_list_flood_on_the_ground_station_port_degrades_the_ground_station_only(tmp_path: Path) -> None:
+    """Issue 22: unsigned PARAM_REQUEST_LIST at 2000/s for 5 s on the ``--gcs`` port during a realtime
+    run cut the motors (a 724 ms gap in commands, 110x amplification). Now: the verdict ok, no gap
+    between the commands the plant took above 20 ms (the plant's own record, ``max_command_gap_ms``),
+    the bytes out bounded by the bytes in, and the ground station still gets every parameter."""
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    gcs = Listener(port)
+    out = tmp_path / "run"
+    run = start_run(out, port, 12.0)
+    request = MavCodec(GCS).pack(mavlink.MAVLink_param_request_list_message(1, 1))
+    sent = 0
+    try:
+        gcs.wait(run, lambda: gcs.of("LOCAL_POSITION_NED"))  # the plant flies
+        before = gcs.bytes
+        t0 = time.monotonic()
+        while (elapsed := time.monotonic() - t0) < FLOOD_S:
+            for _ in range(int(elapsed * FLOOD_HZ) - sent):  # on schedule, whatever the sleeps
+                gcs.sock.sendto(request, gcs.bridge)
+                sent += 1
+            gcs.drain()
+            time.sleep(0.002)
+        for _ in range(int(FLOOD_S * FLOOD_HZ) - sent):
+            gcs.sock.sendto(request, gcs.bridge)
+            sent += 1
+        flood_s = time.monotonic() - t0
+        time.sleep(0.5)
+        gcs.drain()
+        received = gcs.bytes - before
+    finally:
+        gcs.close()
+        rc, m = finish(run, out)
+    bridge = m["services"]["bridge"]
+    gap, bytes_in = m["plant_stats"]["max_command_gap_ms"], sent * len(request)
+    values = gcs.of("PARAM_VALUE")
+    print(f"\nflood: {sent} PARAM_REQUEST_LIST in {flood_s:.2f} s ({sent / flood_s:.0f}/s, {bytes_in} B in); "
+          f"received {received} B during it and 0.5 s after ({len(values)} PARAM_VALUE, telemetry included): "
+          f"bytes out / bytes in = {received / bytes_in:.3f}; the bridge's count: {bridge['gcs_bytes']}; "
+          f"relayed up {bridge['gcs_relayed']['up']}, rate-limited {bridge['rejected']['gcs'].get('gcs_rate_limited')};"
+          f" max command gap {gap:.1f} ms, deadline misses {m['plant_stats']['deadline_misses']}")
+    assert sent >= FLOOD_HZ * FLOOD_S
+    if gap > MAX_GAP_MS:  # the same machine without a flood, for the record: the margin is not loosened
+        baseline = quiet_run(tmp_path / "quiet", 12.0)
+        pytest.fail(f"a {gap:.1f} ms gap in commands during the flood (above {MAX_GAP_MS:g} ms); the same run "
+                    f"without a flood on this machine now: {baseline:.1f} ms")
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    assert m["failsafe"] is None and m["plant_stats"]["failsafe"] is None, m["failsafe"]
+    assert m["rejected_inputs"] == 0 and m["plant_stats"]["disarmed"]["ticks"] == 0
+    # the limits held: most of the flood dropped at the bridge before parsing, the rest bounded
+    assert bridge["rejected"]["gcs"]["gcs_rate_limited"] > sent * 0.9
+    assert bridge["gcs_relayed"]["up"] <= relay.GCS_TOTAL_RATE * 20 + relay.GCS_TOTAL_BURST
+    # one list a second at most, whatever the requests; and the ground station had every parameter
+    assert len(values) <= N_PARAMS * (FLOOD_S + 3) / vehicle.PARAM_LIST_S
+    assert {v.param_index for v in values} == set(range(N_PARAMS))
+    assert received < bytes_in
+
+
+@pytest.mark.slow
+def test_an_unsigned_arm_from_the_ground_station_is_denied_with_a_statustext(tmp_path: Path) -> None:
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    gcs = Listener(port)
+    out = tmp_path / "run"
+    run = start_run(out, port, 6.0)
+    try:
+        gcs.wait(run, lambda: gcs.bridge is not None)
+        gcs.sock.sendto(MavCodec(GCS).pack(arm_cmd(False, force=True)), gcs.bridge)  # MAVProxy's `disarm force`
+        gcs.wait(run, lambda: gcs.of("COMMAND_ACK") and gcs.of("STATUSTEXT"), 10.0)
+    finally:
+        gcs.close()
+        rc, m = finish(run, out)
+    [ack], [text] = gcs.of("COMMAND_ACK"), gcs.of("STATUSTEXT")
+    assert (ack.get_srcSystem(), ack.get_srcComponent(), ack.target_system, ack.target_component) == \
+        (1, 1, GCS.system_id, GCS.component_id)
+    assert (ack.command, ack.result) == (ARM, mavlink.MAV_RESULT_DENIED)
+    assert (text.get_srcSystem(), text.get_srcComponent()) == (1, 1) and "unsigned" in text.text, text
+    assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_unsigned_command": 1}
+    assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["rejected_gcs"] == 1 and m["rejected_inputs"] == 0
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+
+
+@pytest.mark.slow
+def test_a_passive_mavproxy_on_a_clean_run_leaves_the_verdict_ok(tmp_path: Path) -> None:
+    """MAVProxy with its default modules: its MAVFTP parameter download gets the NAK "not supported"
+    and it falls back to the parameter protocol at once; nothing it sends is an input the flight refused."""
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    mp = MAVProxy(port, tmp_path, "")
+    out = tmp_path / "run"
+    run = start_run(out, port, 12.0)
+    try:
+        mp.wait_for(f"Received {N_PARAMS} parameters")
+        time.sleep(2.0)
+    finally:
+        mp.close()
+        rc, m = finish(run, out)
+    assert "(ftp)" not in mp.text and "online system 1" in mp.text, mp.text
+    bridge = m["services"]["bridge"]
+    assert bridge["gcs_heard"].get("FILE_TRANSFER_PROTOCOL", 0) >= 1 and bridge["gcs_answered"]["ftp_nak"] == \
+        bridge["gcs_heard"]["FILE_TRANSFER_PROTOCOL"], bridge
+    assert bridge["gcs_heard"]["FILE_TRANSFER_PROTOCOL"] < 32  # answered: no retries until a timeout
+    assert m["rejected_inputs"] == 0 and m["complete"]
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+
+
+@pytest.mark.slow
+def test_a_passive_mavsdk_reads_the_telemetry_of_a_clean_run_and_leaves_the_verdict_ok(tmp_path: Path) -> None:
+    """MAVSDK (PyPI ``mavsdk``, a dev dependency: its library in process) connects as a ground station
+    and reads the position and the armed state for a few seconds; its queries (REQUEST_MESSAGE...)
+    get UNSUPPORTED, as the vehicle answers them."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.telemetry import Telemetry
+
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    out = tmp_path / "run"
+    positions: list[Any] = []
+    try:
+        assert int(sdk.add_any_connection(f"udpin://127.0.0.1:{port}")) == 0  # ConnectionResult.SUCCESS
+        run = start_run(out, port, 12.0)
+        try:
+            system = sdk.first_autopilot(60.0)
+            assert system is not None, "MAVSDK found no autopilot"
+            telemetry = Telemetry(system)
+            telemetry.subscribe_position_velocity_ned(lambda p, *_: positions.append(p))
+            time.sleep(4.0)
+            armed = telemetry.armed()
+            telemetry.destroy()
+        finally:
+            rc, m = finish(run, out)
+    finally:
+        sdk.destroy()
+    assert armed and len(positions) >= 40, len(positions)  # 20 Hz for 4 s, on a loaded machine
+    assert abs(positions[-1].position.east_m - 1.0) < 0.2, positions[-1]  # hover's set point (0, 1, 0)
+    bridge = m["services"]["bridge"]
+    assert m["rejected_inputs"] == 0 and m["complete"], bridge
     assert rc == 0 and m["verdict"]["ok"], m["verdict"]
