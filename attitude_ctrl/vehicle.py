@@ -15,7 +15,8 @@ behaviour towards a ground station, without sockets (the messages are built and 
 * **Parameters** (:func:`param_table`): the configuration the services fly
   (``[airframe]``, ``[position]``, ``[attitude]``, ``[sim]``), as float32 PARAM_VALUEs with ids
   of at most 16 characters (``AF_MASS``, ``POS_Q_Z``, ``ATT_R_TX``, ``SIM_CMD_TMO``...).
-  PARAM_REQUEST_LIST answers every one (``param_count`` / ``param_index``), PARAM_REQUEST_READ
+  PARAM_REQUEST_LIST answers every one (``param_count`` / ``param_index``), paced
+  (:meth:`Vehicle.paced`: one list per source at a time, at most one a second), PARAM_REQUEST_READ
   one by index or id. They are **read-only**: PARAM_SET on a signed link is answered with the
   current value and a STATUSTEXT; unsigned it is refused (at the bridge already).
 * **COMMAND_LONG** MAV_CMD_COMPONENT_ARM_DISARM, honoured only from a signed link, answered
@@ -23,7 +24,10 @@ behaviour towards a ground station, without sockets (the messages are built and 
   ground), so a disarm needs the force value ``param2 = 21196`` (as PX4 and ArduPilot require
   in flight); disarmed, the stage sends zero motor commands without
   ``MAV_MODE_FLAG_SAFETY_ARMED`` and the plant idles the motors. Other commands:
-  MAV_RESULT_UNSUPPORTED.
+  MAV_RESULT_UNSUPPORTED. MAVFTP: a NAK "unknown command" (no file server; the bridge answers it first).
+* **Its share of the loop** (:class:`VehicleQueue`): a bounded queue of gcs/up payloads, a few
+  answered per pass, the parameter lists paced (docs/gcs.md, "A flood degrades the ground
+  station only").
 
 The path between the ground station and the vehicle (:class:`bridge.keys.Keys`):
 
@@ -66,7 +70,7 @@ PARAMS_PER_DATAGRAM = 16  #: PARAM_VALUEs per gcs/down message (a datagram stays
 PARAM_LIST_S = 1.0  #: one source's PARAM_REQUEST_LIST starts a list at most once per this many s
 MAX_PARAM_LISTS = 8  #: parameter lists pending at once (one per source); more requests are refused
 GCS_QUEUE = 64  #: gcs/up payloads waiting at most; more are dropped and counted (``gcs_queue_full``)
-GCS_PER_PASS = 4  #: gcs/up payloads answered in one pass of the 2 ms loop (the rest wait for the next)
+GCS_PER_PASS = 2  #: gcs/up payloads answered in one pass of the 2 ms loop (the rest wait for the next)
 GCS_PACE_S = 0.01  #: one gcs/down payload of PARAM_VALUEs at most this often (1600 values/s)
 #: the control loops of SYS_STATUS (the attitude stage's, the position stage's, the motors)
 _ATTITUDE_LOOPS = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL

@@ -14,6 +14,7 @@
   watchdogs, shutdown and the end-of-run record (links behind a protocol; no transport here).
 * :mod:`foundation.window` -- acceptance windows: which input ticks a receiver takes (``TickWindow``).
 * :mod:`foundation.impairment` -- fault injection: seeded loss and a fixed delay (``Impairment``).
+* :mod:`foundation.ratelimit` -- rate limits for inputs from outside the run (``TokenBucket``, ``SourceLimiter``).
 * :mod:`foundation.verdict` -- the verdict of a run and its exit code.
 * :mod:`foundation.record` -- growing per-sample records in bounded memory (the plant's trajectory).
 * :mod:`foundation.hops` -- where the control latency goes: per-hop timing of realtime runs.
