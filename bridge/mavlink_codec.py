@@ -373,7 +373,7 @@ class MavCodec:
         self.senders = None if senders is None else frozenset(senders)
         self.refuse_unsigned = frozenset() if signing is not None else refuse_unsigned
         #: called with each message refused by ``refuse_unsigned`` after it is counted (the ground-station
-        #: link answers it: COMMAND_ACK denied, docs/gcs.md); None: refused silently
+        #: link says why in a STATUSTEXT, docs/gcs.md); None: refused silently
         self.on_refused: Callable[[MAVLinkMessage], Any] | None = None
         self._tx = mavlink.MAVLink(None, component.system_id, component.component_id)
         self.since = signing_timestamp()

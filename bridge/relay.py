@@ -75,8 +75,9 @@ class GroundStation:
     above them datagrams are dropped before they are parsed and counted, ``gcs_rate_limited``),
     so at most :data:`GCS_TOTAL_RATE` messages a second go up to the vehicle. The bridge answers
     for the vehicle what it refuses itself: an unsigned COMMAND_LONG / COMMAND_INT gets
-    COMMAND_ACK DENIED (and, at most once per :data:`GCS_TEXT_S`, a STATUSTEXT saying why);
-    MAVFTP requests a NAK "unknown command" (the vehicle has no file server; never relayed)."""
+    COMMAND_ACK DENIED (a query of :data:`QUERY_COMMANDS` UNSUPPORTED), another refused message
+    nothing but, like a denied command, at most once per :data:`GCS_TEXT_S` a STATUSTEXT saying
+    why; MAVFTP requests a NAK "unknown command" (the vehicle has no file server; never relayed)."""
 
     def __init__(self, ns: argparse.Namespace, dt_us: int, setpoint: Setpoint,
                  clock: Callable[[], float] = time.monotonic) -> None:
