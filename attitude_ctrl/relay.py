@@ -170,7 +170,8 @@ class AttitudeRelay:
                 self.hop_log.save(out / "attitude.hops.npz")
         self.hop_log.close()
         h.rec.controls.close()
-        record = {**stats(h, self.counter, self.ref_counter), "vehicle": self.vehicle.record()}
+        record = {**stats(h, self.counter, self.ref_counter),
+                  "vehicle": {**self.vehicle.record(), "gcs_queue": self.gcs.record()}}
         record["rejected"]["gcs"] = self.vehicle.counter.counts()
         service.publish_summary(self.put_metrics, self.rt.spec, "attitude", record)
         self.rt.log(f"stopping ({end.reason}); {len(h.rec.solve_ms)} RTI steps, {h.rec.references} references, "

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -394,6 +395,8 @@ class VehicleQueue:
         self.vehicle, self.put = vehicle, put
         self.inbox: deque[bytes] = deque()
         self.served = 0  #: payloads answered
+        self.busy_ns = 0  #: wall time spent in :meth:`serve` (a figure for the record, never a decision)
+        self.longest_ns = 0  #: ... in the longest call
         self._paced_at = -math.inf
 
     def push(self, batch: Sequence[bytes]) -> None:
@@ -407,6 +410,7 @@ class VehicleQueue:
 
     def serve(self, now: float, tick: int | None) -> None:
         """One pass's share: at most :data:`GCS_PER_PASS` payloads, then the next paced PARAM_VALUEs if due."""
+        t0 = time.perf_counter_ns()
         inbox, put, receive = self.inbox, self.put, self.vehicle.receive
         for _ in range(min(GCS_PER_PASS, len(inbox))):
             for reply in receive(inbox.popleft(), tick, now):
@@ -417,3 +421,11 @@ class VehicleQueue:
             if chunk is not None:
                 self._paced_at = now
                 put(chunk)
+        took = time.perf_counter_ns() - t0
+        self.busy_ns += took
+        self.longest_ns = max(self.longest_ns, took)
+
+    def record(self) -> dict[str, Any]:
+        """The queue's part of the vehicle's record: payloads answered and dropped, the time spent."""
+        return {"served": self.served, "waiting": len(self.inbox), "busy_ms": self.busy_ns / 1e6,
+                "longest_us": self.longest_ns / 1e3}

@@ -511,6 +511,22 @@ def test_a_signed_disarm_captured_before_the_run_is_refused_as_a_replay_and_coun
 
 FLOOD_HZ, FLOOD_S = 2000, 5.0
 MAX_GAP_MS = 20.0  #: the longest the plant may go without a new command during the flood (h_a = 2 ms)
+#: the attacker: PARAM_REQUEST_LIST frames to HOST PORT at HZ for SECONDS, on schedule; prints how many, how long.
+#: Another host in the wild; here it shares the test machine's cores, so it runs niced (its own sending is no
+#: part of what the run must bear: the bridge's and the vehicle's work on the flood is)
+FLOODER = """
+import socket, sys, time
+host, port, frame, hz, seconds = sys.argv[1], int(sys.argv[2]), bytes.fromhex(sys.argv[3]), float(sys.argv[4]), \\
+    float(sys.argv[5])
+sock, n, sent, t0 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), int(hz * seconds), 0, time.monotonic()
+while sent < n:
+    due = min(n, int((time.monotonic() - t0) * hz) + 1)
+    while sent < due:
+        sock.sendto(frame, (host, port))
+        sent += 1
+    time.sleep(0.005)
+print(sent, time.monotonic() - t0)
+"""
 
 
 class Listener:
@@ -583,24 +599,21 @@ def test_a_parameter_list_flood_on_the_ground_station_port_degrades_the_ground_s
     out = tmp_path / "run"
     run = start_run(out, port, 12.0)
     request = MavCodec(GCS).pack(mavlink.MAVLink_param_request_list_message(1, 1))
-    sent = 0
 
     def sim_s() -> float:  # the newest state's time, from the vehicle's telemetry
         return float(gcs.of("LOCAL_POSITION_NED")[-1].time_boot_ms) / 1e3
     try:
         gcs.wait(run, lambda: gcs.of("LOCAL_POSITION_NED") and sim_s() >= 1.0)  # the plant flies, past its start
         before, t_on = gcs.bytes, sim_s()
-        t0 = time.monotonic()
-        while (elapsed := time.monotonic() - t0) < FLOOD_S:
-            for _ in range(int(elapsed * FLOOD_HZ) - sent):  # on schedule, whatever the sleeps
-                gcs.sock.sendto(request, gcs.bridge)
-                sent += 1
+        host, bridge_port = gcs.bridge[:2]
+        flooder = subprocess.Popen([sys.executable, "-c", FLOODER, host, str(bridge_port), request.hex(),
+                                    str(FLOOD_HZ), str(FLOOD_S)], stdout=subprocess.PIPE, text=True,
+                                   preexec_fn=lambda: os.nice(10))
+        while flooder.poll() is None:
             gcs.drain()
-            time.sleep(0.002)
-        for _ in range(int(FLOOD_S * FLOOD_HZ) - sent):
-            gcs.sock.sendto(request, gcs.bridge)
-            sent += 1
-        flood_s = time.monotonic() - t0
+            time.sleep(0.02)
+        count, took = flooder.communicate()[0].split()
+        sent, flood_s = int(count), float(took)
         gcs.drain()
         t_off = sim_s()
         time.sleep(0.5)
@@ -622,7 +635,8 @@ def test_a_parameter_list_flood_on_the_ground_station_port_degrades_the_ground_s
           f"{bridge['rejected']['gcs'].get('gcs_rate_limited')}; longest gap between commands: {flood_gap:.1f} ms "
           f"during the flood, {quiet_gap:.1f} ms in the quiet part (the plant's max_command_gap_ms "
           f"{m['plant_stats']['max_command_gap_ms']:.1f}); {m['plant_stats']['commands']} commands, "
-          f"deadline misses {m['plant_stats']['deadline_misses']}")
+          f"deadline misses {m['plant_stats']['deadline_misses']}; the attitude stage's ground-station work "
+          f"{m['services']['attitude']['vehicle']['gcs_queue']}")
     assert sent >= FLOOD_HZ * FLOOD_S
     if quiet_gap <= MAX_GAP_MS:
         assert flood_gap <= MAX_GAP_MS, (flood_gap, quiet_gap)
