@@ -23,7 +23,7 @@ from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.links import MavLink, ZenohLink, listen, open_zenoh, publisher, zenoh_start
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
-from bridge.relay import GCS_BEAT_S, GroundStation, TelemetryRelay
+from bridge.relay import GCS_BEAT_S, GCS_POLL_S, GroundStation, TelemetryRelay
 from bridge.session import add_zenoh_args, zenoh_default
 from foundation import runargs, runtime, scenarios
 from foundation.rejects import RejectCounter
@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     if gcs is not None:
         gcs.put_up = publisher(session, keys.gcs_up)
         rt.route(ZenohLink(session, keys.gcs_down, rt), gcs.on_down)  # the vehicle's -> the ground station
-        rt.route(gcs, gcs.on_ground)  # the ground station's, rate-limited -> the vehicle (gcs/up)
+        rt.every(GCS_POLL_S, gcs.poll)  # the ground station's, rate-limited -> the vehicle (gcs/up); never a wake-up
+        rt.closing(gcs.close)
         rt.every(GCS_BEAT_S, gcs.beat)
     rt.log.sink = lambda text: relay.record_event("bridge", text)
     rt.log(f"Zenoh {ns.mode} on {', '.join(ns.listen or ['default'])}; telemetry on {ns.mavlink} -> {keys.state}"

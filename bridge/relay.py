@@ -43,7 +43,8 @@ GCS_RATE = 50.0  #: ground-station messages a second from one source address (UD
 GCS_BURST = 100.0  #: ... saved up (a parameter download's re-reads, MAVProxy's batched MAVFTP frames)
 GCS_TOTAL_RATE = 200.0  #: ... from all sources together: at most this many a second go up to the vehicle
 GCS_TOTAL_BURST = 200.0
-GCS_PER_PASS = 256  #: ground-station datagrams taken in one pass of the bridge's loop (the rest wait)
+GCS_POLL_S = 0.01  #: the bridge reads the ground station's socket this often (a timer: a flood wakes nothing)
+GCS_PER_PASS = 256  #: ground-station datagrams taken each time (the rest wait in the socket, or the kernel drops them)
 GCS_TEXT_S = 1.0  #: at most one STATUSTEXT a second explains the refusals
 #: commands that only ask for information, which the vehicle serves on no link (it answers them
 #: UNSUPPORTED too): unsigned, they get UNSUPPORTED without a STATUSTEXT; every other unsigned
@@ -70,9 +71,11 @@ class GroundStation:
     ``gcs/up``) with their signed flag. The plant's heartbeat is not forwarded (the simulator is
     no part of the vehicle).
 
-    The link is a route of its own (:meth:`recv`: at most :data:`GCS_PER_PASS` datagrams a pass)
-    with rate limits per source address and in total (:data:`GCS_RATE`, :data:`GCS_TOTAL_RATE`;
-    above them datagrams are dropped before they are parsed and counted, ``gcs_rate_limited``),
+    The link is read by a timer of the bridge's loop (:meth:`poll`, every :data:`GCS_POLL_S`, at
+    most :data:`GCS_PER_PASS` datagrams each time), never by the loop waking on its socket, so a
+    flood does not wake the bridge more often; rate limits per source address and in total
+    (:data:`GCS_RATE`, :data:`GCS_TOTAL_RATE`; above them datagrams are dropped before they are
+    parsed and counted, ``gcs_rate_limited``),
     so at most :data:`GCS_TOTAL_RATE` messages a second go up to the vehicle. The bridge answers
     for the vehicle what it refuses itself: an unsigned COMMAND_LONG / COMMAND_INT gets
     COMMAND_ACK DENIED (a query of :data:`QUERY_COMMANDS` UNSUPPORTED), another refused message
@@ -131,7 +134,13 @@ class GroundStation:
                 self._send(self.as_vehicle.pack(*down))
                 self.relayed["down"] += len(down)
 
-    # -- up: the route's link --------------------------------------------------------------------
+    # -- up: read by a timer ---------------------------------------------------------------------
+    def poll(self, now: float) -> None:
+        """The loop's timer (every :data:`GCS_POLL_S`): what waits in the socket, within the limits, up."""
+        msgs = self.recv()
+        if msgs:
+            self.on_ground(msgs)
+
     def recv(self) -> list[Any]:
         """The messages of the datagrams waiting now (at most :data:`GCS_PER_PASS`; the rest wait for
         the next pass), each datagram and message within its source's and the total rate limits."""
@@ -155,9 +164,6 @@ class GroundStation:
                     break
             out += msgs
         return out
-
-    def fileno(self) -> int:
-        return self.conn.link.fileno()
 
     def close(self) -> None:
         self.conn.close()

@@ -57,10 +57,10 @@ class Station:
         """Every datagram waiting, pass after pass (as the loop would); the messages accepted."""
         n = 0
         time.sleep(0.05)  # loopback: what was sent is queued by now
-        while select.select([self.gs.fileno()], [], [], 0.0)[0]:
-            msgs = self.gs.recv()
-            n += len(msgs)
-            self.gs.on_ground(msgs)
+        while select.select([self.gs.conn.link.fileno()], [], [], 0.0)[0]:
+            before = sum(self.gs.heard.values())
+            self.gs.poll(self.clock.now)  # the bridge's timer
+            n += sum(self.gs.heard.values()) - before
         return n
 
     def close(self) -> None:
@@ -123,7 +123,7 @@ def test_a_flood_is_limited_per_source_before_it_is_parsed_and_counted_apart(st:
         flood.sendto(b"\xfe\x00", st.addr)  # junk: limited first, then refused by the parser
     time.sleep(0.05)
     st.gs.recv()
-    assert select.select([st.gs.fileno()], [], [], 0.0)[0]
+    assert select.select([st.gs.conn.link.fileno()], [], [], 0.0)[0]
 
 
 def test_many_sources_add_up_to_the_total_limit(st: Station) -> None:
