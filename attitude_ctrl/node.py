@@ -61,8 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     relay = AttitudeRelay(rt, h, rx, tx, vehicle, ticks_for(cfg, spec.run_duration),
                           publisher(session, keys.gcs_down), publisher(session, keys.metric("attitude")), ns.mav_listen)
     rt.route(ZenohLink(session, keys.reference, rt, spec.impairment("attitude.reference")), relay.on_references)
-    rt.route(ZenohLink(session, keys.gcs_up, rt), relay.on_gcs)  # the ground station's, relayed by the bridge
     rt.route(MavLink(rx), relay.on_states)  # -> the plant: commands
+    # the ground station's, relayed by the bridge: after the pass's states are answered, a bounded share
+    rt.route(ZenohLink(session, keys.gcs_up, rt), relay.on_gcs)
     rt.every(1.0, relay.beat)
     rt.every(GCS_PACE_S, relay.serve_gcs)  # the ground station's queue and paced parameter lists
     rt.every(runtime.MAX_WAIT_S, relay.watch_end)
