@@ -25,7 +25,7 @@ from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.links import MavLink, ZenohLink, listen, open_zenoh, publisher, zenoh_start
 from bridge.mavlink_udp import DEFAULT_BRIDGE_LISTEN, GCS_PORT, MavConnection
-from bridge.relay import GCS_BEAT_S, GroundStation, TelemetryRelay
+from bridge.relay import GCS_BEAT_S, GCS_POLL_S, GroundStation, TelemetryRelay
 from bridge.session import add_zenoh_args, zenoh_default
 from bridge.sessions_log import SessionWatch
 from bridge.tlog import TLOG, TelemetryLog
@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         gcs.put_up = publisher(session, keys.gcs_up)
         rt.route(ZenohLink(session, keys.gcs_down, rt), gcs.on_down)  # the vehicle's -> the ground station
         if ns.gcs:  # without a ground station nobody sends up: the stream is for the log only
-            rt.route(MavLink(gcs.conn), gcs.on_ground)  # the ground station's -> the vehicle (gcs/up)
+            rt.every(GCS_POLL_S, gcs.poll)  # rate-limited -> the vehicle (gcs/up); never a wake-up
+        rt.closing(gcs.close)
         rt.every(GCS_BEAT_S, gcs.beat)
     rt.log.sink = lambda text: relay.record_event("bridge", text)
     rt.log(f"Zenoh {ns.mode} on {', '.join(ns.listen or ['default'])}; telemetry on {ns.mavlink} -> {keys.state}"
