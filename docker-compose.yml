@@ -74,9 +74,10 @@
 # Faults by hand (the same as `quadcascade run --inject`, docs/verdicts.md), e.g. the flight
 # controller dying mid-flight: the plant cuts the motors after [sim] command_timeout and the
 # bridge's exit code is the verdict's (11 = failsafe):
-#   docker-compose up -d && sleep 8 && docker-compose kill attitude
-#   docker wait $(docker-compose ps -q bridge)          # prints 11
-#   docker-compose stop position; sleep 2; docker-compose start position   (stage lost, then back)
+#   DURATION=20 docker-compose up -d && sleep 8 && docker-compose kill attitude
+#   docker wait $(docker-compose ps -q bridge)          # prints 11 (18 on a starved host: host_overloaded)
+#   DURATION=30 docker-compose up -d && sleep 8 && docker-compose stop position && sleep 2 \
+#     && docker-compose start position                  # stage lost, then back: 0 (the restart takes 8-12 s)
 #   docker-compose kill -s SIGSTOP position; sleep 2; docker-compose kill -s SIGCONT position
 #
 # Docker has no multicast: every endpoint is explicit and uses the service names.

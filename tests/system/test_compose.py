@@ -301,7 +301,7 @@ def test_a_bad_plant_map_stops_compose_before_any_service_starts(tmp_path: Path,
 def test_killing_the_attitude_container_fails_safe_and_the_bridge_says_so(
         tmp_path: Path, project: list[Project]) -> None:
     """The fault table's kill:attitude row, by hand as docker-compose.yml documents it."""
-    p = Project(tmp_path, SCENARIO="step", DURATION="6", RUN_MODE="realtime")
+    p = Project(tmp_path, SCENARIO="step", DURATION="6", RUN_MODE="realtime", **beside_the_host())
     project.append(p)
     fly_detached(p, 2.0)
     p.run("kill", "attitude")
