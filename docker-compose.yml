@@ -21,7 +21,8 @@
 # check (`quadcascade fmu check` of PLANT_FMU and PLANT_MAP; nothing for the built-in plant) ->
 # bridge (healthy: Zenoh router listening for TLS on 7447 and MAVLink socket open) -> position and
 # attitude (healthy: session and sockets open) -> plant. A bad FMU or mapping stops `up` before any
-# co-simulation service starts.
+# co-simulation service starts; its one-line reason: `docker-compose logs check` (1.29's `up` names
+# only the dependent service and the container's id).
 #
 # Hardened: every service but init runs as QC_UID:QC_GID (default 1000:1000; init refuses the
 # default when the project folder belongs to another non-root user), with cap_drop ALL,
