@@ -175,7 +175,8 @@ def test_compose_runs_non_root_hardened_and_healthy_and_results_belong_to_qc_uid
         assert host["ReadonlyRootfs"] is True and host["CapDrop"] == ["ALL"] and not host["CapAdd"], svc
         assert "no-new-privileges:true" in host["SecurityOpt"], svc
         assert "exec" in host["Tmpfs"]["/tmp"], "the compiled solvers load from /tmp: it must allow exec"
-        assert host["CpuShares"] == (4096 if svc in ("plant", "attitude") else 0), (svc, host["CpuShares"])
+        assert host["CpuShares"] == {"plant": 4096, "attitude": 4096, "position": 2048, "bridge": 2048}[svc], \
+            (svc, host["CpuShares"])
     init = inspect(p.run("ps", "-a", "-q", "init").stdout.strip())
     caps = sorted(c.removeprefix("CAP_") for c in init["HostConfig"]["CapAdd"])
     assert init["Config"]["User"] == "0:0" and init["HostConfig"]["CapDrop"] == ["ALL"], init["Config"]["User"]
