@@ -38,9 +38,14 @@ class PositionRelay:
         out = rt.spec.out
         self._spill = None if out is None else out / ".position.predictions.f64"
         self.predictions: Column | None = None  #: tick, h, solve_ms, flags, X: one row per prediction sent
+        self._recorded = -1  #: the newest tick recorded (a re-sent answer to a re-sent state is no new row)
 
     def record(self, pred: Prediction) -> None:
-        """Keep ``pred`` for ``position.npz`` (after it was sent; bounded memory: spilled to the results folder)."""
+        """Keep ``pred`` for ``position.npz`` (after it was sent; bounded memory: spilled to the results folder),
+        once: the same answer sent again to a retransmitted state is not recorded again."""
+        if pred.tick <= self._recorded:
+            return
+        self._recorded = pred.tick
         if self.predictions is None:
             if self._spill is not None:
                 self._spill.parent.mkdir(parents=True, exist_ok=True)
