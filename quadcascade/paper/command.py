@@ -20,7 +20,7 @@ from typing import Any, TextIO
 from foundation import config as config_mod
 from foundation import runargs
 from foundation.errors import EXIT_OK, EXIT_RUNTIME, UsageError
-from quadcascade.paper.spec import solver_choices
+from quadcascade.paper.spec import share, solver_choices
 
 DEFAULT_OUT = Path("results") / "paper"
 #: ``quadcascade study``'s defaults (before it became ``paper --only fig7``)
@@ -66,18 +66,20 @@ def main(ns: argparse.Namespace, out: TextIO, *, study: bool = False) -> int:
     names = ["fig7"] if study else suite.select(ns.only)
     s = suite.make_settings(cfg, quick=getattr(ns, "quick", False), seeds=ns.seeds, sigmas=ns.sigmas)
     runs = {n: suite.FIGURES[n].runs(s) for n in names}
+    flights = share(r for rs in runs.values() for r in rs.values())  # a run two figures share is flown once
     store = Store(ns.out)
-    tally = executor.run_all([r for rs in runs.values() for r in rs.values()], store, workers=ns.workers,
-                             scheduler=ns.scheduler, progress=not ns.quiet)
+    tally = executor.run_all(list(flights.values()), store, workers=ns.workers, scheduler=ns.scheduler,
+                             progress=not ns.quiet)
 
-    res = suite.Results(store)
+    res = suite.Results(store, flights)
     numbers = {n: suite.FIGURES[n].numbers(s, res) for n in names}
     ns.out.mkdir(parents=True, exist_ok=True)
     files = {n: p for n in names if (p := figures.draw(n, s, res, ns.out)) is not None}
     claims = [c for n in names for c in suite.FIGURES[n].claims(s, numbers[n])]
     measured = {"wall_s": tally.wall_s, "workers": tally.workers,
-                "figures": {n: {"runs": len({r.key for r in rs.values()}),
-                                "core_s": sum(res.wall_s(r) for r in {r.key: r for r in rs.values()}.values())}
+                "figures": {n: {"runs": len({flights[r.key].key for r in rs.values()}),
+                                "core_s": sum(res.wall_s(r) for r in {flights[r.key].key: r for r in rs.values()}
+                                              .values())}
                             for n, rs in runs.items()}}
     result: dict[str, Any] = {"suite": s.suite, "settings": s.to_dict(), "out": str(ns.out), "runs": tally.to_dict(),
                               "figures": numbers, suite.MEASURED: measured}

@@ -139,3 +139,48 @@ def log_between(x: Sequence[float], y: Sequence[float], at: float) -> float | No
             w = 0.0 if x1 == x0 else (at - x0) / (x1 - x0)
             return math.exp((1 - w) * math.log(y0) + w * math.log(y1))
     return None
+
+
+#: quantiles of the pooled values whose bootstrap :func:`pooled_quantiles` grids the values at (resolution)
+GRID = 8001
+
+
+def pooled_quantiles(groups: Sequence[np.ndarray], qs: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The quantiles ``qs`` (percent) of the values of every group pooled, and their bootstrap: resampling the
+    groups (whole runs, :data:`BOOTSTRAP` times, seeded with :data:`BOOTSTRAP_SEED`: the same resamples for
+    every call with as many groups, so two sets of runs flown side by side are resampled together).
+
+    Returns ``(values, boot)``: ``values[j]`` as :func:`numpy.percentile` gives it on the pooled values, and
+    ``boot[b, j]`` the quantile of resample ``b``, read off the resample's pooled distribution at the
+    :data:`GRID` quantiles of all the values (its resolution: 1/8000 of their range of ranks). Empty
+    groups count as runs without values; without any value both are empty."""
+    gs = [np.asarray(g, dtype=float).ravel() for g in groups]
+    pooled = np.concatenate(gs) if gs else np.empty(0)
+    if not pooled.size:
+        return np.empty(0), np.empty((0, len(qs)))
+    values = np.percentile(pooled, list(qs))
+    grid = np.unique(np.percentile(pooled, np.linspace(0, 100, GRID)))
+    below = np.array([np.searchsorted(np.sort(g), grid, side="right") for g in gs], dtype=float)  # runs x grid
+    sizes = np.array([len(g) for g in gs], dtype=float)
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    picks = rng.integers(0, len(gs), size=(BOOTSTRAP, len(gs)))
+    weights = np.zeros((BOOTSTRAP, len(gs)))
+    np.add.at(weights, (np.repeat(np.arange(BOOTSTRAP), len(gs)), picks.ravel()), 1.0)
+    total = weights @ sizes
+    cdf = (weights @ below) / np.where(total > 0, total, 1.0)[:, None]
+    boot = np.empty((BOOTSTRAP, len(qs)))
+    for j, q in enumerate(qs):
+        idx = np.array([np.searchsorted(row, q / 100.0, side="left") for row in cdf])
+        boot[:, j] = grid[np.clip(idx, 0, len(grid) - 1)]
+    boot[total == 0] = np.nan
+    return values, boot
+
+
+def interval(boot: np.ndarray) -> tuple[float | None, float | None]:
+    """The percentile 95 % interval of bootstrap values (None, None without finite ones)."""
+    b = np.asarray(boot, dtype=float)
+    b = b[np.isfinite(b)]
+    if not b.size:
+        return None, None
+    lo, hi = np.percentile(b, [2.5, 97.5])
+    return float(lo), float(hi)

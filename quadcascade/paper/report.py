@@ -36,13 +36,19 @@ def comparison(claims: Sequence[Claim]) -> Block:
 def _table2(n: dict[str, Any]) -> list[Block]:
     out = []
     for solver, v in n["solvers"].items():
-        st = v[MEASURED]["solve_ms"]
-        rows = [[k, *(("n/a" if st[k][q] is None else f"{st[k][q]:.3f}") for q in ("median", "q1", "q3", "min", "max")),
+        st, ci = v[MEASURED]["solve_ms"], v[MEASURED].get("ci95", {})
+        rows = [[k, *(("n/a" if st[k][q] is None else f"{st[k][q]:.3f}" + _interval(ci.get(k, {}).get(q)))
+                      for q in ("median", "q1", "q3", "min", "max")),
                  str(st[k]["n"]), " / ".join(f"{x:.3f}" for x in n["paper_ms"][k].values())] for k in STAGES]
-        out += [Block("p", f"Solvers **{solver}** (position + attitude), {n['runs']} runs per controller:"),
+        out += [Block("p", f"Solvers **{solver}** (position + attitude), {n['runs']} runs per controller "
+                      "(median, Q1, Q3: [the bootstrap 95 % interval over the repetitions]):"),
                 Block("table", (["ms", "median", "Q1", "Q3", "min", "max", "n", "paper: median / Q1 / Q3 / min / max"],
                                 rows))]
     return out
+
+
+def _interval(lohi: Any) -> str:
+    return "" if not lohi or None in lohi else f" [{lohi[0]:.3f}, {lohi[1]:.3f}]"
 
 
 def _verdicts(numbers: dict[str, dict[str, Any]]) -> Block:

@@ -22,6 +22,7 @@ import importlib.metadata
 import importlib.util
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,8 @@ CODE_MODULES = ("quadcascade.cosim", "quadcascade.result", "quadcascade.metrics"
 SOURCE_SUFFIXES = (".py", ".toml", ".c", ".h", ".xml")
 #: libraries whose version is part of the code version
 CODE_LIBRARIES = ("numpy", "casadi")
+#: the parts of :meth:`PaperRun.canonical` that say what is kept of a run, not what is flown
+KEPT = ("trace_dt", "controls")
 #: the paper's solvers (sec. 5): IPOPT / MUMPS for the position OCP, qpOASES for the attitude QPs
 PAPER_SOLVERS = {"position": "ipopt", "attitude": "qpoases"}
 
@@ -149,6 +152,20 @@ class PaperRun:
         text = json.dumps(self.canonical(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
+    @functools.cached_property
+    def flight(self) -> str:
+        """SHA-256 (hex) of what is flown: :meth:`canonical` without what is kept of it (``trace_dt``,
+        ``controls``). Runs of one flight fly the same trajectory bit for bit (lockstep, seeded by the spec)."""
+        flown = {k: v for k, v in self.canonical().items() if k not in KEPT}
+        text = json.dumps(flown, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def covers(self, other: PaperRun) -> bool:
+        """True if what is kept of this run holds what ``other`` keeps: the same flight, its stored positions
+        a subsequence of ours (its spacing a whole multiple of ours), its controls if it keeps them."""
+        return (self.flight == other.flight and other.trace_ticks % self.trace_ticks == 0
+                and (self.controls or not other.controls))
+
     def label(self) -> str:
         """A short human description (progress, errors)."""
         r = self.run
@@ -156,3 +173,24 @@ class PaperRun:
                 f"N_p={r.config.position.N} solver={self.solver}" + (f" rep={self.rep}" if self.rep else "")
                 + (f" ref_delay={self.ref_delay * 1e3:g}ms" if self.ref_delay else "")
                 + (f" ref_loss={self.ref_loss:g}" if self.ref_loss else ""))
+
+
+def share(runs: Iterable[PaperRun]) -> dict[str, PaperRun]:
+    """The run flown for each of ``runs`` (by key): one per flight (:attr:`PaperRun.flight`), keeping the union of
+    what its runs keep -- the finest spacing of stored positions that every one of theirs is a multiple of, and
+    the controls if any of them keeps them. A flight asked for once, or whose union is one of its runs, is flown
+    as that run (its key unchanged, so a store written before keeps serving it)."""
+    groups: dict[str, dict[str, PaperRun]] = {}
+    for r in runs:
+        groups.setdefault(r.flight, {})[r.key] = r
+    out: dict[str, PaperRun] = {}
+    for group in groups.values():
+        members = list(group.values())
+        ticks = functools.reduce(math.gcd, (r.trace_ticks for r in members))
+        controls = any(r.controls for r in members)
+        flown = next((r for r in members if r.trace_ticks == ticks and r.controls == controls), None)
+        if flown is None:
+            first = members[0]
+            flown = dataclasses.replace(first, trace_dt=ticks * first.run.config.sim.dt, controls=controls)
+        out |= {k: flown for k in group}
+    return out

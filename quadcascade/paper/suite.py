@@ -198,29 +198,53 @@ def inner_runs(s: Settings) -> dict[Any, PaperRun]:
 
 
 # -- reading the store ------------------------------------------------------------------------------
-class Results:
-    """The stored outcomes of the suite's runs."""
+#: the stored arrays that are positions every ``trace_dt`` (:func:`quadcascade.paper.task.trace`)
+TRACED = ("t", "p", "p_ref")
+#: the stored arrays of the controls (``PaperRun.controls``)
+CONTROLS = ("t_u", "U", "t_position", "U_position")
 
-    def __init__(self, store: Store) -> None:
+
+class Results:
+    """The stored outcomes of the suite's runs.
+
+    ``flights`` maps a run's key to the run flown for it (:func:`quadcascade.paper.spec.share`): a run that
+    shares its flight with another figure's is read from that one's record, its positions thinned to its own
+    spacing and the controls it does not keep left out, so every figure sees exactly what its own run would
+    have stored. A run not in ``flights`` is read from its own record."""
+
+    def __init__(self, store: Store, flights: Mapping[str, PaperRun] | None = None) -> None:
         self.store = store
+        self.flights = dict(flights or {})
+
+    def flown(self, run: PaperRun) -> PaperRun:
+        """The run flown for ``run`` (``run`` itself unless it shares another's flight)."""
+        return self.flights.get(run.key, run)
 
     def metrics(self, run: PaperRun) -> dict[str, Any] | None:
         """The run's metrics (with its verdict), or None if it failed or never ran."""
-        rec = self.store.record(run.key)
-        return rec["metrics"] if rec is not None and self.store.done(run.key) else None
+        key = self.flown(run).key
+        rec = self.store.record(key)
+        return rec["metrics"] if rec is not None and self.store.done(key) else None
 
     def arrays(self, run: PaperRun) -> dict[str, np.ndarray] | None:
-        return self.store.arrays(run.key) if self.store.done(run.key) else None
+        flown = self.flown(run)
+        if not self.store.done(flown.key):
+            return None
+        a = self.store.arrays(flown.key)
+        if flown.key == run.key:
+            return a
+        step = run.trace_ticks // flown.trace_ticks
+        return {k: (v[::step] if k in TRACED else v) for k, v in a.items() if run.controls or k not in CONTROLS}
 
     def wall_s(self, run: PaperRun) -> float:
-        rec = self.store.record(run.key)
+        rec = self.store.record(self.flown(run).key)
         return float(rec.get("wall_s", 0.0)) if rec is not None else 0.0
 
     def verdicts(self, runs: Mapping[Any, PaperRun]) -> dict[str, Any]:
         """How many of ``runs`` are ok, not ok (by most severe reason) and failed (no outcome)."""
         ok, missing = 0, 0
         not_ok: dict[str, int] = {}
-        for run in {r.key: r for r in runs.values()}.values():
+        for run in {self.flown(r).key: r for r in runs.values()}.values():
             m = self.metrics(run)
             if m is None:
                 missing += 1
@@ -524,6 +548,11 @@ def fig8_claims(s: Settings, n: dict[str, Any]) -> list[Claim]:
 
 
 # -- Table 2: compute times -------------------------------------------------------------------------
+#: the quartiles of Table 2 whose bootstrap 95 % intervals (over the repetitions) the suite states
+QUARTILES = (25.0, 50.0, 75.0)
+QUARTILE_KEYS = ("q1", "median", "q3")
+
+
 def table2_numbers(s: Settings, res: Results) -> dict[str, Any]:
     runs = table2_runs(s)
     out: dict[str, Any] = {"runs": s.table2_runs, "paper_ms": {k: dict(zip(("median", "q1", "q3", "min", "max"), v,
@@ -537,14 +566,28 @@ def table2_numbers(s: Settings, res: Results) -> dict[str, Any]:
                  "cascade attitude": [a["solve_ms_attitude"] for a in arrays["cascade"]]}
         stats = {k: summary(np.concatenate(v) if v else []) for k, v in times.items()}
         pos, mono = stats["cascade position"]["median"], stats["monolithic"]["median"]
+        boot = {k: effect.pooled_quantiles(v, QUARTILES)[1] for k, v in times.items()}
+        ci95 = {k: {q: list(effect.interval(b[:, j])) for j, q in enumerate(QUARTILE_KEYS)} for k, b in boot.items()}
+        ratio_ci = (list(effect.interval(boot["cascade position"][:, 1] / boot["monolithic"][:, 1]))
+                    if len(boot["cascade position"]) and len(boot["monolithic"]) else [None, None])
         first = {k: (sum(int(np.argmax(t) == 0) for t in times[k]) / len(times[k]) if times[k] else None)
                  for k in ("monolithic", "cascade position")}
         out["solvers"][solver] = {
             "mse_cm2": {c: res.distribution(rs)["median"] for c, rs in mine.items()},
             "verdicts": res.verdicts({k: r for k, r in runs.items() if k[0] == solver}),
-            MEASURED: {"solve_ms": stats, "slowest_is_first": first,
-                       "position_over_monolithic": pos / mono if pos is not None and mono else None}}
+            MEASURED: {"solve_ms": stats, "ci95": ci95, "slowest_is_first": first,
+                       "position_over_monolithic": pos / mono if pos is not None and mono else None,
+                       "position_over_monolithic_ci95": ratio_ci}}
     return out
+
+
+def _bracket(lohi: Sequence[float | None] | None, fmt: str = ".3f") -> str:
+    """`` [lo, hi]``, or nothing without an interval."""
+    return "" if not lohi or None in lohi else f" [{lohi[0]:{fmt}}, {lohi[1]:{fmt}}]"
+
+
+def _ci(ci: Mapping[str, Mapping[str, Sequence[float | None]]], stage: str, q: str) -> str:
+    return _bracket(ci.get(stage, {}).get(q))
 
 
 def table2_claims(s: Settings, n: dict[str, Any]) -> list[Claim]:
@@ -552,16 +595,20 @@ def table2_claims(s: Settings, n: dict[str, Any]) -> list[Claim]:
     for solver, v in n["solvers"].items():
         m = v[MEASURED]
         st, ratio = m["solve_ms"], m["position_over_monolithic"]
-        att = st["cascade attitude"]
-        setting = f"{n['runs']} disturbance-free steps per controller, {s.step_duration:g} s, {solver}"
+        att, ci = st["cascade attitude"], m.get("ci95", {})
+        setting = (f"{n['runs']} disturbance-free steps per controller, {s.step_duration:g} s, {solver}; "
+                   f"[95 % intervals over the repetitions]")
         out += [
             Claim(f"Table 2, {solver}", "the cascade's position stage costs as much as the monolithic controller "
                   "(median ratio within 0.8-1.25)", "32.555 vs. 32.959 ms: ratio 0.99",
-                  f"{_f(st['cascade position']['median'], '.3f')} vs. {_f(st['monolithic']['median'], '.3f')} ms: "
-                  f"ratio {_f(ratio, '.2f')}", setting, R_TIME, None if ratio is None else _yes(0.8 <= ratio <= 1.25)),
+                  f"{_f(st['cascade position']['median'], '.3f')}{_ci(ci, 'cascade position', 'median')} vs. "
+                  f"{_f(st['monolithic']['median'], '.3f')}{_ci(ci, 'monolithic', 'median')} ms: "
+                  f"ratio {_f(ratio, '.2f')}{_bracket(m.get('position_over_monolithic_ci95'), '.2f')}", setting, R_TIME,
+                  None if ratio is None else _yes(0.8 <= ratio <= 1.25)),
             Claim(f"Table 2, {solver}", "the attitude RTI generally takes less than a millisecond (Q3 < 1 ms)",
                   "median 0.801 ms, Q3 0.823 ms, max 8.295 ms",
-                  f"median {_f(att['median'], '.3f')} ms, Q3 {_f(att['q3'], '.3f')} ms, max {_f(att['max'], '.3f')} ms",
+                  f"median {_f(att['median'], '.3f')}{_ci(ci, 'cascade attitude', 'median')} ms, Q3 "
+                  f"{_f(att['q3'], '.3f')}{_ci(ci, 'cascade attitude', 'q3')} ms, max {_f(att['max'], '.3f')} ms",
                   setting, R_TIME, None if att["q3"] is None else _yes(att["q3"] < 1.0)),
             Claim(f"Table 2, {solver}", "the maximum times are those of the first iteration (the cold start): the "
                   "slowest solve of most runs is their first", "stated",

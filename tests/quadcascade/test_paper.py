@@ -150,6 +150,78 @@ def test_replaying_the_position_stage_gives_the_controls_the_run_flew(cfg: Confi
     np.testing.assert_array_equal(U0, r.U[ticks])
 
 
+# -- runs two figures share: flown once --------------------------------------------------------------
+def test_runs_that_differ_only_in_what_is_kept_share_one_flight(cfg: Config) -> None:
+    every_tick = _paper_run(trace_dt=cfg.sim.dt)
+    coarse, with_controls = _paper_run(trace_dt=0.01), _paper_run(controls=True)
+    odd = _paper_run(trace_dt=0.003)
+    assert every_tick.flight == coarse.flight == with_controls.flight == odd.flight
+    assert len({every_tick.key, coarse.key, with_controls.key, odd.key}) == 4  # what is kept is in the key
+    for other in (_paper_run(seed=1), _paper_run(rep=1), _paper_run(sigma=5.0), _paper_run(controller="monolithic"),
+                  _paper_run(config=cfg.replace(position={"solver": "ipopt"}))):
+        assert other.flight != coarse.flight  # what is flown is in the flight
+    assert every_tick.covers(coarse) and not coarse.covers(every_tick) and not coarse.covers(with_controls)
+    # a flight asked for once is flown as asked; a union that is one of the runs is that run (key unchanged)
+    assert spec.share([coarse])[coarse.key] is coarse
+    flights = spec.share([coarse, every_tick])
+    assert flights[coarse.key] is every_tick and flights[every_tick.key] is every_tick
+    # otherwise one run keeping the union: the finest spacing they are all multiples of, and the controls
+    union = spec.share([coarse, odd, with_controls])
+    flown = union[coarse.key]
+    assert union[odd.key] is flown and union[with_controls.key] is flown
+    assert (flown.trace_ticks, flown.controls, flown.flight) == (1, True, coarse.flight)
+    assert all(flown.covers(r) for r in (coarse, odd, with_controls))
+    assert spec.share([coarse, _paper_run(seed=1)])[coarse.key] is coarse  # other flights stay apart
+
+
+def test_a_shared_flight_reads_as_each_run_would_have_stored_it(tmp_path: Path) -> None:
+    """Read through the flight it shares, a run's numbers and arrays are bit for bit those it flies alone."""
+    kw: dict[str, Any] = {"duration": 0.6, "sigma": 20.0, "seed": 2}
+    mine, other = _paper_run(**kw, trace_dt=0.01), _paper_run(**kw, trace_dt=0.002, controls=True)
+    flights = spec.share([mine, other])
+    flown = flights[mine.key]
+    assert flown is other
+    store = Store(tmp_path)
+    store.put(task.execute(flown))
+    res = suite.Results(store, flights)
+    alone = task.execute(mine)
+    got = res.arrays(mine)
+    assert got is not None and sorted(got) == sorted(alone.arrays)  # no controls: it does not keep them
+    for k, v in alone.arrays.items():
+        if k.startswith("solve_ms_"):  # measured: as many solves, each timed anew
+            assert got[k].shape == v.shape
+        else:
+            np.testing.assert_array_equal(got[k], v, err_msg=k)
+    measured = ("solve_ms", "wall_s")
+    m = res.metrics(mine)
+    assert m is not None and {k: v for k, v in m.items() if k not in measured} == {
+        k: v for k, v in alone.record["metrics"].items() if k not in measured}
+    theirs = res.arrays(other)
+    assert theirs is not None and len(got["p"]) < len(theirs["p"]) and "U" in theirs
+    v = res.verdicts({"a": mine, "b": other})  # one flight: one run to judge
+    assert v["ok"] + sum(v["not_ok"].values()) == 1 and v["failed"] == 0
+
+
+def test_the_suite_flies_each_shared_run_once(cfg: Config) -> None:
+    """Fig. 6's step is Fig. 5's cascade seed 0 with the controls kept; the disturbance-free pair of Fig. 3 and 4
+    (every tick) is Fig. 7's sigma = 0 point and Table 2's first repetition with the configured solvers."""
+    s = suite.make_settings(cfg, quick=True)
+    every = [r for f in suite.FIGURES.values() for r in f.runs(s).values()]
+    flights = spec.share(every)
+    flown = {r.key: r for r in flights.values()}
+    assert len(flown) == len({r.flight for r in every}) < len({r.key for r in every})
+    f6 = suite.fig6_runs(s)["cascade"]
+    assert flights[suite.fig5_runs(s)["cascade", 0].key].key == flights[f6.key].key == f6.key
+    pair = suite.pair_runs(s)
+    configured = dict(s.table2_configs)[spec.solvers(cfg)]
+    assert configured == cfg
+    t2 = suite.table2_runs(s)
+    for c in ("cascade", "monolithic"):
+        shared = [suite.fig7_runs(s)[0.0, c, 0], t2[spec.solvers(cfg), c, 0]]
+        assert all(flights[r.key].key == pair[c].key for r in shared)
+    assert all(flights[r.key].key == r.key for k, r in t2.items() if k[2] > 0)  # repetitions stay distinct
+
+
 # -- the suite's runs ----------------------------------------------------------------------------------
 def test_the_full_suite_is_the_papers_and_figures_share_their_runs(cfg: Config) -> None:
     s = suite.make_settings(cfg)
