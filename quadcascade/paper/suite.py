@@ -52,6 +52,13 @@ R_TIME = "conventions: Time; paper.md: Table 2"
 R_HP = "conventions: Disturbance (eq. 13-14); paper.md: Fig. 8"
 
 
+#: Table 2's repetitions per controller and solver set in the full suite (the paper: 200). Enough for what its
+#: claims test, the cascade position / monolithic ratio of the medians (0.8-1.25) and the attitude stage's Q3 (< 1
+#: ms), to be settled by their 95 % intervals over the repetitions: from the first n of a 200-repetition suite
+#: (``python -m quadcascade.paper.precision``), docs/paper.md "The suite's cost"
+TABLE2_RUNS = 40
+
+
 @dataclass(frozen=True)
 class Settings:
     """What the suite flies (the full suite is the paper's; ``quick`` a reduced one for CI)."""
@@ -100,7 +107,7 @@ def make_settings(config: Config, *, quick: bool = False, seeds: int | None = No
                  step_duration=2.5 if quick else scenarios.get("step").duration,
                  rectangle_duration=7.0 if quick else scenarios.get("rectangle").duration,
                  seeds=n, sigmas=tuple(sorted(set(sig))), sigma_mc=20.0,
-                 h_ps=(0.3, 0.15) if quick else (0.3, 0.2, 0.1, 0.05), table2_runs=3 if quick else 200,
+                 h_ps=(0.3, 0.15) if quick else (0.3, 0.2, 0.1, 0.05), table2_runs=3 if quick else TABLE2_RUNS,
                  table2_configs=tuple({solvers(c): c for c in (paper_solvers(config), config)}.items()),
                  ours_seeds=min(n, 3 if quick else 20), delays=(0.0, 0.05) if quick else (0.0, 0.02, 0.05, 0.1, 0.2),
                  losses=(0.3,) if quick else (0.1, 0.3, 0.5), inner_h_ps=(0.15,) if quick else (0.1, 0.05),

@@ -225,7 +225,8 @@ def test_the_suite_flies_each_shared_run_once(cfg: Config) -> None:
 # -- the suite's runs ----------------------------------------------------------------------------------
 def test_the_full_suite_is_the_papers_and_figures_share_their_runs(cfg: Config) -> None:
     s = suite.make_settings(cfg)
-    assert (s.seeds, s.table2_runs, s.step_duration, s.rectangle_duration) == (50, 200, 5.0, 19.0)
+    assert (s.seeds, s.table2_runs, s.step_duration, s.rectangle_duration) == (50, suite.TABLE2_RUNS, 5.0, 19.0)
+    assert 20 <= suite.TABLE2_RUNS < 200  # fewer than the paper's 200: what the claims' intervals need
     f7, f5, f8 = suite.fig7_runs(s), suite.fig5_runs(s), suite.fig8_runs(s)
     assert len(f5) == 100 and len(f7) == 2 + 4 * 100 and len(f8) == 4 * 100
     keys7 = {r.key for r in f7.values()}
@@ -233,7 +234,7 @@ def test_the_full_suite_is_the_papers_and_figures_share_their_runs(cfg: Config) 
     assert {r.key for (h, _, _), r in f8.items() if h == cfg.position.h} <= keys7  # and Fig. 8's at h_p = 0.3
     assert {h: suite.hp_config(s, h).position.N for h in s.h_ps} == {0.3: 30, 0.2: 45, 0.1: 90, 0.05: 180}
     t2 = suite.table2_runs(s)
-    n2 = 2 * 200 * len(s.table2_configs)
+    n2 = 2 * suite.TABLE2_RUNS * len(s.table2_configs)
     assert len(t2) == n2 and len({r.key for r in t2.values()}) == n2  # repetitions are distinct runs
     # Table 2: the paper's solvers (IPOPT, qpOASES) and the configured ones
     paper = spec.paper_solvers(cfg)
