@@ -112,7 +112,10 @@ def differences(s: Settings) -> list[str]:
         "reading, so the paper's 251.01 cm² is not comparable with our number -- only that the tracking is stable.",
         "**Table 2** was measured on another machine with IPOPT / MUMPS from Python 3.6; ours are this machine's "
         "times, with every worker of the suite sharing its cores (the figures' runs fly at the same time), so the "
-        "absolute numbers and their tails are not the paper's. The comparisons that carry over are the ratios.",
+        "absolute numbers and their tails are not the paper's. The comparisons that carry over are the ratios. "
+        f"We fly {s.table2_runs} repetitions per controller and solver set (the paper: 200) and state the "
+        "quartiles and the ratio with bootstrap 95 % intervals over the repetitions (docs/paper.md, \"The "
+        "suite's cost\"); they cover the sampling of the repetitions, not the machine's load changing meanwhile.",
         "**Fig. 6's position-stage torques** are the first control of each position solution. The run does not "
         "keep them; they are recomputed by replaying the position stage on the run's own states (docs/paper.md).",
         "**No computation delay** in process: the position stage's solution is applied at the tick of the state it "

@@ -519,3 +519,26 @@ def test_fig7_half_is_a_band_and_fig8_distinct_a_minimum(cfg: Config) -> None:
     distinct = suite.fig8_claims(s, n8)[1]
     assert distinct.holds == ("partly: yes at h_p 0.3 s (distinct), h_p 0.2 s (distinct); "
                               "not at h_p 0.1 s (small), h_p 0.05 s (negligible)")
+
+
+def test_table2s_quartile_intervals_resample_whole_runs() -> None:
+    """The quartiles of the pooled solve times, with intervals over the runs: seeded, around the pooled value,
+    narrower with more runs, and as wide as the runs disagree (runs that agree give a narrow one)."""
+    rng = np.random.default_rng(5)
+    runs = [rng.lognormal(0.0, 0.2, 300) * rng.uniform(0.7, 1.3) for _ in range(40)]  # each run its own load
+    values, boot = effect.pooled_quantiles(runs, suite.QUARTILES)
+    np.testing.assert_array_equal(values, np.percentile(np.concatenate(runs), suite.QUARTILES))
+    again = effect.pooled_quantiles(runs, suite.QUARTILES)[1]
+    np.testing.assert_array_equal(boot, again)  # seeded
+    wide = [effect.interval(boot[:, j]) for j in range(3)]
+    assert all(lo is not None and hi is not None and lo < v < hi for (lo, hi), v in zip(wide, values, strict=True))
+
+    def width(b: np.ndarray) -> float:
+        lo, hi = effect.interval(b)
+        assert lo is not None and hi is not None
+        return hi - lo
+
+    assert width(effect.pooled_quantiles(runs[:5], suite.QUARTILES)[1][:, 1]) > width(boot[:, 1])  # fewer runs
+    alike = [rng.lognormal(0.0, 0.2, 300) for _ in range(40)]  # no run-to-run difference
+    assert width(effect.pooled_quantiles(alike, suite.QUARTILES)[1][:, 1]) < 0.5 * width(boot[:, 1])
+    assert effect.pooled_quantiles([], suite.QUARTILES)[0].size == 0 and effect.interval(np.array([])) == (None, None)
