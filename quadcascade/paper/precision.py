@@ -94,7 +94,10 @@ def paired_dicts(obj: Any, path: str = "") -> Iterator[tuple[str, dict[str, Any]
             return
         for k, v in obj.items():
             yield from paired_dicts(v, f"{path}.{k}" if path else str(k))
-    elif isinstance(obj, list):
+    elif isinstance(obj, (list, tuple)):
+        if len(obj) == 2 and isinstance(obj[0], str):  # a (label, paired) step of Fig. 7's rise, Fig. 8's fall
+            yield from paired_dicts(obj[1], f"{path}[{obj[0]}]")
+            return
         for i, v in enumerate(obj):
             label = (f"{v.get('sigma', v.get('h_p', v.get('value', i)))}" + (f"/{v['attitude']}" if "attitude" in v
                                                                               else "")) if isinstance(v, dict) else i
