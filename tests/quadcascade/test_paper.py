@@ -150,10 +150,83 @@ def test_replaying_the_position_stage_gives_the_controls_the_run_flew(cfg: Confi
     np.testing.assert_array_equal(U0, r.U[ticks])
 
 
+# -- runs two figures share: flown once --------------------------------------------------------------
+def test_runs_that_differ_only_in_what_is_kept_share_one_flight(cfg: Config) -> None:
+    every_tick = _paper_run(trace_dt=cfg.sim.dt)
+    coarse, with_controls = _paper_run(trace_dt=0.01), _paper_run(controls=True)
+    odd = _paper_run(trace_dt=0.003)
+    assert every_tick.flight == coarse.flight == with_controls.flight == odd.flight
+    assert len({every_tick.key, coarse.key, with_controls.key, odd.key}) == 4  # what is kept is in the key
+    for other in (_paper_run(seed=1), _paper_run(rep=1), _paper_run(sigma=5.0), _paper_run(controller="monolithic"),
+                  _paper_run(config=cfg.replace(position={"solver": "ipopt"}))):
+        assert other.flight != coarse.flight  # what is flown is in the flight
+    assert every_tick.covers(coarse) and not coarse.covers(every_tick) and not coarse.covers(with_controls)
+    # a flight asked for once is flown as asked; a union that is one of the runs is that run (key unchanged)
+    assert spec.share([coarse])[coarse.key] is coarse
+    flights = spec.share([coarse, every_tick])
+    assert flights[coarse.key] is every_tick and flights[every_tick.key] is every_tick
+    # otherwise one run keeping the union: the finest spacing they are all multiples of, and the controls
+    union = spec.share([coarse, odd, with_controls])
+    flown = union[coarse.key]
+    assert union[odd.key] is flown and union[with_controls.key] is flown
+    assert (flown.trace_ticks, flown.controls, flown.flight) == (1, True, coarse.flight)
+    assert all(flown.covers(r) for r in (coarse, odd, with_controls))
+    assert spec.share([coarse, _paper_run(seed=1)])[coarse.key] is coarse  # other flights stay apart
+
+
+def test_a_shared_flight_reads_as_each_run_would_have_stored_it(tmp_path: Path) -> None:
+    """Read through the flight it shares, a run's numbers and arrays are bit for bit those it flies alone."""
+    kw: dict[str, Any] = {"duration": 0.6, "sigma": 20.0, "seed": 2}
+    mine, other = _paper_run(**kw, trace_dt=0.01), _paper_run(**kw, trace_dt=0.002, controls=True)
+    flights = spec.share([mine, other])
+    flown = flights[mine.key]
+    assert flown is other
+    store = Store(tmp_path)
+    store.put(task.execute(flown))
+    res = suite.Results(store, flights)
+    alone = task.execute(mine)
+    got = res.arrays(mine)
+    assert got is not None and sorted(got) == sorted(alone.arrays)  # no controls: it does not keep them
+    for k, v in alone.arrays.items():
+        if k.startswith("solve_ms_"):  # measured: as many solves, each timed anew
+            assert got[k].shape == v.shape
+        else:
+            np.testing.assert_array_equal(got[k], v, err_msg=k)
+    measured = ("solve_ms", "wall_s")
+    m = res.metrics(mine)
+    assert m is not None and {k: v for k, v in m.items() if k not in measured} == {
+        k: v for k, v in alone.record["metrics"].items() if k not in measured}
+    theirs = res.arrays(other)
+    assert theirs is not None and len(got["p"]) < len(theirs["p"]) and "U" in theirs
+    v = res.verdicts({"a": mine, "b": other})  # one flight: one run to judge
+    assert v["ok"] + sum(v["not_ok"].values()) == 1 and v["failed"] == 0
+
+
+def test_the_suite_flies_each_shared_run_once(cfg: Config) -> None:
+    """Fig. 6's step is Fig. 5's cascade seed 0 with the controls kept; the disturbance-free pair of Fig. 3 and 4
+    (every tick) is Fig. 7's sigma = 0 point and Table 2's first repetition with the configured solvers."""
+    s = suite.make_settings(cfg, quick=True)
+    every = [r for f in suite.FIGURES.values() for r in f.runs(s).values()]
+    flights = spec.share(every)
+    flown = {r.key: r for r in flights.values()}
+    assert len(flown) == len({r.flight for r in every}) < len({r.key for r in every})
+    f6 = suite.fig6_runs(s)["cascade"]
+    assert flights[suite.fig5_runs(s)["cascade", 0].key].key == flights[f6.key].key == f6.key
+    pair = suite.pair_runs(s)
+    configured = dict(s.table2_configs)[spec.solvers(cfg)]
+    assert configured == cfg
+    t2 = suite.table2_runs(s)
+    for c in ("cascade", "monolithic"):
+        shared = [suite.fig7_runs(s)[0.0, c, 0], t2[spec.solvers(cfg), c, 0]]
+        assert all(flights[r.key].key == pair[c].key for r in shared)
+    assert all(flights[r.key].key == r.key for k, r in t2.items() if k[2] > 0)  # repetitions stay distinct
+
+
 # -- the suite's runs ----------------------------------------------------------------------------------
 def test_the_full_suite_is_the_papers_and_figures_share_their_runs(cfg: Config) -> None:
     s = suite.make_settings(cfg)
-    assert (s.seeds, s.table2_runs, s.step_duration, s.rectangle_duration) == (50, 200, 5.0, 19.0)
+    assert (s.seeds, s.table2_runs, s.step_duration, s.rectangle_duration) == (50, suite.TABLE2_RUNS, 5.0, 19.0)
+    assert 20 <= suite.TABLE2_RUNS < 200  # fewer than the paper's 200: what the claims' intervals need
     f7, f5, f8 = suite.fig7_runs(s), suite.fig5_runs(s), suite.fig8_runs(s)
     assert len(f5) == 100 and len(f7) == 2 + 4 * 100 and len(f8) == 4 * 100
     keys7 = {r.key for r in f7.values()}
@@ -161,7 +234,7 @@ def test_the_full_suite_is_the_papers_and_figures_share_their_runs(cfg: Config) 
     assert {r.key for (h, _, _), r in f8.items() if h == cfg.position.h} <= keys7  # and Fig. 8's at h_p = 0.3
     assert {h: suite.hp_config(s, h).position.N for h in s.h_ps} == {0.3: 30, 0.2: 45, 0.1: 90, 0.05: 180}
     t2 = suite.table2_runs(s)
-    n2 = 2 * 200 * len(s.table2_configs)
+    n2 = 2 * suite.TABLE2_RUNS * len(s.table2_configs)
     assert len(t2) == n2 and len({r.key for r in t2.values()}) == n2  # repetitions are distinct runs
     # Table 2: the paper's solvers (IPOPT, qpOASES) and the configured ones
     paper = spec.paper_solvers(cfg)
@@ -446,3 +519,26 @@ def test_fig7_half_is_a_band_and_fig8_distinct_a_minimum(cfg: Config) -> None:
     distinct = suite.fig8_claims(s, n8)[1]
     assert distinct.holds == ("partly: yes at h_p 0.3 s (distinct), h_p 0.2 s (distinct); "
                               "not at h_p 0.1 s (small), h_p 0.05 s (negligible)")
+
+
+def test_table2s_quartile_intervals_resample_whole_runs() -> None:
+    """The quartiles of the pooled solve times, with intervals over the runs: seeded, around the pooled value,
+    narrower with more runs, and as wide as the runs disagree (runs that agree give a narrow one)."""
+    rng = np.random.default_rng(5)
+    runs = [rng.lognormal(0.0, 0.2, 300) * rng.uniform(0.7, 1.3) for _ in range(40)]  # each run its own load
+    values, boot = effect.pooled_quantiles(runs, suite.QUARTILES)
+    np.testing.assert_array_equal(values, np.percentile(np.concatenate(runs), suite.QUARTILES))
+    again = effect.pooled_quantiles(runs, suite.QUARTILES)[1]
+    np.testing.assert_array_equal(boot, again)  # seeded
+    wide = [effect.interval(boot[:, j]) for j in range(3)]
+    assert all(lo is not None and hi is not None and lo < v < hi for (lo, hi), v in zip(wide, values, strict=True))
+
+    def width(b: np.ndarray) -> float:
+        lo, hi = effect.interval(b)
+        assert lo is not None and hi is not None
+        return hi - lo
+
+    assert width(effect.pooled_quantiles(runs[:5], suite.QUARTILES)[1][:, 1]) > width(boot[:, 1])  # fewer runs
+    alike = [rng.lognormal(0.0, 0.2, 300) for _ in range(40)]  # no run-to-run difference
+    assert width(effect.pooled_quantiles(alike, suite.QUARTILES)[1][:, 1]) < 0.5 * width(boot[:, 1])
+    assert effect.pooled_quantiles([], suite.QUARTILES)[0].size == 0 and effect.interval(np.array([])) == (None, None)
