@@ -135,6 +135,7 @@ class Launcher:
         #: this run's credentials (None: ``insecure``); ``insider``: with the fault harness's insider identity
         self.secrets = None if insecure else secrets.init(out / "secrets", force=True, insider=insider)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._lock = threading.Lock()  #: between the wait loop's polls and the fault injector's restarts
         self.killed: set[str] = set()  #: services stopped on purpose (their exit is no failure)
         self.exits: dict[str, tuple[float, int]] = {}  #: service -> (when its exit was seen, exit code)
         self._logs: dict[str, Any] = {}
@@ -225,11 +226,12 @@ class Launcher:
         return (errors or lines or [""])[-1]
 
     def _poll(self) -> None:
-        now = time.monotonic()
-        for s, p in self.procs.items():
-            rc = p.poll()
-            if rc is not None and s not in self.exits:
-                self.exits[s] = (now, rc)
+        with self._lock:  # not while the injector restarts a service: its old process's exit is no failure
+            now = time.monotonic()
+            for s, p in self.procs.items():
+                rc = p.poll()
+                if rc is not None and s not in self.exits:
+                    self.exits[s] = (now, rc)
 
     def first_failure(self) -> str | None:
         """The service that failed first (a non-zero exit, not stopped on purpose); the bridge last,
@@ -309,8 +311,9 @@ class Launcher:
         if p.poll() is None:
             self.kill(s)
             p.wait()
-        self.killed.discard(s)
-        self._spawn(s, "ab")
+        with self._lock:
+            self.killed.discard(s)
+            self._spawn(s, "ab")
 
     def stop(self, grace: float = 5.0) -> dict[str, int | None]:
         """SIGINT every service still running, SIGKILL after ``grace`` s; return the exit codes."""
