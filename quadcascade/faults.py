@@ -194,7 +194,8 @@ class Injector:
     def __init__(self, faults: Sequence[Fault], *, zenoh: str, ports: dict[str, int], dt: float, dt_us: int,
                  omega_max: float, planned: int, out: Path,
                  actions: dict[str, Callable[[str, float], None]], secrets: Any = None,
-                 tap: Tap | None = None, realtime: bool = False) -> None:
+                 tap: Tap | None = None, realtime: bool = False, grid: int = 1) -> None:
+        self.grid = max(1, grid)  #: forged ticks lie on it (ticks_p: every stage's grid)
         self.pending = sorted((f for f in faults if f.kind not in WIRE_FAULTS), key=lambda f: f.at)
         self.zenoh_endpoint = zenoh
         self.ports = ports
@@ -436,7 +437,9 @@ class Injector:
         from bridge.messages import CONTROL_COMPLETE, ActuatorMsg, ControlMsg, StateMsg, encode
         from foundation.state import Prediction, hover_state
 
-        future = tick + FUTURE_TICKS
+        # far ahead and on every stage's grid, so that the acceptance window refuses it (and counts
+        # it), not the attitude stage's grid check (which drops an off-grid state: the plant never sends one)
+        future = (tick + FUTURE_TICKS) // self.grid * self.grid
         key = self._key()
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         codecs: dict[str, MavCodec] = {}

@@ -382,7 +382,7 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
             injector = Injector(faults, zenoh=launcher.zenoh, ports=launcher.ports, dt=cfg.sim.dt,
                                 dt_us=cfg.sim.dt_us, omega_max=cfg.airframe.omega_max,
                                 planned=ticks_for(cfg, spec.run_duration), out=out,
-                                realtime=spec.mode == "realtime",
+                                realtime=spec.mode == "realtime", grid=cfg.ticks_p,
                                 actions={"kill": lambda s, _: launcher.kill(s), "stop": launcher.stop_for,
                                          "restart": launcher.restart},
                                 secrets=launcher.secrets, tap=tap)
