@@ -6,6 +6,7 @@
 #      (base + gcc + the venv; skipped when that tag exists: the wheels are sent only when they change)
 #   4. docker build --build-arg DEPS_IMAGE=quadcascade-deps:<hash> --build-arg BASE_IMAGE=... -t quadcascade:latest .
 #      (the source tree only; what `docker-compose build` does with the :latest tag)
+#   5. with Docker's cgroupfs driver, QC_CGROUP_PARENT=/ into .env (once; not when QC_CGROUP_PARENT is set)
 #
 # Usage: docker/build.sh [--no-cache] [--force-base] [TAG]          (default TAG: quadcascade:latest)
 #
@@ -102,6 +103,17 @@ t_image=$((SECONDS - t0))
 
 docker run --rm "$TAG" sh -c "python -c 'import casadi, zenoh, pymavlink, fmpy, numpy, matplotlib, quadcascade.cli' && quadcascade --help >/dev/null" \
     || die "import check in $TAG failed"
+
+# 5. where the containers' CPU weights count (docs/realtime.md, "Containers on a shared host"): with
+# Docker's cgroupfs driver every container sits in one /docker cgroup that the host weighs as ONE
+# process against each of its own, and a loaded host then stalls the loop for 250 ms and more. Put
+# the containers beside the host's processes (compose reads .env), unless the user chose already.
+if [[ "$(docker info --format '{{.CgroupDriver}}' 2>/dev/null || true)" == cgroupfs && -z ${QC_CGROUP_PARENT+x} ]] \
+    && ! grep -qs '^QC_CGROUP_PARENT=' "$REPO/.env"; then
+    printf '%s\n%s\n' "# docker/build.sh: Docker's cgroupfs driver: each container beside the host's processes (docs/realtime.md)" \
+        "QC_CGROUP_PARENT=/" >> "$REPO/.env"
+    log "Docker's cgroupfs driver: wrote QC_CGROUP_PARENT=/ to .env (the containers beside the host's processes, each with its own CPU weight; docs/realtime.md); delete the line for Docker's default"
+fi
 
 size="$(docker image inspect -f '{{.Size}}' "$TAG" | awk '{printf "%.0f MB", $1/1e6}')"
 log "image $TAG: $size"

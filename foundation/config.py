@@ -267,7 +267,7 @@ class VerdictBounds:
     The failure tolerances are **fractions** (of the position solves, of the attitude RTI
     steps); the rejected-input tolerance is a **count** over the whole run. A run is ``ok``
     only if it stays within every bound. The host bounds (``min_realtime_factor`` to
-    ``max_cpu_wait``) say whether a realtime run's host kept real time (``host_overloaded``).
+    ``max_stall_s``) say whether a realtime run's host kept real time (``host_overloaded``).
     """
 
     max_position_error_m: float = param(2.0, unit="m", doc="largest distance from the set point at any tick",
@@ -295,6 +295,9 @@ class VerdictBounds:
     max_cpu_wait: float = param(0.6, unit="fraction", doc="realtime: tolerated share of a service's wall time "
                                 "spent waiting for a CPU (on the run queue, or its cgroup throttled)",
                                 lo=0.0, hi=1.0)
+    max_stall_s: float = param(0.2, unit="s", doc="realtime: the longest any service's loop may go unrun by the "
+                               "host (its threads not running; foundation.host.Stalls)", lo=0.0, lo_open=True,
+                               hi=1e6)
 
     def __post_init__(self) -> None:
         _validate(self, "verdict")

@@ -14,8 +14,17 @@ controllers' (docs/verdicts.md, ``host_overloaded``). Three figures say so:
   cgroup's ``cpu.stat`` is readable, the time the cgroup was throttled (v2 ``nr_throttled`` /
   ``throttled_usec``, v1 ``nr_throttled`` / ``throttled_time``), each also as a share of the
   service's wall time. A figure the host does not give is ``None``.
+* **Stalls of each service's loop** (:class:`Stalls`, fed by :mod:`foundation.runtime`): a pass
+  of the loop that came back more than :data:`STALL_S` later than it should have (it woke late
+  from its ``select``, or one of its handlers or timers ran that long), with where, when, and
+  how much CPU the loop's thread and the whole process used meanwhile. That tells the host's
+  stall from ours: a loop that neither ran nor had another of its threads running was not
+  run by the host (``host_overloaded`` past ``[verdict] max_stall_s``); one that computed, or
+  waited on another of its own threads (Python's GIL), stalled in our code, and the flight's
+  reasons stand.
 
-Reading these files costs a few microseconds, once at the start of the loop and once at the end.
+Reading these files costs a few microseconds, once at the start of the loop and once at the end;
+the stall meter two clock reads per pass of the loop.
 """
 
 from __future__ import annotations
@@ -23,7 +32,7 @@ from __future__ import annotations
 import array
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +121,48 @@ class Meter:
             out["cgroup"] = {"version": c1["version"], "nr_throttled": c1["nr_throttled"] - c0["nr_throttled"],
                              "throttled_s": throttled, "throttled": throttled / wall}
         return out
+
+
+STALL_S = 0.02  #: a pass of a service loop this much later than due is a stall (10 periods of the 2 ms loop)
+
+
+class Stalls:
+    """The stalls of one service loop (see the module docstring): their count, total and the worst.
+
+    :meth:`add` takes one stall: ``where`` (what the loop was doing: ``select`` for a late wake-up,
+    else the handler's or timer's name), its length ``wall_s``, the CPU time the loop's thread
+    (``thread_cpu_s``) and the whole process (``process_cpu_s``) used in it, and ``at_s``, seconds
+    since the loop started. Bounded memory: the worst stall is kept, the others are counted.
+    """
+
+    __slots__ = ("count", "total_s", "worst")
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.total_s = 0.0
+        self.worst: dict[str, Any] | None = None
+
+    def add(self, where: str, wall_s: float, thread_cpu_s: float, process_cpu_s: float, at_s: float) -> None:
+        self.count += 1
+        self.total_s += wall_s
+        if self.worst is None or wall_s > self.worst["wall_s"]:
+            self.worst = {"where": where, "wall_s": wall_s, "thread_cpu_s": thread_cpu_s,
+                          "process_cpu_s": process_cpu_s, "at_s": at_s}
+
+    def figures(self) -> dict[str, Any]:
+        return {"stall_s": STALL_S, "count": self.count, "total_s": self.total_s, "worst": self.worst}
+
+
+def stall_cause(worst: Mapping[str, Any]) -> str:
+    """Whose stall ``worst`` (:meth:`Stalls.figures`'s) was: ``"host"`` (the process's threads together
+    ran for less than half of it: the host did not run the service), else ``"service"`` (most of
+    that CPU was the loop's own thread: its code ran) or ``"thread"`` (another thread of the
+    process ran: the loop waited on it, e.g. for Python's GIL)."""
+    wall = max(float(worst["wall_s"]), 1e-9)
+    process = float(worst["process_cpu_s"])
+    if process < 0.5 * wall:
+        return "host"
+    return "service" if float(worst["thread_cpu_s"]) >= 0.5 * process else "thread"
 
 
 class Lateness:

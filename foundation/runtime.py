@@ -25,11 +25,14 @@ the service's ``finish`` with the :class:`Outcome` (it writes the record), close
 registered with :meth:`Runtime.closing` (newest first), re-raises the error (for
 :func:`foundation.service.run_service`'s one line and exit code) or stays up ``--linger``
 seconds and returns ``finish``'s exit code.
-From the loop's start to the record the runtime meters the service's CPU starvation
-(:meth:`Runtime.host_record`, :mod:`foundation.host`): each record carries it as ``host``.
+From the loop's start to the record the runtime meters the service's CPU starvation and its
+loop's stalls (passes that came back more than :data:`foundation.host.STALL_S` late: where,
+and whether its threads ran; :meth:`Runtime.host_record`, :mod:`foundation.host`): each record
+carries them as ``host``.
 
-The per-pass cost is one ``select`` and, per link with data, one ``recv`` and one bound-method
-call: the 2 ms loop of the plant and the attitude stage runs on it.
+The per-pass cost is one ``select``, four clock reads (two of them CPU clocks, for the stall
+meter) and, per link with data, one ``recv``, one bound-method call and one clock read: the 2 ms
+loop of the plant and the attitude stage runs on it.
 """
 
 from __future__ import annotations
@@ -114,6 +117,7 @@ class Runtime:
         self._events: list[list[str]] = []
         self._closers: list[Callable[[], Any]] = [self.waker.close]
         self.meter = host.Meter()  #: this service's CPU starvation (restarted when the loop starts)
+        self.stalls = host.Stalls()  #: its loop's stalls (:data:`foundation.host.STALL_S`)
 
     # -- declarations -------------------------------------------------------------------------
     def route(self, link: Link, handler: Callable[[Sequence[Any]], None]) -> None:
@@ -156,12 +160,13 @@ class Runtime:
     def host_record(self) -> dict[str, Any]:
         """This service's CPU starvation since its loop started (:class:`foundation.host.Meter`):
         the ``host`` entry of its end-of-run record."""
-        return self.meter.figures()
+        return {**self.meter.figures(), "stalls": self.stalls.figures()}
 
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> None:
         """Pass after pass until :meth:`end`, the stop flag or an error."""
         clock, stop, waker, sel = self.clock, self.stop, self.waker, select.select
+        perf, thread_cpu, process_cpu = time.perf_counter, time.thread_time, time.process_time
         routes = [(link.recv, handler) for link, handler in self._routes]
         wake_fd = waker.r
         fds = [fd for fd in (link.fileno() for link, _ in self._routes) if fd >= 0] + [wake_fd]
@@ -169,12 +174,18 @@ class Runtime:
                    if due_in is not None]
         timers, watches = self._timers, self._watches
         reported: list[list[Any]] = [[lines, len(lines)] for lines in self._events]
+        stalls, stall_s = self.stalls, host.STALL_S
+        t_start = perf()
 
         def report(r: list[Any]) -> None:
             lines, done = r
             for line in lines[done:]:
                 self.log(line)
             r[1] = len(lines)
+
+        def stalled(where: Any, since: float, now: float, cpu0: float, pcpu0: float) -> None:
+            stalls.add(where if isinstance(where, str) else _name(where), now - since, thread_cpu() - cpu0,
+                       process_cpu() - pcpu0, since - t_start)
         while self.status is None and not stop:
             wait = self.max_wait
             if timers:
@@ -186,18 +197,32 @@ class Runtime:
                 d = due_in()
                 if d is not None and d < wait:
                     wait = d
-            if wake_fd in sel(fds, (), (), wait if wait > 0.0 else 0.0)[0]:
+            if wait < 0.0:
+                wait = 0.0
+            cpu0, pcpu0, t0 = thread_cpu(), process_cpu(), perf()
+            if wake_fd in sel(fds, (), (), wait)[0]:
                 waker.drain()
+            t1 = perf()
+            if t1 - t0 - wait > stall_s:  # woke this much after its timeout: the loop was not run
+                stalled("select", t0 + wait, t1, cpu0, pcpu0)
             for recv, handler in routes:
                 batch = recv()
                 if batch:
                     handler(batch)
+                    t2 = perf()
+                    if t2 - t1 > stall_s:
+                        stalled(handler, t1, t2, cpu0, pcpu0)
+                    t1 = t2
             if self.status is not None:
                 break
             now = clock()
             for t in timers:
                 if now >= t.due:
                     t.due = t.fire(now)
+                    t2 = perf()
+                    if t2 - t1 > stall_s:
+                        stalled(t.fire, t1, t2, cpu0, pcpu0)
+                    t1 = t2
             for r in reported:
                 if r[1] < len(r[0]):
                     report(r)
@@ -213,7 +238,7 @@ class Runtime:
         code = 0
         try:
             ready()  # links and sessions open: the container's healthcheck passes
-            self.meter = host.Meter()
+            self.meter, self.stalls = host.Meter(), host.Stalls()
             self.run()
         except QuadcascadeError as exc:
             failure = str(exc)
@@ -229,6 +254,17 @@ class Runtime:
                     close()
         linger(self.spec, self.stop, self.log)
         return code
+
+
+def _name(fn: Any) -> str:
+    """A handler's or timer's name for a stall's ``where``: ``Class.method`` (a timer made by
+    :meth:`Runtime.every` is named after the function it calls)."""
+    inner = getattr(fn, "__closure__", None)
+    if getattr(fn, "__name__", "") == "fire" and inner:
+        for cell in inner:
+            if callable(cell.cell_contents) and not isinstance(cell.cell_contents, Timer):
+                return _name(cell.cell_contents)
+    return str(getattr(fn, "__qualname__", None) or type(fn).__name__)
 
 
 def start(name: str, parser: argparse.ArgumentParser, argv: list[str] | None,

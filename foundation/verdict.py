@@ -34,6 +34,7 @@ import numpy.typing as npt
 
 from foundation import errors
 from foundation.config import VerdictBounds
+from foundation.host import stall_cause as host_stall_cause
 from foundation.state import NX, P, Q
 
 HOST_OVERLOADED = "host_overloaded"  #: realtime: the host did not keep real time
@@ -169,6 +170,8 @@ class HostFigures:
     p99_late_s: float = 0.0
     runqueue_wait: Mapping[str, float] = field(default_factory=dict)
     throttled: Mapping[str, float] = field(default_factory=dict)
+    #: each service's worst loop stall (:meth:`foundation.host.Stalls.figures`' ``worst``)
+    stalls: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
 
 def host_reasons(bounds: VerdictBounds, host: HostFigures | None) -> list[Reason]:
@@ -193,6 +196,13 @@ def host_reasons(bounds: VerdictBounds, host: HostFigures | None) -> list[Reason
             if share > bounds.max_cpu_wait:
                 out.append(f"the {service} service spent {100.0 * share:.0f} % of its wall time {how}, above "
                            f"[verdict] max_cpu_wait = {bounds.max_cpu_wait:g}")
+    for service, worst in sorted(host.stalls.items()):
+        if worst["wall_s"] > bounds.max_stall_s and host_stall_cause(worst) == "host":
+            where = "woke late from its wait" if worst["where"] == "select" else f"in {worst['where']}"
+            out.append(f"the {service} service's loop did not run for {worst['wall_s'] * 1e3:.0f} ms, "
+                       f"{worst['at_s']:.1f} s after its start ({where}; its threads ran "
+                       f"{worst['process_cpu_s'] * 1e3:.0f} ms of CPU in it: not scheduled, or blocked in the kernel), "
+                       f"above [verdict] max_stall_s = {bounds.max_stall_s:g} s")
     return [Reason(HOST_OVERLOADED, f"the host did not keep real time: {d}") for d in out]
 
 

@@ -10,7 +10,9 @@ Each service's end-of-run record carries what it measured of its host (``host``:
   ``late_step_s``, ``worst_late_ms``, ``p99_late_ms``; None in lockstep);
 * ``services``: each service's ``wall_s``, ``cpu_s``, ``runqueue_wait_s`` / ``runqueue_wait``
   (share of its wall time) and ``cgroup`` (throttling: ``nr_throttled``, ``throttled_s``,
-  ``throttled``), None where the host does not give them.
+  ``throttled``), None where the host does not give them, and ``stalls``: its loop's stalls
+  (``count``, ``total_s``, the ``worst`` with ``where``, ``wall_s``, ``at_s`` and the CPU its
+  thread and its process used in it; :class:`foundation.host.Stalls`).
 
 :func:`figures` turns the section into the verdict's :class:`foundation.verdict.HostFigures`;
 :func:`in_process` is the section of a ``sim`` run (recorded, never judged).
@@ -56,9 +58,11 @@ def figures(host: Mapping[str, Any]) -> HostFigures:
     wait = {n: w for n, s in services.items() if (w := _share(s.get("runqueue_wait"))) is not None}
     throttled = {n: t for n, s in services.items()
                  if isinstance(s.get("cgroup"), Mapping) and (t := _share(s["cgroup"].get("throttled"))) is not None}
+    stalls = {n: s["stalls"]["worst"] for n, s in services.items()
+              if isinstance(s.get("stalls"), Mapping) and isinstance(s["stalls"].get("worst"), Mapping)}
     return HostFigures(realtime=bool(host.get("judged")), realtime_factor=_share(host.get("realtime_factor")),
                        steps=int(steps.get("steps", 0)), late_steps=int(steps.get("late_steps", 0)),
                        late_step_s=float(steps.get("late_step_s", 0.0)),
                        worst_late_s=float(steps.get("worst_late_ms", 0.0)) / 1e3,
                        p99_late_s=float(steps.get("p99_late_ms", 0.0)) / 1e3, runqueue_wait=wait,
-                       throttled=throttled)
+                       throttled=throttled, stalls=stalls)

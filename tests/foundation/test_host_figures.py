@@ -46,6 +46,10 @@ def test_a_host_that_kept_real_time_is_judged_as_today(cfg: Config) -> None:
      "the position service spent 91 % of its wall time waiting on the run queue, above [verdict] max_cpu_wait = 0.6"),
     (starved(throttled={"attitude": 0.7}), "the attitude service spent 70 % of its wall time with its cgroup "
                                            "throttled, above [verdict] max_cpu_wait = 0.6"),
+    (starved(stalls={"attitude": {"where": "select", "wall_s": 0.323, "thread_cpu_s": 0.0, "process_cpu_s": 0.002,
+                                  "at_s": 12.84}}),
+     "the attitude service's loop did not run for 323 ms, 12.8 s after its start (woke late from its wait; its "
+     "threads ran 2 ms of CPU in it: not scheduled, or blocked in the kernel), above [verdict] max_stall_s = 0.2 s"),
 ])
 def test_a_starved_realtime_run_says_so_first_with_the_figure(cfg: Config, figures: HostFigures,
                                                                needle: str) -> None:
@@ -143,3 +147,17 @@ def test_the_meter_gives_the_starvation_since_its_start_as_shares_of_the_wall_ti
     assert host.schedstat("/nonexistent/schedstat") is None
     real = host.schedstat()  # this process's own (Linux)
     assert real is None or (real[0] > 0 and real[1] >= 0)
+
+
+def test_a_stall_of_our_own_code_is_no_host_reason(cfg: Config) -> None:
+    """A loop that computed through its stall, or waited on another of its own threads (the GIL),
+    stalled in our code: the flight's reasons stand alone; one within max_stall_s is no reason."""
+    def stall(wall: float, thread: float, process: float) -> HostFigures:
+        return starved(stalls={"attitude": {"where": "AttitudeRelay.on_states", "wall_s": wall,
+                                            "thread_cpu_s": thread, "process_cpu_s": process, "at_s": 3.0}})
+    assert judge(cfg.verdict, host=stall(0.5, 0.49, 0.5)).ok  # its own code ran: not the host's
+    assert judge(cfg.verdict, host=stall(0.5, 0.01, 0.45)).ok  # another thread of it ran: not the host's
+    assert judge(cfg.verdict, host=stall(0.2, 0.0, 0.0)).ok  # at the bound: inclusive
+    assert judge(cfg.verdict, host=stall(0.21, 0.0, 0.0)).kinds == ("host_overloaded",)
+    lockstep = HostFigures(**{**stall(5.0, 0.0, 0.0).__dict__, "realtime": False})
+    assert judge(cfg.verdict, host=lockstep).ok  # lockstep needs no real time

@@ -8,6 +8,8 @@ import json
 import os
 import signal
 import socket
+import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -28,7 +30,7 @@ from bridge.messages import (
     decode,
     encode,
 )
-from foundation import runtime
+from foundation import host, runtime
 from foundation.config import Config
 from foundation.errors import EXIT_PEER, EXIT_RUNTIME, PeerError
 from foundation.runargs import RunSpec
@@ -389,3 +391,76 @@ def test_the_plant_service_steps_on_each_command_to_the_end_of_the_run(tmp_path:
     assert record["complete"] and record["ticks"] == ticks_for(cfg, DURATION) and record["failure"] is None
     assert record["commands"] == ticks_for(cfg, DURATION) // cfg.ticks_a
     assert np.load(tmp_path / "plant.npz")["X"].shape[0] == record["ticks"] + 1
+
+
+def _spin(seconds: float) -> None:
+    end = time.thread_time() + seconds
+    while time.thread_time() < end:
+        pass
+
+
+def test_a_handler_that_computes_too_long_is_a_stall_of_the_service_not_the_host() -> None:
+    rt, svc = make()
+
+    def slow(batch: Sequence[Any]) -> None:
+        if "slow" in batch:
+            _spin(0.25)
+        svc.on_input(batch)
+    rt.route(FakeLink(rt, [1], ["slow"], [2], ["end"]), slow)
+    assert rt.serve(svc.finish) == 0
+    stalls = rt.host_record()["stalls"]
+    assert stalls["count"] >= 1 and stalls["stall_s"] == host.STALL_S  # (a loaded host may add its own)
+    worst = stalls["worst"]
+    assert worst["where"].endswith("slow") and worst["wall_s"] >= 0.25 and worst["thread_cpu_s"] >= 0.249
+
+
+def test_a_loop_that_does_not_run_is_a_stall_of_the_host() -> None:
+    """A handler blocked in the kernel (here: sleeping) for longer than the stall bound: its threads
+    ran no CPU in it, which is how a loop the host did not run looks from inside."""
+    rt, svc = make()
+
+    def blocked(batch: Sequence[Any]) -> None:
+        time.sleep(0.25)
+        svc.on_input(batch)
+    rt.route(FakeLink(rt, ["end"]), blocked)
+    rt.serve(svc.finish)
+    worst = rt.host_record()["stalls"]["worst"]
+    assert worst["where"].endswith("blocked") and worst["wall_s"] >= 0.25 and worst["process_cpu_s"] < 0.1
+    assert host.stall_cause(worst) == "host"
+
+
+def test_a_loop_waiting_on_another_thread_of_its_own_is_not_the_hosts_stall() -> None:
+    rt, svc = make()
+    done = threading.Event()
+
+    def worker() -> None:  # holds the GIL in pure Python most of the time
+        _spin(0.25)
+        done.set()
+
+    def waits(batch: Sequence[Any]) -> None:
+        t = threading.Thread(target=worker)
+        t.start()
+        done.wait()
+        svc.on_input(batch)
+    rt.route(FakeLink(rt, ["end"]), waits)
+    rt.serve(svc.finish)
+    worst = rt.host_record()["stalls"]["worst"]
+    assert worst["where"].endswith("waits") and worst["process_cpu_s"] - worst["thread_cpu_s"] >= 0.24
+
+
+def test_a_timer_and_a_late_wake_up_are_named_in_the_stall() -> None:
+    rt, svc = make()
+    rt.every(0.001, lambda now: time.sleep(0.25), first=0.0)  # a stalling timer, named after its function
+    rt.route(FakeLink(rt, [1]), svc.on_input)
+    rt.every(0.001, lambda now: rt.end("run complete") if rt.stalls.count else None)
+    rt.serve(svc.finish)
+    assert rt.stalls.worst is not None and "lambda" in rt.stalls.worst["where"]
+
+
+def test_stall_causes() -> None:
+    def worst(wall: float, thread: float, process: float) -> dict[str, Any]:
+        return {"where": "select", "wall_s": wall, "thread_cpu_s": thread, "process_cpu_s": process, "at_s": 1.0}
+    assert host.stall_cause(worst(0.3, 0.29, 0.3)) == "service"  # its own code ran
+    assert host.stall_cause(worst(0.3, 0.01, 0.28)) == "thread"  # another thread of it ran (the GIL)
+    assert host.stall_cause(worst(0.3, 0.001, 0.002)) == "host"  # nothing of it ran
+    assert host.stall_cause(worst(0.3, 0.1, 0.1)) == "host"  # ran a third of the time: the host ran it too little

@@ -439,3 +439,24 @@ def test_a_build_with_a_secrets_folder_in_the_tree_is_refused(image: str, tmp_pa
     assert "error: the build context holds credential files (mysecrets/" in r.stdout + r.stderr
     inside = _run("bash", "/opt/venv/share/quadcascade/src/docker/check-context.sh", "/opt/venv/share/quadcascade/src")
     assert inside.returncode == 0, inside.stderr
+
+
+@pytest.mark.docker
+def test_on_a_cgroupfs_engine_the_build_puts_the_containers_beside_the_hosts_processes(image: str) -> None:
+    """Docker's cgroupfs driver puts every container in one /docker cgroup that a loaded host weighs as
+    one process (docs/realtime.md): build.sh writes ``QC_CGROUP_PARENT=/`` into .env, once, unless the
+    user chose a parent; compose reads it."""
+    driver = subprocess.run(["docker", "info", "--format", "{{.CgroupDriver}}"], capture_output=True,
+                            text=True).stdout.strip()
+    env = ROOT / ".env"
+    lines = env.read_text().splitlines() if env.exists() else []
+    chosen = [ln for ln in lines if ln.startswith("QC_CGROUP_PARENT=")]
+    if driver != "cgroupfs":
+        pytest.skip(f"the engine's cgroup driver is {driver!r}: build.sh leaves Docker's parent")
+    if "QC_CGROUP_PARENT" in os.environ or "QUADCASCADE_IMAGE" in os.environ:
+        pytest.skip("QC_CGROUP_PARENT (or a prebuilt QUADCASCADE_IMAGE) set: build.sh did not choose")
+    assert len(chosen) == 1, f".env has {chosen}"  # once, however often the build ran
+    r = subprocess.run(["bash", str(ROOT / "docker" / "build.sh")], cwd=ROOT, capture_output=True, text=True,
+                       timeout=3600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert [ln for ln in env.read_text().splitlines() if ln.startswith("QC_CGROUP_PARENT=")] == ["QC_CGROUP_PARENT=/"]
