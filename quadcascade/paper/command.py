@@ -20,7 +20,7 @@ from typing import Any, TextIO
 from foundation import config as config_mod
 from foundation import runargs
 from foundation.errors import EXIT_OK, EXIT_RUNTIME, UsageError
-from quadcascade.paper.spec import share, solver_choices
+from quadcascade.paper.spec import MC_SEEDS, share, solver_choices
 
 DEFAULT_OUT = Path("results") / "paper"
 #: ``quadcascade study``'s defaults (before it became ``paper --only fig7``)
@@ -46,7 +46,8 @@ def add_args(p: argparse.ArgumentParser, *, study: bool = False) -> None:
     p.add_argument("--solver", choices=solver_choices("position"), help="position solver of the suite (default: "
                    "the config's); Table 2 adds the paper's solvers")
     p.add_argument("--seeds", type=runargs.whole_number(1), default=STUDY_SEEDS if study else None,
-                   help="seeds per Monte-Carlo point of Fig. 5, 7, 8" + ("" if study else " (default 50, quick 3)"))
+                   help="seeds per Monte-Carlo point of Fig. 5, 7, 8"
+                   + ("" if study else f" (default {MC_SEEDS}, the paper 50; quick 3)"))
     p.add_argument("--sigmas", type=runargs.nonneg_float, nargs="+", default=STUDY_SIGMAS if study else None,
                    metavar="SIGMA", help="Fig. 7's disturbances, rad/s^2" + ("" if study else
                                                                             " (default 0 5 10 20 40, quick 0 20 40)"))

@@ -91,6 +91,10 @@ def differences(s: Settings) -> list[str]:
         f"{', '.join(label for label, _ in s.table2_configs)}). The RTI's trajectories agree with IPOPT's to "
         "within 1 % MSE on the clean step and rectangle (tests/test_sqp_rti.py); `--solver ipopt` flies the "
         "whole suite with IPOPT.",
+        f"**Seeds.** Fig. 5, 7 and 8 fly {s.seeds} seeds per Monte-Carlo point (the paper: 50 trajectories); "
+        "the first 30 of a 50-seed suite keep every paired comparison's size, with the 50-seed ratio inside "
+        "its interval (docs/paper.md, `python -m quadcascade.paper.precision`); `--seeds 50` flies the paper's "
+        f"count. Our figures fly {s.ours_seeds} seeds per point.",
         f"**Fig. 8's horizon.** N_p is scaled with h_p to keep the configured horizon N_p h_p = "
         f"{p.N * p.h:g} s (N_p = round({p.N * p.h:g} s / h_p)); the paper does not say whether it kept N_p or "
         "the horizon.",

@@ -194,3 +194,10 @@ def share(runs: Iterable[PaperRun]) -> dict[str, PaperRun]:
             flown = dataclasses.replace(first, trace_dt=ticks * first.run.config.sim.dt, controls=controls)
         out |= {k: flown for k in group}
     return out
+
+
+#: seeds per Monte-Carlo point of Fig. 5, 7, 8 in the full suite (the paper flies 50 trajectories): the
+#: first 30 of a 50-seed store keep every paired comparison's size, with the 50-seed ratio inside its
+#: interval (``python -m quadcascade.paper.precision DIR --seeds 20 30``, docs/paper.md); ``--seeds 50``
+#: flies the paper's count
+MC_SEEDS = 30

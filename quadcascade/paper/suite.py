@@ -33,7 +33,7 @@ from foundation.runargs import CONTROLLERS, Controller, RunSpec
 from foundation.stats import summary
 from quadcascade.bench import PAPER_TABLE2
 from quadcascade.paper import effect
-from quadcascade.paper.spec import PaperRun, paper_solvers, solvers
+from quadcascade.paper.spec import MC_SEEDS, PaperRun, paper_solvers, solvers
 from quadcascade.paper.store import Store
 
 NOTHING = "there is no finished run to judge"  #: what a paragraph of ours says without runs
@@ -96,7 +96,7 @@ class Settings:
 def make_settings(config: Config, *, quick: bool = False, seeds: int | None = None,
                   sigmas: Sequence[float] | None = None) -> Settings:
     """The full (or quick) suite for ``config``; ``seeds`` / ``sigmas`` override those of Fig. 5, 7, 8."""
-    n = (3 if quick else 50) if seeds is None else seeds
+    n = (3 if quick else MC_SEEDS) if seeds is None else seeds
     if n < 1:
         raise UsageError(f"--seeds {n} must be >= 1")
     default = (0.0, 20.0, 40.0) if quick else (0.0, 5.0, 10.0, 20.0, 40.0)

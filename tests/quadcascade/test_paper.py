@@ -225,10 +225,14 @@ def test_the_suite_flies_each_shared_run_once(cfg: Config) -> None:
 # -- the suite's runs ----------------------------------------------------------------------------------
 def test_the_full_suite_is_the_papers_and_figures_share_their_runs(cfg: Config) -> None:
     s = suite.make_settings(cfg)
-    assert (s.seeds, s.table2_runs, s.step_duration, s.rectangle_duration) == (50, suite.TABLE2_RUNS, 5.0, 19.0)
+    assert (s.seeds, s.table2_runs, s.step_duration, s.rectangle_duration) == (spec.MC_SEEDS, suite.TABLE2_RUNS,
+                                                                                5.0, 19.0)
     assert 20 <= suite.TABLE2_RUNS < 200  # fewer than the paper's 200: what the claims' intervals need
+    assert 30 <= spec.MC_SEEDS <= 50  # the paper's 50 at most; 30 keeps every comparison's size (docs/paper.md)
+    assert suite.make_settings(cfg, seeds=50).seeds == 50  # the paper's count on request
     f7, f5, f8 = suite.fig7_runs(s), suite.fig5_runs(s), suite.fig8_runs(s)
-    assert len(f5) == 100 and len(f7) == 2 + 4 * 100 and len(f8) == 4 * 100
+    n = 2 * spec.MC_SEEDS  # both controllers
+    assert len(f5) == n and len(f7) == 2 + 4 * n and len(f8) == 4 * n
     keys7 = {r.key for r in f7.values()}
     assert {r.key for r in f5.values()} <= keys7  # Fig. 5 is Fig. 7's column at sigma_mc
     assert {r.key for (h, _, _), r in f8.items() if h == cfg.position.h} <= keys7  # and Fig. 8's at h_p = 0.3
