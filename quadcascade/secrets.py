@@ -226,14 +226,24 @@ def _add_tls(s: SecretsSet, vehicle: str, router_hosts: Sequence[str]) -> Secret
     users += ["insider"] if insider else []
     try:
         s.ready.unlink(missing_ok=True)
-        (s.root / "tls").mkdir(exist_ok=True)
-        os.chmod(s.root / "tls", 0o700)
-        make_certificates(s, users, router_hosts)
-        _write_configs(s, users, passwords, vehicle, insider)
-        _write_private(s.ready, "complete\n")
+        _private_dir(s.root / "tls")
+        _finish(s, users, passwords, vehicle, insider, router_hosts)
     except OSError as exc:
         raise SecretsError(f"cannot write the certificates in {s.root}: {exc}") from None
     return s
+
+
+def _private_dir(path: Path) -> None:
+    path.mkdir(parents=True, exist_ok=True)
+    os.chmod(path, 0o700)
+
+
+def _finish(s: SecretsSet, users: Sequence[str], passwords: dict[str, str], vehicle: str, insider: bool,
+            router_hosts: Sequence[str]) -> None:
+    """The certificates and the configs of ``users``, then the mark that the set is complete."""
+    make_certificates(s, users, router_hosts)
+    _write_configs(s, users, passwords, vehicle, insider)
+    _write_private(s.ready, "complete\n")
 
 
 def init(root: Path, *, vehicle: str = DEFAULT_VEHICLE, force: bool = False, keep: bool = False,
@@ -258,19 +268,14 @@ def init(root: Path, *, vehicle: str = DEFAULT_VEHICLE, force: bool = False, kee
                            "the new one), --keep uses it")
     try:
         s.ready.unlink(missing_ok=True)  # not complete while being (re)written
-        s.root.mkdir(parents=True, exist_ok=True)
-        os.chmod(s.root, 0o700)
-        for sub in ("zenoh", "tls"):
-            (s.root / sub).mkdir(exist_ok=True)
-            os.chmod(s.root / sub, 0o700)
+        for d in (s.root, s.root / "zenoh", s.root / "tls"):
+            _private_dir(d)
         _write_private(s.root / ".gitignore", "# quadcascade secrets: never commit\n*\n")
         write_key(s.mavlink_key)
         users = (ROUTER, *ZENOH_USERS, *(("insider",) if insider else ()))
         passwords = {u: pyrandom.token_hex(16) for u in users}
         _write_private(s.credentials, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
-        make_certificates(s, users, router_hosts)
-        _write_configs(s, users, passwords, vehicle, insider)
-        _write_private(s.ready, "complete\n")
+        _finish(s, users, passwords, vehicle, insider, router_hosts)
     except OSError as exc:
         raise SecretsError(f"cannot write the secrets set in {s.root}: {exc}") from None
     return s
