@@ -578,18 +578,22 @@ def format_wire(res: dict[str, Any]) -> str:
     if "c_skipped" in floor_ms:
         lines.append(f"floor: UDP echo pair in C not flown: {floor_ms['c_skipped']}")
     lines.append(f"{'':22s} {'latency':>9s} {'median':>8s} {'p99':>8s} {'max':>8s} {'n':>7s}  deadline misses  "
-                 f"RT factor  MSE cm²  x floor (median, p99)")
+                 f"RT factor  MSE cm²  x floor (median, p99)  verdict")
     for name, r in res["runs"].items():
         for k in ("control", "reference"):
             s = r["latency_ms"][k]
             tail = ""
             if k == "control":
                 x = "  ".join(f"{lang} {_x(m, 5)} {_x(p, 5)}" for lang, (m, p) in floor_ratios(s, floor_ms).items())
-                tail = f"  {r['deadline_misses']:15d}  {r['realtime_factor']:9.2f}  {r['mse_cm2']:7.2f}  {x}"
+                tail = (f"  {r['deadline_misses']:15d}  {r['realtime_factor']:9.2f}  {r['mse_cm2']:7.2f}  {x}  "
+                        f"{r.get('verdict', '-')}")
             lines.append(f"{name if k == 'control' else '':22s} {k:>9s} {f(s['median'])} {f(s['p99'])} "
                          f"{f(s['max'])} {s['n']:7d}{tail}")
     for name, why in res.get("skipped", {}).items():
         lines.append(f"{name:22s} not flown: {why}")
+    failed = [name for name, r in res["runs"].items() if r.get("verdict", "ok") != "ok"]
+    if failed:
+        lines.append(f"not ok (figures of a failed flight; its metrics.json in --out says why): {', '.join(failed)}")
     rtt = res.get("zenoh_rtt_ms")
     if rtt:
         lines.append(f"Zenoh round trip client <-> router on loopback, {rtt['bytes']} B each way (a reference), "

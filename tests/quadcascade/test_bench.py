@@ -111,19 +111,23 @@ def test_bench_wire_takes_each_cases_ratios_to_the_floor_of_the_same_run() -> No
     hops = {h: _summary(30.0, 90.0) for h in ("plant step", *bench.HOT_HOPS, "total")}
     zero = {"median": None, "p99": None, "max": None, "n": 0}
     run = {"latency_ms": {"control": _summary(0.5, 1.0), "reference": _summary(2.0, 3.0)}, "deadline_misses": 3,
-           "realtime_factor": 1.0, "mse_cm2": 7.0, "hops_us": hops}
+           "realtime_factor": 1.0, "mse_cm2": 7.0, "hops_us": hops, "verdict": "ok"}
     res = {"duration_s": 2.0, "floor_ms": {**floor, "c": None, "c_skipped": "no gcc on PATH"},
            "runs": {"realtime cascade": run, "lockstep cascade": {**run, "latency_ms": {"control": zero,
-                                                                                      "reference": zero}}},
+                                                                                      "reference": zero}},
+                    "realtime cascade fifo": {**run, "verdict": "failsafe, diverged"}},
            "skipped": {}, "hot_us": {"signed": {h: _summary(20.0, 40.0) for h in bench.HOT_HOPS}}}
     text = bench.format_wire(res)
     json.dumps(res)
     assert "floor: UDP echo pair at 500 Hz, python: round trip median    0.100 ms, p99    0.400 ms" in text
     assert "floor: UDP echo pair in C not flown: no gcc on PATH" in text
     row = next(line for line in text.splitlines() if line.startswith("realtime cascade "))
-    assert row.endswith("python   5.0x   2.5x")
+    assert row.endswith("python   5.0x   2.5x  ok")
     lockstep = next(line for line in text.splitlines() if line.startswith("lockstep cascade "))
-    assert lockstep.endswith("python      -      -")  # no latency: no ratio
+    assert lockstep.endswith("python      -      -  ok")  # no latency: no ratio
+    fifo = next(line for line in text.splitlines() if line.startswith("realtime cascade fifo "))
+    assert fifo.endswith("failsafe, diverged")  # a case that failed says so beside its figures, and below
+    assert "not ok (figures of a failed flight; its metrics.json in --out says why): realtime cascade fifo" in text
     enc = next(line for line in text.splitlines() if line.strip().startswith("attitude decode"))
     assert enc.split()[-2:] == ["20.0", "1.5x"]  # the hot loop's median and in-service / hot
     step = next(line for line in text.splitlines() if line.strip().startswith("plant step"))
