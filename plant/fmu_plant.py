@@ -36,10 +36,11 @@ from fmpy.fmi2 import (
 from fmpy.fmi3 import FMU3Slave
 
 from foundation.config import Airframe, Sim
+from foundation.scenarios import FREE_AIR_GROUND_Z
 from foundation.state import hover_state
-from model import quadrotor
+from model import ground, quadrotor
 from plant.fmu.mapping import FmuError, FmuInterface, FmuMapping, FmuVar, inspect_fmu
-from plant.simulator import Disturbance, PlantError, PlantStats, check_motor_command, check_state
+from plant.simulator import Disturbance, PlantError, PlantStats, check_ground, check_motor_command, check_state
 
 __all__ = ["FmuError", "FmuMapping", "FmuPlant"]
 
@@ -159,6 +160,11 @@ class FmuPlant:
     Real, Integer or Boolean parameters). ``motor_start`` (rad/s, 4 values) is the
     initial motor speed for FMUs with motor states (default: the hover speeds).
     ``debug_logging`` switches the FMU's debug logging on (slow; errors are always collected).
+
+    The ground: :meth:`reset` writes ``ground_z`` into the FMU's parameter ``ground_z`` (the generated
+    FMU's, :mod:`model.ground`; a mapping may name it) before initialisation. An FMU without that
+    parameter has its own ground or none; :attr:`ground_z` is then only where the plant's record
+    looks for touchdowns.
     """
 
     def __init__(
@@ -196,6 +202,7 @@ class FmuPlant:
         self._bind_buffers(fi)
         self._load(fi, instance_name, debug_logging)
         self._x = hover_state()
+        self.ground_z = FREE_AIR_GROUND_Z
         self._initialise(self._x)
 
     def _bind_buffers(self, fi: FmuInterface) -> None:
@@ -260,8 +267,10 @@ class FmuPlant:
     def state(self) -> np.ndarray:
         return self._x.copy()
 
-    def reset(self, x0: np.ndarray, seed: int) -> np.ndarray:
-        """Back to tick 0 at state ``x0`` with a fresh disturbance generator (fmi2Reset / fmi3Reset)."""
+    def reset(self, x0: np.ndarray, seed: int, ground_z: float = FREE_AIR_GROUND_Z) -> np.ndarray:
+        """Back to tick 0 at state ``x0`` with a fresh disturbance generator (fmi2Reset / fmi3Reset), the
+        ground at ``ground_z``."""
+        gz = check_ground(ground_z)
         x = check_state(x0, "initial state").copy()
         norm = float(np.linalg.norm(x[quadrotor.Q]))
         if not norm > 0.0:
@@ -274,6 +283,7 @@ class FmuPlant:
             fmu.reset()
         except FMICallException as exc:
             raise FmuError(self._message(f"{self._api}Reset failed", exc)) from None
+        self.ground_z = gz
         self._initialise(x)
         self.disturbance.reset(seed)
         self.tick = 0
@@ -424,6 +434,9 @@ class FmuPlant:
         start = [(v.vr, float(x0[i]) * v.scale) for i, v in enumerate(fi.initial)]
         if self._motor_start is not None:
             start += [(v.vr, float(self._motor_start[i]) * v.scale) for i, v in enumerate(fi.motor_initial)]
+        gv = fi.airframe_params.get(ground.GROUND_PARAM)
+        if gv is not None:
+            start.append((gv.vr, self.ground_z * gv.scale))
         try:
             if self._fmi3:
                 self._set_typed(fmu)

@@ -4,6 +4,11 @@ The plant takes **motor speeds** (rad/s), as a real vehicle's ESCs do; the contr
 (:func:`model.quadrotor.motor_speeds`) turns their ``(F, tau)`` into those. Commands outside
 ``[0, omega_max]`` are saturated and counted.
 
+The ground (docs/conventions.md, "The ground"): every step is eq. 3's RK4 step followed by the
+contact of :mod:`model.ground` with the plane ``z = ground_z`` (:attr:`BuiltinPlant.ground_z`, set by
+:meth:`BuiltinPlant.reset`; default :data:`foundation.scenarios.FREE_AIR_GROUND_Z`, 10 m below the
+paper's origin, which their runs never reach).
+
 Disturbance reading (docs/conventions.md): ``sigma`` is the **standard deviation in rad/s^2**
 of the angular-acceleration disturbance ``v`` of eq. 13-14; a fresh sample ``v ~ N(0, sigma^2 I)``
 is drawn every plant step from a generator seeded by ``seed`` and held over that step.
@@ -22,8 +27,9 @@ import numpy as np
 
 from foundation.config import Airframe, Sim
 from foundation.errors import RunError
+from foundation.scenarios import FREE_AIR_GROUND_Z
 from foundation.state import STATE_NAMES, hover_state
-from model import codegen, quadrotor
+from model import codegen, ground, quadrotor
 
 
 class PlantError(RunError):
@@ -44,11 +50,12 @@ class Plant(Protocol):
     tick: int
     dt: float
     stats: PlantStats
+    ground_z: float  #: the ground plane's z (world NED, m) since the last reset
 
     @property
     def state(self) -> np.ndarray: ...
 
-    def reset(self, x0: np.ndarray, seed: int) -> np.ndarray: ...
+    def reset(self, x0: np.ndarray, seed: int, ground_z: float = FREE_AIR_GROUND_Z) -> np.ndarray: ...
 
     def step(self, omega: np.ndarray) -> np.ndarray: ...
 
@@ -62,6 +69,13 @@ def check_state(x: np.ndarray, what: str = "state") -> np.ndarray:
     if bad.size:
         raise PlantError(f"{what} entry {STATE_NAMES[bad[0]]} is {arr[bad[0]]} (not finite)")
     return arr
+
+
+def check_ground(ground_z: float) -> float:
+    """``ground_z`` (m, world NED) as a float, or a one-line error if it is not a finite number."""
+    if isinstance(ground_z, bool) or not isinstance(ground_z, (int, float)) or not math.isfinite(ground_z):
+        raise PlantError(f"ground height ground_z = {ground_z!r} m must be a finite number (world NED z)")
+    return float(ground_z)
 
 
 class Disturbance:
@@ -105,18 +119,22 @@ def check_motor_command(omega: np.ndarray, omega_max: float, stats: PlantStats) 
 @functools.lru_cache(maxsize=8)
 def _compiled_step(airframe: Airframe, sim: Sim) -> Path | None:
     """The compiled library of the plant step for ``airframe`` and ``sim`` (generated once per process)."""
+    return codegen.compile_functions("qc_plant_step", [_step_function(airframe, sim)])
+
+
+def _step_function(airframe: Airframe, sim: Sim) -> ca.Function:
+    """``plant_motor_step(x, omega, d, ground_z) -> x_next``: RK4 of eq. 3 on the motor speeds' wrench,
+    then the ground's contact (:func:`model.ground.with_ground`)."""
     x, omega, d = ca.SX.sym("x", quadrotor.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", quadrotor.ND)
-    return codegen.compile_functions("qc_plant_step", [_step_function(airframe, sim, x, omega, d)])
-
-
-def _step_function(airframe: Airframe, sim: Sim, x: ca.SX, omega: ca.SX, d: ca.SX) -> ca.Function:
     step = quadrotor.rk4(quadrotor.dynamics(airframe), sim.dt, sim.substeps, name="plant_step")
     u = ca.mtimes(ca.DM(quadrotor.drive_map(airframe)), omega * omega)
-    return ca.Function("plant_motor_step", [x, omega, d], [step(x, u, d)])
+    free = ca.Function("plant_free_step", [x, omega, d], [step(x, u, d)], ["x", "omega", "d"], ["x_next"])
+    return ground.with_ground(free, "plant_motor_step")
 
 
 class BuiltinPlant:
-    """Eq. 3 integrated by RK4 on ``sim.dt`` (``sim.substeps`` sub-steps), |q| renormalised.
+    """Eq. 3 integrated by RK4 on ``sim.dt`` (``sim.substeps`` sub-steps), the ground's contact
+    (:mod:`model.ground`, the plane ``z = ground_z``), |q| renormalised.
 
     ``compiled`` (default): the step function generated as C and compiled (:mod:`model.codegen`,
     cached), called through ctypes on buffers allocated once; it does the same floating-point
@@ -128,8 +146,7 @@ class BuiltinPlant:
         self.airframe = airframe
         self.dt = sim.dt
         self.disturbance = Disturbance(sigma)
-        x, omega, d = ca.SX.sym("x", quadrotor.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", quadrotor.ND)
-        self._step_fn = _step_function(airframe, sim, x, omega, d)
+        self._step_fn = _step_function(airframe, sim)
         self._compiled: codegen.GeneratedFunction | None = None
         if compiled:
             so = _compiled_step(airframe, sim)
@@ -137,14 +154,16 @@ class BuiltinPlant:
         self._omega_max = airframe.omega_max
         self.tick = 0
         self._x = hover_state()
+        self.ground_z = FREE_AIR_GROUND_Z
         self.stats = PlantStats()
 
     @property
     def state(self) -> np.ndarray:
         return self._x.copy()
 
-    def reset(self, x0: np.ndarray, seed: int) -> np.ndarray:
-        """Back to tick 0 at state ``x0`` with a fresh disturbance generator."""
+    def reset(self, x0: np.ndarray, seed: int, ground_z: float = FREE_AIR_GROUND_Z) -> np.ndarray:
+        """Back to tick 0 at state ``x0`` with a fresh disturbance generator, the ground at ``ground_z``."""
+        self.ground_z = check_ground(ground_z)
         self._x = check_state(x0, "initial state").copy()
         self._x[quadrotor.Q] /= np.linalg.norm(self._x[quadrotor.Q])
         self.disturbance.reset(seed)
@@ -158,9 +177,10 @@ class BuiltinPlant:
         d = self.disturbance.sample()
         fn = self._compiled
         if fn is None:
-            x = np.asarray(self._step_fn(self._x, w, d)).reshape(-1)
+            x = np.asarray(self._step_fn(self._x, w, d, self.ground_z)).reshape(-1)
         else:
             fn.inputs[0][:], fn.inputs[1][:], fn.inputs[2][:] = self._x, w, d
+            fn.inputs[3][0] = self.ground_z
             fn.run()
             x = fn.outputs[0].copy()
         q = x[quadrotor.Q]

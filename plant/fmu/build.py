@@ -3,7 +3,8 @@
 The FMU's model is a CasADi step function ``qc_step(x, u, d, p) -> x_next`` over one fixed
 internal step ``dt`` (``substeps`` RK4 sub-steps, quaternion renormalised at the end, exactly
 as :class:`plant.simulator.BuiltinPlant` does per tick) of :func:`model.quadrotor.ode`, the model's
-own expressions with the airframe as the parameter vector ``p``. CasADi generates its C code; a hand
+own expressions with the airframe as the parameter vector ``p``, followed by the ground's contact
+(:func:`model.ground.with_ground`, the one definition the built-in plant uses too). CasADi generates its C code; a hand
 written FMI wrapper (``fmi2_wrapper.c`` or ``fmi3_wrapper.c``, both including the shared,
 version-independent ``qc_core.h``) and a generated ``qc_config.h`` turn it into an FMU. The
 physical parameters are inputs of the step function, so one compiled binary serves every
@@ -17,7 +18,9 @@ Variables (value references in this order):
   convention; the start quaternion is renormalised when initialisation ends;
 * inputs: ``omega0..omega3`` (rad/s, ``inputs="motors"``) or ``F tau_x tau_y tau_z``
   (``inputs="wrench"``), and the disturbance ``d_x d_y d_z`` (rad/s^2, eq. 14);
-* parameters: ``mass Ixx Iyy Izz a b c`` (plus ``tau_motor`` for ``motorlag_gyro``);
+* parameters: ``mass Ixx Iyy Izz a b c`` (plus ``tau_motor`` for ``motorlag_gyro``), then
+  ``ground_z`` (m, world NED: the ground plane's z, any finite value; default
+  :data:`foundation.scenarios.FREE_AIR_GROUND_Z`), which the plant sets from the scenario;
 * FMI 3.0 only: the independent variable ``time`` (value reference after all the others).
 
 ``g`` is a build-time constant (taken from the airframe). The communication step size must
@@ -50,8 +53,9 @@ import casadi as ca
 
 from foundation import __version__
 from foundation.config import Airframe
+from foundation.scenarios import FREE_AIR_GROUND_Z
 from foundation.state import hover_state
-from model import codegen, quadrotor
+from model import codegen, ground, quadrotor
 from plant.fmu.mapping import DISTURBANCE_INPUTS, MOTOR_INPUTS, START_SUFFIX, WRENCH_INPUTS, FmuError
 
 Inputs = Literal["motors", "wrench"]
@@ -105,6 +109,7 @@ _PARAM_INFO: dict[str, tuple[str, str]] = {
     "b": ("N.m.s2/rad2", "roll/pitch torque coefficient"),
     "c": ("N.m.s2/rad2", "yaw (drag) torque coefficient"),
     "tau_motor": ("s", "motor time constant (first-order lag)"),
+    ground.GROUND_PARAM: ("m", "the ground plane's z, world NED (the vehicle is above it while pz < ground_z)"),
 }
 
 #: FMI unit definitions: name -> SI base-unit exponents.
@@ -146,7 +151,8 @@ def layout(inputs: Inputs = "motors", variant: str = "nominal") -> PlantLayout:
     """The variables of the FMU for these ``inputs`` and ``variant``."""
     _check_kind(inputs, variant)
     controls = MOTOR_INPUTS if inputs == "motors" else WRENCH_INPUTS
-    return PlantLayout(quadrotor.state_names(variant), controls, DISTURBANCE_INPUTS, quadrotor.parameter_names(variant))
+    return PlantLayout(quadrotor.state_names(variant), controls, DISTURBANCE_INPUTS,
+                       (*quadrotor.parameter_names(variant), ground.GROUND_PARAM))
 
 
 def _check_kind(inputs: str, variant: str) -> None:
@@ -182,23 +188,32 @@ def plant_ode(inputs: Inputs = "motors", variant: str = "nominal", g: float = 9.
     ``motorlag_gyro``: ``x = (x13, omega_m)``, ``u`` the commanded motor speeds (see model.quadrotor).
     """
     x, u, d, p = _symbols(inputs, variant)
-    xdot = quadrotor.ode(variant, g)(x, _model_input(inputs, variant, u, p), d, p)
+    pm = p[: len(quadrotor.parameter_names(variant))]  # the model's parameters (ground_z is the contact's)
+    xdot = quadrotor.ode(variant, g)(x, _model_input(inputs, variant, u, pm), d, pm)
     return ca.Function("plant_ode", [x, u, d, p], [xdot], ["x", "u", "d", "p"], ["xdot"])
 
 
 def step_function(inputs: Inputs = "motors", variant: str = "nominal", dt: float = 0.001,
                   substeps: int = 1, g: float = 9.81) -> ca.Function:
-    """``qc_step(x, u, d, p) -> x_next``: ``substeps`` RK4 steps over ``dt``, then |q| = 1.
+    """``qc_step(x, u, d, p) -> x_next``: ``substeps`` RK4 steps over ``dt``, the ground's contact
+    (``p``'s last entry is ``ground_z``), then |q| = 1: the order of :class:`plant.simulator.BuiltinPlant`.
 
     For the nominal motor plant the drive map is applied once, outside the integrator, as
     :class:`plant.simulator.BuiltinPlant` does.
     """
     x, u, d, p = _symbols(inputs, variant)
+    n_model = len(quadrotor.parameter_names(variant))
+    pm = ca.SX.sym("p", n_model)
     rk = quadrotor.rk4(quadrotor.ode(variant, g), dt, substeps, name="plant_step")
-    x_next = rk(x, _model_input(inputs, variant, u, p), d, p)
-    q = x_next[quadrotor.Q]
-    x_next = ca.vertcat(x_next[: quadrotor.Q.start], q / ca.norm_2(q), x_next[quadrotor.Q.stop:])
-    return ca.Function(STEP_NAME, [x, u, d, p], [x_next], ["x", "u", "d", "p"], ["x_next"])
+    free = ca.Function("qc_free_step", [x, u, d, pm], [rk(x, _model_input(inputs, variant, u, pm), d, pm)],
+                       ["x", "u", "d", "p"], ["x_next"])
+    grounded = ground.with_ground(free, "qc_ground_step")
+    q = x[quadrotor.Q]
+    renorm = ca.Function("qc_renormalise", [x], [ca.vertcat(x[: quadrotor.Q.start], q / ca.norm_2(q),
+                                                           x[quadrotor.Q.stop:])])
+    xm, um, dm, pa = (ca.MX.sym(n, s.sparsity()) for n, s in (("x", x), ("u", u), ("d", d), ("p", p)))
+    x_next = renorm(grounded(xm, um, dm, pa[:n_model], pa[n_model]))
+    return ca.Function(STEP_NAME, [xm, um, dm, pa], [x_next], ["x", "u", "d", "p"], ["x_next"])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -236,6 +251,7 @@ def _config_header(model_identifier: str, lay: PlantLayout, dt: float, starts: l
 #define QC_NU {len(lay.controls)}
 #define QC_ND {len(lay.disturbance)}
 #define QC_NP {len(lay.params)}
+#define QC_NP_POSITIVE {len(lay.params) - 1} /* the model's parameters, > 0; ground_z (the last) any finite value */
 #define QC_IQ {quadrotor.Q.start} /* first quaternion entry of the state */
 #define QC_H {_c_double(dt)} /* internal step, s */
 
@@ -395,7 +411,7 @@ def _model_description(fmi_version: int, model_identifier: str, model_name: str,
         real = {"unit": unit}
         if vr >= n_states:
             real["start"] = repr(float(starts[vr]))
-        if name in lay.params:
+        if name in lay.params and name != ground.GROUND_PARAM:
             real["min"] = "0.0"
         if fmi2:
             ET.SubElement(ET.SubElement(mv, "ScalarVariable", attrs), "Real", real)
@@ -530,14 +546,15 @@ def build_fmu(
     if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
         raise FmuError(f"FMU substeps = {substeps!r} must be a whole number in [1, 1000]")
     af = airframe or Airframe()
-    values = quadrotor.parameter_values(af, variant)
+    values = {**quadrotor.parameter_values(af, variant), ground.GROUND_PARAM: FREE_AIR_GROUND_Z}
     for name, value in (params or {}).items():
         if name not in values:
             raise FmuError(f"unknown FMU parameter {name!r} for variant {variant!r}; known: "
                            f"{', '.join(values)}")
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                or not value > 0:
-            raise FmuError(f"FMU parameter {name} = {value!r} must be a finite number > 0")
+                or not (value > 0 or name == ground.GROUND_PARAM):
+            raise FmuError(f"FMU parameter {name} = {value!r} must be a finite number"
+                           + ("" if name == ground.GROUND_PARAM else " > 0"))
         values[name] = float(value)
 
     src = _generate(inputs, variant, values, af, float(dt), substeps, fmi_version)

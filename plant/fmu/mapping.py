@@ -30,6 +30,7 @@ from fmpy.model_description import ModelDescription, ModelVariable
 from foundation.config import PlantSection
 from foundation.errors import EXIT_USAGE, QuadcascadeError
 from foundation.state import STATE_NAMES
+from model.ground import GROUND_PARAM
 from model.quadrotor import MOTOR_STATES, parameter_names
 
 
@@ -45,8 +46,9 @@ WRENCH_INPUTS: tuple[str, ...] = ("F", "tau_x", "tau_y", "tau_z")
 DISTURBANCE_INPUTS: tuple[str, ...] = ("d_x", "d_y", "d_z")
 START_SUFFIX = "_start"
 MOTOR_STARTS: tuple[str, ...] = tuple(m + START_SUFFIX for m in MOTOR_STATES)
-#: The parameters the plant recognises: the airframe's (model.quadrotor's parameter vector) and tau_motor.
-RECOGNISED_PARAMS: tuple[str, ...] = parameter_names("motorlag_gyro")
+#: The parameters the plant recognises: the airframe's (model.quadrotor's parameter vector), tau_motor and
+#: the ground's height ground_z (model.ground; the plant sets it from the scenario when the FMU has it).
+RECOGNISED_PARAMS: tuple[str, ...] = (*parameter_names("motorlag_gyro"), GROUND_PARAM)
 SUPPORTED_FMI = ("2.0", "3.0")
 
 #: Every name a mapping may map (our side).
@@ -66,7 +68,7 @@ OUR_UNITS: dict[str, str] = {
     **{n: "rad/s" for n in MOTOR_INPUTS}, "F": "N", "tau_x": "N.m", "tau_y": "N.m", "tau_z": "N.m",
     **{n: "rad/s2" for n in DISTURBANCE_INPUTS}, **{n: "rad/s" for n in MOTOR_STARTS},
     "mass": "kg", "Ixx": "kg.m2", "Iyy": "kg.m2", "Izz": "kg.m2", "a": "N.s2/rad2", "b": "N.m.s2/rad2",
-    "c": "N.m.s2/rad2", "tau_motor": "s",
+    "c": "N.m.s2/rad2", "tau_motor": "s", GROUND_PARAM: "m",
 }
 _RAD = 180.0 / math.pi
 #: Units a mapping's ``[scale]`` may name instead of a number: our unit -> {unit: FMU value per our unit}.

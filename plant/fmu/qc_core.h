@@ -12,7 +12,8 @@
  *   [NX, 2 NX)              initial states    (causality parameter, fixed, "<name>_start")
  *   [2 NX, 2 NX + NU)       control inputs    (motor speeds or wrench)
  *   [.., .. + ND)           disturbance inputs
- *   [.., .. + NP)           physical parameters (tunable)
+ *   [.., .. + NP)           physical parameters (tunable): the first QC_NP_POSITIVE > 0, then
+ *                           ground_z (the ground plane's z, world NED; any finite value)
  *
  * Before including this file a wrapper defines
  *   QC_FMI                           "fmi2" or "fmi3" (the prefix of the API's function names)
@@ -186,7 +187,7 @@ static qc_status qc_initial_state(qc_instance *c) {
 
 static qc_status qc_check_parameters(qc_instance *c, const char *fname) {
     int i;
-    for (i = 0; i < QC_NP; i++) {
+    for (i = 0; i < QC_NP_POSITIVE; i++) {
         double v = c->r[QC_VR_P + i];
         if (!(v > 0.0) || !isfinite(v)) {
             QC_ERROR_LOG(c, "%s: parameter %s = %g must be finite and > 0", fname, qc_names[QC_VR_P + i], v);
@@ -315,7 +316,7 @@ static qc_status qc_set_real(qc_instance *c, const char *fname, unsigned long k,
         QC_ERROR_LOG(c, "%s: %s = %g is not finite", fname, qc_names[k], v);
         return QC_STATUS_ERROR;
     }
-    if (k >= QC_VR_P && !(v > 0.0)) {
+    if (k >= QC_VR_P && k < QC_VR_P + QC_NP_POSITIVE && !(v > 0.0)) {
         QC_ERROR_LOG(c, "%s: parameter %s = %g must be > 0", fname, qc_names[k], v);
         return QC_STATUS_ERROR;
     }
