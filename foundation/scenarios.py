@@ -12,8 +12,9 @@
   whole run (``--duration``, default 60 s); a ground station's set points and arming steer it
   (docs/gcs.md).
 * ``hop``: ``gcs`` scripted, without a ground station: starts landed at home, armed; at t = 1 s
-  the set point climbs at :data:`HOP_SPEED` to :data:`HOP_HEIGHT` above home, holds there until
-  :data:`HOP_LAND` and descends at the same speed back onto home, where it rests to the end (12 s).
+  the set point climbs at :data:`HOP_CLIMB` to :data:`HOP_HEIGHT` above home, holds there until
+  :data:`HOP_LAND` and descends at :data:`HOP_DESCENT` back onto home (at 8.5 s), where it rests to
+  the end (12 s).
 
 The ground (docs/conventions.md, "The ground"): every scenario has one, the plane
 ``z = ground_z`` (world NED). The paper's scenarios (``hover``, ``step``, ``rectangle``) fly in free air
@@ -112,14 +113,17 @@ def _home(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 HOP_START = 1.0  #: s: the set point leaves the ground
 HOP_HEIGHT = 1.0  #: m above home
-HOP_SPEED = 0.5  #: m/s, climbing and descending (PX4's MPC_LAND_SPEED is 0.7 m/s)
-HOP_LAND = 6.0  #: s: the descent starts
+HOP_CLIMB = 0.5  #: m/s
+#: m/s: slower than PX4's MPC_LAND_SPEED (0.7 m/s): at 0.5 m/s the set point reaches the ground with the
+#: vehicle still 5 cm above it and braking, and it bounced (0.25 m) before it landed
+HOP_DESCENT = 0.25
+HOP_LAND = 4.5  #: s: the descent starts
 
 
 def _hop(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     t = np.atleast_1d(np.asarray(t, dtype=float))
-    up = np.clip((t - HOP_START) * HOP_SPEED, 0.0, HOP_HEIGHT)
-    down = np.clip((t - HOP_LAND) * HOP_SPEED, 0.0, HOP_HEIGHT)
+    up = np.clip((t - HOP_START) * HOP_CLIMB, 0.0, HOP_HEIGHT)
+    down = np.clip((t - HOP_LAND) * HOP_DESCENT, 0.0, HOP_HEIGHT)
     p = np.zeros((t.size, 3))
     p[:, 2] = HOME_GROUND_Z - (up - down)  # NED: up is -z
     return p, np.zeros(t.size)
@@ -133,7 +137,8 @@ SCENARIOS: dict[str, Scenario] = {
     "gcs": Scenario("gcs", 60.0, _home, "landed at home, disarmed, waiting for the ground station",
                     ground_z=HOME_GROUND_Z, landed=True, armed=False),
     "hop": Scenario("hop", 12.0, _hop, f"landed at home: take off to {HOP_HEIGHT:g} m at t = {HOP_START:g} s, "
-                    f"hover, land from t = {HOP_LAND:g} s ({HOP_SPEED:g} m/s)", ground_z=HOME_GROUND_Z, landed=True),
+                    f"hover, land from t = {HOP_LAND:g} s at {HOP_DESCENT:g} m/s", ground_z=HOME_GROUND_Z,
+                    landed=True),
 }
 
 

@@ -23,6 +23,13 @@ sensor output.
   motors (zero speed, whatever the command says) until an armed command comes; the plant
   records the ticks flown disarmed and each change as an event (docs/gcs.md).
 
+**The ground** (docs/conventions.md, "The ground"): the scenario says where the ground is and how the
+run starts (:meth:`foundation.scenarios.Scenario.initial_state`: hovering at the origin, or landed at
+home with the motors idle); the plant resets to it. Every step that brings the vehicle from above the
+ground onto it is a **touchdown**, recorded with its tick and its speed
+(:func:`model.ground.touchdown_speed`); the verdict weighs them against ``[verdict]
+max_touchdown_speed`` (``hard_landing``, docs/verdicts.md).
+
 **Acceptance** (docs/conventions.md): the plant is the clock, so a command is acceptable only
 if it answers a state it has published: lockstep exactly the tick it waits for (older ticks
 are retransmissions, ignored), realtime a tick no later than its own and no older than
@@ -43,8 +50,9 @@ from foundation.config import Config
 from foundation.record import TrajectoryLog
 from foundation.rejects import RejectCounter
 from foundation.runargs import RunMode
-from foundation.state import NMOTORS, NX, hover_state
-from model import quadrotor
+from foundation.scenarios import SCENARIOS, Scenario
+from foundation.state import NMOTORS, NX
+from model import ground, quadrotor
 from plant.simulator import Plant
 
 
@@ -64,17 +72,20 @@ class PlantRecord:
     disarmed_ticks: int = 0  #: plant steps flown with the motors idled because the flight controller was disarmed
     disarms: list[int] = field(default_factory=list)  #: the ticks the flight controller disarmed at
     arms: list[int] = field(default_factory=list)  #: the ticks it armed again at
+    touchdowns: list[tuple[int, float]] = field(default_factory=list)  #: (tick, vertical speed m/s) of each touchdown
 
 
 class PlantHandler:
     """Steps a plant on actuator messages; keeps the record the metrics are computed from.
 
     ``record_dir``: spill the trajectory to raw files there (services; bounded memory);
-    ``counter``: where rejected commands are counted (the service's link counter).
+    ``counter``: where rejected commands are counted (the service's link counter); ``scenario``: where
+    the ground is and how the run starts (default: hovering at the origin, the ground in free air).
     """
 
     def __init__(self, cfg: Config, plant: Plant, mode: RunMode, n_ticks: int, seed: int, *,
-                 record_dir: Path | None = None, counter: RejectCounter | None = None) -> None:
+                 record_dir: Path | None = None, counter: RejectCounter | None = None,
+                 scenario: Scenario | None = None) -> None:
         self.cfg = cfg
         self.plant = plant
         self.mode = mode
@@ -82,9 +93,11 @@ class PlantHandler:
         self.rec = PlantRecord()
         self.log = TrajectoryLog(NX, NMOTORS, record_dir)
         self.counter = counter if counter is not None else RejectCounter()
-        x0 = plant.reset(hover_state(), seed)
+        sc = scenario if scenario is not None else SCENARIOS["hover"]
+        x0 = plant.reset(sc.initial_state(), seed, sc.ground_z)
         self.log.append_state(x0)
-        self._omega = quadrotor.hover_speeds(cfg.airframe)
+        self._x = x0
+        self._omega = np.zeros(NMOTORS) if sc.landed else quadrotor.hover_speeds(cfg.airframe)
         self._cmd_tick = -1
         self._cmd_at = 0  #: realtime: the plant tick when the newest command was taken
         self._timeout_ticks = max(1, round(cfg.sim.command_timeout / cfg.sim.dt))
@@ -119,6 +132,10 @@ class PlantHandler:
             self.rec.disarmed_ticks += 1
         x = self.plant.step(omega)
         self.log.append_step(omega, x)
+        speed = ground.touchdown_speed(self._x, x, self.plant.ground_z)
+        if speed is not None:
+            self.rec.touchdowns.append((self.plant.tick, speed))
+        self._x = x
 
     def _reject(self, msg: ActuatorMsg, reason: str, detail: str) -> None:
         self.counter.reject(reason, f"command for tick {msg.tick} {detail} (plant at tick {self.plant.tick})")

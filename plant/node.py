@@ -24,7 +24,7 @@ import argparse
 from bridge import security
 from bridge.links import MavLink
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_BRIDGE_LISTEN, DEFAULT_PLANT_LISTEN, udpout
-from foundation import realtime, runargs, runtime
+from foundation import realtime, runargs, runtime, scenarios
 from foundation.rejects import RejectCounter
 from foundation.service import run_service
 from foundation.ticks import ticks_for
@@ -53,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     n = ticks_for(cfg, spec.run_duration)
     plant, plant_name = make_plant(spec.plant, cfg, spec.sigma, spec.plant_map, spec.config_file)
     counter = RejectCounter()
-    h = PlantHandler(cfg, plant, spec.mode, n, spec.seed, record_dir=spec.out, counter=counter)
+    h = PlantHandler(cfg, plant, spec.mode, n, spec.seed, record_dir=spec.out, counter=counter,
+                     scenario=scenarios.get(spec.scenario))  # its ground and its start (hovering or landed)
     links = PlantLinks(ns, rt, counter)
     clock = CLOCKS[spec.mode](rt, h, links, plant_name)
     rt.route(MavLink(links.rx), clock.on_commands)  # the attitude stage's commands -> states out

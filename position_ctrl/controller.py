@@ -18,11 +18,12 @@ from position_ctrl.reference import reference_trajectory
 
 
 class PositionController:
-    """Eq. 5-7 on the h_p grid, fed by a scenario's set points."""
+    """Eq. 5-7 on the h_p grid, fed by a scenario's set points; ``ground_z``: the ground its predicted track
+    stays above (the scenario's, where it has the ground near: ``Scenario.ground_constraint``), None: none."""
 
-    def __init__(self, cfg: Config, setpoint: Setpoint, preview: bool = True) -> None:
+    def __init__(self, cfg: Config, setpoint: Setpoint, preview: bool = True, ground_z: float | None = None) -> None:
         self.cfg = cfg
-        self.ocp = PositionOCP(cfg.airframe, cfg.position)
+        self.ocp = PositionOCP(cfg.airframe, cfg.position, ground_z)
         self.setpoint = setpoint
         self.preview = preview
 

@@ -40,9 +40,10 @@ EVENT_EVERY = 100
 
 class PositionHandler:
     def __init__(self, cfg: Config, setpoint: Setpoint, mode: RunMode, preview: bool = True, *,
-                 counter: RejectCounter | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 counter: RejectCounter | None = None, clock: Callable[[], float] = time.monotonic,
+                 ground_z: float | None = None) -> None:
         self.cfg = cfg
-        self.controller = PositionController(cfg, setpoint, preview)
+        self.controller = PositionController(cfg, setpoint, preview, ground_z)  # ground_z: the track stays above it
         self.mode = mode
         self.counter = counter if counter is not None else RejectCounter()
         #: realtime acceptance of states (a restarted stage joins the running flight through it)

@@ -13,6 +13,20 @@ rockit problem, transcription and solver):
   :class:`foundation.config.PositionStage`);
 * the motor box eq. 5d, scaled: ``0 <= s <= 1`` with ``s = M^-1 u / omega_max^2``
   (:attr:`motor_map`; :attr:`drive` is its inverse, ``u = T s``);
+* the ground (:attr:`PositionProblem.ground_z`, only in scenarios with the ground near, those that start
+  on it: :attr:`foundation.scenarios.Scenario.ground_constraint`): the predicted track stays above it,
+  ``z_k <= ground_z`` for ``k = 1 .. N`` (world NED, z down; touching is landing, so no margin), a
+  state constraint of every strategy (:meth:`PositionProblem.ground_rows`). Without a ground the
+  problem has no such rows at all: an inactive inequality still moves IPOPT's barrier iterates and
+  HPIPM's, so the paper's runs keep their trajectories bit for bit;
+* landed (:meth:`PositionProblem.at_rest`): with a ground, a vehicle whose reference stays on the ground
+  over the whole horizon and that would touch down at most :data:`LAND_SPEED` fast with its motors
+  idle (on the ground, or just above it and slow) is landed; then there is nothing to solve, the
+  prediction is the rest (its state held, zero thrust: the motors idle, :meth:`PositionProblem.rest`),
+  as a flight controller's land detector idles the motors. The OCP's model has no ground (eq. 3): solving
+  on the ground asks for hover thrust, and a touchdown between two samples of h_p with the braking
+  thrust still applied bounces the vehicle off the ground, higher at each bounce (measured in the
+  ``hop`` scenario before this rule: up to 0.9 m and touchdowns at 1.9 m/s);
 * what an admissible input is (:meth:`checked`).
 
 A solver is a strategy (:class:`PositionSolver`) built from this declaration by name
@@ -31,7 +45,12 @@ import numpy as np
 from foundation.config import Airframe, PositionStage
 from foundation.errors import RunError
 from foundation.state import Prediction
-from model import quadrotor
+from model import ground, quadrotor
+
+
+#: m/s: a vehicle that would touch down at most this fast with its motors idle, its reference on the ground,
+#: is landed (ArduCopter's final landing descent, LAND_SPEED, is 0.5 m/s)
+LAND_SPEED = 0.5
 
 
 class SolverError(RunError):
@@ -53,6 +72,7 @@ class PositionProblem:
 
     airframe: Airframe
     cfg: PositionStage
+    ground_z: float | None = None  #: the ground plane's z (world NED, m) the track stays above; None: no ground
 
     @property
     def N(self) -> int:
@@ -97,6 +117,29 @@ class PositionProblem:
     def terminal_residual(self, x: ca.SX) -> ca.SX:
         """The terminal residual ``sqrt(Q_pN) * Omega_N``."""
         return ca.DM(np.sqrt(self.cfg.Q_N)) * x[quadrotor.W]
+
+    def ground_rows(self, X: ca.SX) -> ca.SX:
+        """The ground's constraint rows on the states ``X (13, N+1)``: ``z_k`` for ``k = 1 .. N``, each bounded
+        above by :attr:`ground_z` (empty without a ground)."""
+        if self.ground_z is None:
+            return ca.SX(0, 1)
+        return ca.vec(X[2, 1:])
+
+    def at_rest(self, x0: np.ndarray, X_ref: np.ndarray) -> bool:
+        """Landed: there is a ground, every reference state of the horizon is on it, and ``x0`` would touch
+        down at most :data:`LAND_SPEED` fast with the motors idle (free fall: ``sqrt(vz^2 + 2 g h)``
+        from the height ``h`` above the ground; on the ground, :func:`model.ground.on_ground`, it is 0)."""
+        gz = self.ground_z
+        if gz is None or not bool(np.all(X_ref[:, ground.Z] >= gz)):
+            return False
+        if ground.on_ground(x0, gz):
+            return True
+        vz, height = float(x0[ground.VZ]), gz - float(x0[ground.Z])
+        return vz * vz + 2.0 * self.airframe.g * height <= LAND_SPEED * LAND_SPEED
+
+    def rest(self, x0: np.ndarray, tick: int) -> Prediction:
+        """The prediction of a landed vehicle: ``x0`` held at every node, zero controls (motors idle)."""
+        return Prediction(tick, 0, self.h, x0, np.tile(x0, (self.N + 1, 1)), np.zeros((self.N, quadrotor.NU)), 0.0)
 
     def checked(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
         """``x0`` as 13 floats, or :class:`SolverError` if it or the reference ``(X_ref (N+1, 13),

@@ -5,7 +5,8 @@ strategies that solve it to convergence (``ipopt``, ``fatrop`` in :mod:`position
 decision variables ``w = [vec(X (13 x N+1)), vec(U (4 x N))]``, parameters
 ``p = [x0, vec(X_ref), vec(U_ref)]``, the cost the sum of the problem's squared residuals, and the
 constraints ``[x_0 - x0, f(x_k, u_k) - x_{k+1} (k < N), T^-1 u_k (k < N)]`` with bounds 0 (the
-dynamics) and ``[0, 1]`` (the motor box). :class:`NlpStrategy` solves it with a CasADi ``nlpsol``
+dynamics) and ``[0, 1]`` (the motor box), and with a ground the rows ``z_k <= ground_z (1 <= k <= N)``
+after them (:meth:`position_ctrl.problem.PositionProblem.ground_rows`). :class:`NlpStrategy` solves it with a CasADi ``nlpsol``
 plugin, warm-started from the previous solution shifted by one sample (and its multipliers); a
 strategy that needs the variables and constraints in another order gives the permutation.
 """
@@ -56,9 +57,14 @@ def transcribe(problem: PositionProblem) -> Nlp:
     g_dyn = ca.vertcat(*g)
     g_motor = ca.vec(ca.mtimes(ca.DM(problem.motor_map), U))
     n_dyn, n_motor = g_dyn.numel(), g_motor.numel()
-    return Nlp(ca.vertcat(ca.vec(X), ca.vec(U)), ca.vertcat(x0, ca.vec(Xr), ca.vec(Ur)), cost,
-               ca.vertcat(g_dyn, g_motor), np.zeros(n_dyn + n_motor),
-               np.concatenate([np.zeros(n_dyn), np.ones(n_motor)]))
+    w, p = ca.vertcat(ca.vec(X), ca.vec(U)), ca.vertcat(x0, ca.vec(Xr), ca.vec(Ur))
+    if problem.ground_z is None:  # the NLP exactly as before the ground (the paper's runs)
+        return Nlp(w, p, cost, ca.vertcat(g_dyn, g_motor), np.zeros(n_dyn + n_motor),
+                   np.concatenate([np.zeros(n_dyn), np.ones(n_motor)]))
+    g_ground = problem.ground_rows(X)
+    return Nlp(w, p, cost, ca.vertcat(g_dyn, g_motor, g_ground),
+               np.concatenate([np.zeros(n_dyn + n_motor), np.full(N, -np.inf)]),
+               np.concatenate([np.zeros(n_dyn), np.ones(n_motor), np.full(N, problem.ground_z)]))
 
 
 class NlpStrategy:

@@ -46,7 +46,7 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
         duration: float | None = None, sigma: float = 0.0, seed: int = 0, preview: bool = True,
         plant: Plant | None = None, plant_name: str = "builtin", ref_delay: float = 0.0, ref_loss: float = 0.0,
         progress: Callable[[float], None] | None = None) -> RunResult:
-    """Fly ``scenario`` with ``controller`` from hover at the origin, in one process.
+    """Fly ``scenario`` with ``controller`` from its start (hovering at the origin, or landed), in one process.
 
     The three handlers are the ones the services run; here they exchange the same encoded
     messages through memory instead of MAVLink and Zenoh (:class:`MemoryWire`). Without
@@ -60,9 +60,10 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     n = ticks_for(cfg, scenario.duration if duration is None else duration)
     impaired = ref_delay != 0.0 or ref_loss != 0.0
     plant = BuiltinPlant(cfg.airframe, cfg.sim, sigma) if plant is None else plant
-    plant_h = PlantHandler(cfg, plant, "lockstep", n, seed)
+    plant_h = PlantHandler(cfg, plant, "lockstep", n, seed, scenario=scenario)
     link = reference_link(cfg, ref_delay, ref_loss, seed, lambda: plant_h.tick) if impaired else None
-    pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview)
+    pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview,
+                            ground_z=scenario.ground_z if scenario.ground_constraint else None)
     att_h = AttitudeHandler(cfg, controller, "realtime" if impaired else "lockstep",
                             clock=lambda: plant_h.tick * cfg.sim.dt)  # the runner's own clock: sim time
     wire = MemoryWire()

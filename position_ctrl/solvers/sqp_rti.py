@@ -75,6 +75,10 @@ HPIPM_FIELDS = {"square_root_alg": "0"}
 QUAT_DRIFT_TOL = 0.05
 #: the solver's inf (CasADi clips infinite bounds to it); only the motor box is bounded here
 INF = 1e8
+#: with a ground, HPIPM bounds every state of the QP (its interface declares all or none): the steps of the
+#: states besides z are bounded by this, far beyond any step (an infinite bound, clipped to :data:`INF`,
+#: keeps HPIPM's complementarity from meeting its exit test)
+STATE_BOX = 1e3
 #: indices of the ``info`` output of the step function
 DEFECT, QP_RESIDUAL, STEP, BOX_EXCESS, QP_COST, LAM_A, LAM_X = range(7)
 
@@ -160,8 +164,14 @@ def _step_function(problem: PositionProblem, bounded: bool) -> tuple[ca.Function
     Aqp = ca.MX(A_sp, ca.vertcat(ca.vec(ca.vertcat(Bv[:, :N - 1], Av[:, 1:N])), Bv[:, N - 1], -ca.MX.ones(nx)))
     bqp = -ca.vec(gaps) - ca.vertcat(ca.mtimes(A[:, :nx], dx0), ca.MX(nx * (N - 1), 1))
     inf = ca.inf * ca.MX.ones(nx, N)
+    gz = problem.ground_z
     if bounded:
-        lbw, ubw = ca.vec(ca.vertcat(-Sh, -inf)), ca.vec(ca.vertcat(1 - Sh, inf))
+        if gz is None:
+            lbw, ubw = ca.vec(ca.vertcat(-Sh, -inf)), ca.vec(ca.vertcat(1 - Sh, inf))
+        else:  # the ground's rows; HPIPM then bounds every state: the others at +-STATE_BOX, never reached
+            far = STATE_BOX * ca.MX.ones(nx, N)
+            ubx = ca.vertcat(far[:2, :], gz - Xh[2:3, 1:], far[3:, :])
+            lbw, ubw = ca.vec(ca.vertcat(-Sh, -far)), ca.vec(ca.vertcat(1 - Sh, ubx))
     else:
         lbw, ubw = -ca.inf * ca.MX.ones(A_sp.size2()), ca.inf * ca.MX.ones(A_sp.size2())
 
@@ -180,6 +190,8 @@ def _step_function(problem: PositionProblem, bounded: bool) -> tuple[ca.Function
     qp_res = ca.mmax(ca.fabs(ca.mtimes(Aqp, dw) - bqp))
     step = ca.mmax(ca.fabs(ca.vertcat(ca.vec(dX), ca.vec(dS))))
     box = ca.fmax(0, ca.fmax(-ca.mmin(Sn), ca.mmax(Sn) - 1))
+    if gz is not None:  # and how far the track goes below the ground (m): the free QP's solution may
+        box = ca.fmax(box, ca.mmax(Xn[2, 1:]) - gz)
     # every output of the QP is used: CasADi 3.8's HPIPM code writes its multipliers unconditionally
     info = ca.vertcat(defect, qp_res, step, box, sol["cost"], ca.mmax(ca.fabs(sol["lam_a"])),
                       ca.mmax(ca.fabs(sol["lam_x"])))
@@ -198,7 +210,8 @@ def _step_function(problem: PositionProblem, bounded: bool) -> tuple[ca.Function
 def _libraries(problem: PositionProblem) -> tuple[Path | None, Path | None, SqpFunctions]:
     fns = build_functions(problem)
     so = codegen.compile_functions("qc_position_sqp", [fns.step, fns.shift], solvers=["hpipm"],
-                                   hpipm_bounds="controls", hpipm_fields=HPIPM_FIELDS)
+                                   hpipm_bounds="controls" if problem.ground_z is None else "all",
+                                   hpipm_fields=HPIPM_FIELDS)
     so_free = codegen.compile_functions("qc_position_sqp_free", [fns.step_free], solvers=["hpipm"],
                                         hpipm_bounds="none", hpipm_fields=HPIPM_FIELDS)
     return so, so_free, fns
@@ -366,7 +379,7 @@ def _check(rc: int, out: list[np.ndarray], qp: str) -> IterationReport:
     elif values[1] > QP_RESIDUAL_TOL:
         reason = f"QP solution violates the linearised dynamics by {values[1]:.3g}"
     elif qp == "box" and values[3] > BOX_TOL:
-        reason = f"controls outside the motor box by {values[3]:.3g} omega_max^2"
+        reason = f"controls outside the motor box (or the track below the ground) by {values[3]:.3g}"
     else:
         reason = ""
     return IterationReport(not reason, reason, qp, *values)
