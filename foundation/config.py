@@ -282,6 +282,9 @@ class VerdictBounds:
                                 lo=0.0, hi=1.0)
     max_rejected_inputs: int = param(0, unit="count", doc="tolerated number of inputs refused over the run",
                                      lo=0, hi=1e12)
+    max_touchdown_speed: float = param(1.0, unit="m/s", doc="fastest vertical speed at which the vehicle may touch "
+                                       "the ground (faster: hard_landing; PX4 lands at 0.7 m/s, ArduCopter at 0.5)",
+                                       lo=0.0, lo_open=True, hi=100.0)
     # did the host keep real time (realtime runs only; foundation.host, ``host_overloaded``)
     min_realtime_factor: float = param(0.9, unit="ratio", doc="realtime: least simulated time / wall time of the "
                                        "plant's clock for a host that kept real time", lo=0.0, hi=1.0)

@@ -22,6 +22,7 @@ EXIT_OVERRUNS = 15  #: position solves slower than h_p more often than tolerated
 EXIT_REJECTED_INPUT = 16  #: more inputs refused (malformed, non-finite, out of window) than tolerated
 EXIT_DISARMED = 17  #: the flight controller was disarmed (by the ground station): the plant idled the motors
 EXIT_HOST_OVERLOADED = 18  #: realtime: the host did not keep real time (the run measured its host, not its flight)
+EXIT_HARD_LANDING = 19  #: the vehicle touched the ground faster than [verdict] max_touchdown_speed
 EXIT_INTERRUPTED = 130  #: stopped by Ctrl-C
 
 

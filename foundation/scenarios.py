@@ -53,7 +53,8 @@ class Scenario:
     duration: float  #: s
     setpoint: Setpoint
     description: str
-    ground_z: float = FREE_AIR_GROUND_Z  #: the ground plane's z (world NED, m; the vehicle is above it while z < ground_z)
+    #: the ground plane's z (world NED, m; the vehicle is above it while z < ground_z)
+    ground_z: float = FREE_AIR_GROUND_Z
     landed: bool = False  #: starts at rest on the ground at home, motors idle (else hovering at the origin)
     armed: bool = True  #: the flight controller is armed at the start (a landed gcs run waits to be armed)
 

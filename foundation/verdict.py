@@ -8,16 +8,17 @@ It returns a :class:`Verdict`: ``ok`` and the :class:`Reason` s it is not, most 
 Every reason kind has an exit code (:data:`EXIT_CODES`, in ``foundation.errors``); a verdict's
 exit code is that of its most severe reason, 0 when it is ok. Severity, most severe first::
 
-    host_overloaded > failsafe > disarmed > diverged > stage_lost > incomplete > solver_failures
-        > overruns > rejected_input
+    host_overloaded > failsafe > disarmed > hard_landing > diverged > stage_lost > incomplete
+        > solver_failures > overruns > rejected_input
 
 (a realtime run whose host did not keep real time (:class:`HostFigures`, :mod:`foundation.host`)
 recorded its host, not its flight: whatever else went wrong, the experiment is invalid > the
 plant had to cut the motors -- the vehicle is lost, and the cut says why > the motors were idled
 because the flight controller was disarmed (a ground station's command): not a fault of the
-controllers, but no run to call ok either > the vehicle is lost > a part of the system is
+controllers, but no run to call ok either > the vehicle hit the ground too fast (a cut or a disarm in
+the air says why it fell, so they come first) > the vehicle is lost > a part of the system is
 missing > the record is partial > the controllers did not do their job as specified > the inputs
-were dirty). Every kind keeps its own code (10 to 18, :data:`EXIT_CODES`): a run whose motors
+were dirty). Every kind keeps its own code (10 to 19, :data:`EXIT_CODES`): a run whose motors
 were cut exits 11 even though it also diverged, and a starved realtime run exits 18 whatever its
 flight did. Lockstep and in-process runs are never ``host_overloaded``: they do not need real
 time.
@@ -40,6 +41,7 @@ HOST_OVERLOADED = "host_overloaded"  #: realtime: the host did not keep real tim
 DIVERGED = "diverged"  #: non-finite state, position error or tilt beyond its bound
 FAILSAFE = "failsafe"  #: the plant cut the motors
 DISARMED = "disarmed"  #: the flight controller was disarmed: the plant idled the motors
+HARD_LANDING = "hard_landing"  #: a touchdown faster than [verdict] max_touchdown_speed
 STAGE_LOST = "stage_lost"  #: a stage fell silent past its timeout and did not come back
 INCOMPLETE = "incomplete"  #: the run did not reach its end
 SOLVER_FAILURES = "solver_failures"  #: position solves / attitude QPs failed more often than tolerated
@@ -51,6 +53,7 @@ EXIT_CODES: dict[str, int] = {
     HOST_OVERLOADED: errors.EXIT_HOST_OVERLOADED,
     FAILSAFE: errors.EXIT_FAILSAFE,
     DISARMED: errors.EXIT_DISARMED,
+    HARD_LANDING: errors.EXIT_HARD_LANDING,
     DIVERGED: errors.EXIT_DIVERGED,
     STAGE_LOST: errors.EXIT_STAGE_LOST,
     INCOMPLETE: errors.EXIT_INCOMPLETE,
@@ -211,7 +214,7 @@ def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.
           positions: npt.ArrayLike | None = None, setpoints: npt.ArrayLike | None = None,
           counts: Counts | None = None, incomplete: str | None = None, failsafe: Sequence[str] = (),
           stages_lost: Sequence[str] = (), disarmed: Sequence[str] = (),
-          host: HostFigures | None = None) -> Verdict:
+          touchdowns: Sequence[tuple[float, float]] = (), host: HostFigures | None = None) -> Verdict:
     """Judge a run from plain data against ``bounds``.
 
     * ``states`` (n, 13): a row with a non-finite entry, a tilt above ``max_tilt_deg`` or
@@ -224,6 +227,8 @@ def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.
     * ``incomplete``, ``failsafe``, ``stages_lost``, ``disarmed``: what the run's services
       reported, each a one-line detail (``incomplete`` None if the run reached its end;
       ``disarmed``: the plant idled the motors because the flight controller was disarmed);
+    * ``touchdowns``: ``(t s, vertical speed m/s)`` of every touchdown the plant recorded
+      (:func:`model.ground.touchdown_speed`): one faster than ``max_touchdown_speed`` is ``hard_landing``;
     * ``host``: what a realtime run measured of its host (:func:`host_reasons`): a host that did
       not keep real time is ``host_overloaded``, ahead of every other reason.
     """
@@ -252,6 +257,7 @@ def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.
                               "tilted {:.3g} deg", "max_tilt_deg", "deg")
     reasons += [Reason(FAILSAFE, d) for d in failsafe]
     reasons += [Reason(DISARMED, d) for d in disarmed]
+    reasons += hard_landings(bounds, touchdowns)
     reasons += [Reason(STAGE_LOST, d) for d in stages_lost]
     if incomplete is not None:
         reasons.append(Reason(INCOMPLETE, incomplete))
@@ -269,6 +275,18 @@ def judge(bounds: VerdictBounds, *, t: npt.ArrayLike | None = None, states: npt.
         reasons.append(Reason(REJECTED_INPUT, f"{c.rejected_inputs} inputs refused by the receivers, above "
                                               f"[verdict] max_rejected_inputs = {bounds.max_rejected_inputs}"))
     return Verdict.of(reasons)
+
+
+def hard_landings(bounds: VerdictBounds, touchdowns: Sequence[tuple[float, float]]) -> list[Reason]:
+    """A ``hard_landing`` reason if a touchdown ``(t, speed)`` was faster than ``max_touchdown_speed``: the
+    hardest, and how many."""
+    hard = [(t, v) for t, v in touchdowns if not v <= bounds.max_touchdown_speed]
+    if not hard:
+        return []
+    t, v = max(hard, key=lambda tv: tv[1])
+    more = f" ({len(hard)} of {len(touchdowns)} touchdowns that fast)" if len(touchdowns) > 1 else ""
+    return [Reason(HARD_LANDING, f"touched the ground at {v:.3g} m/s at t = {t:.3f} s, above [verdict] "
+                                 f"max_touchdown_speed = {bounds.max_touchdown_speed:g} m/s{more}")]
 
 
 def _above(values: np.ndarray, bound: float, at: Callable[[int], str], what: str, name: str,

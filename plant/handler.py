@@ -21,7 +21,8 @@ sensor output.
 * **Disarmed**: a command whose HIL_ACTUATOR_CONTROLS says the flight controller is disarmed
   (``MAV_MODE_FLAG_SAFETY_ARMED`` clear; ``armed=False`` to :meth:`on_actuator`) idles the
   motors (zero speed, whatever the command says) until an armed command comes; the plant
-  records the ticks flown disarmed and each change as an event (docs/gcs.md).
+  records the ticks flown disarmed (from above the ground: a vehicle parked disarmed on the ground,
+  as ``gcs`` starts, is no fault) and each change as an event (docs/gcs.md).
 
 **The ground** (docs/conventions.md, "The ground"): the scenario says where the ground is and how the
 run starts (:meth:`foundation.scenarios.Scenario.initial_state`: hovering at the origin, or landed at
@@ -69,7 +70,8 @@ class PlantRecord:
     failsafe_tick: int | None = None  #: realtime: the tick the motors were cut at
     failsafe_reason: str = ""
     events: list[str] = field(default_factory=list)
-    disarmed_ticks: int = 0  #: plant steps flown with the motors idled because the flight controller was disarmed
+    #: plant steps from above the ground with the motors idled because the flight controller was disarmed
+    disarmed_ticks: int = 0
     disarms: list[int] = field(default_factory=list)  #: the ticks the flight controller disarmed at
     arms: list[int] = field(default_factory=list)  #: the ticks it armed again at
     touchdowns: list[tuple[int, float]] = field(default_factory=list)  #: (tick, vertical speed m/s) of each touchdown
@@ -103,7 +105,8 @@ class PlantHandler:
         self._timeout_ticks = max(1, round(cfg.sim.command_timeout / cfg.sim.dt))
         self._window_ticks = max(cfg.ticks_a, round(cfg.sim.accept_window / cfg.sim.dt))
         self.clock_start: float | None = None  #: perf_counter() when the run's clock started (services)
-        self.armed = True  #: the flight controller's armed flag of the newest command taken
+        #: the flight controller's armed flag of the newest command taken (at first: the scenario's)
+        self.armed = sc.armed
         # the stamps of the states published in the accept window, by tick: the control latency of a
         # command that does not echo its state's stamp (the standard wire: HIL_ACTUATOR_CONTROLS)
         self._stamps: list[tuple[int, int]] = [(-1, 0)] * (self._window_ticks // cfg.ticks_a + 2)
@@ -128,7 +131,7 @@ class PlantHandler:
         return StateMsg(tick, stamp_ns, self.plant.state)
 
     def _step(self, omega: np.ndarray) -> None:
-        if not self.armed:
+        if not self.armed and not ground.on_ground(self._x, self.plant.ground_z):  # parked disarmed is no fault
             self.rec.disarmed_ticks += 1
         x = self.plant.step(omega)
         self.log.append_step(omega, x)

@@ -364,5 +364,6 @@ def write_record(out: Path, h: PlantHandler, counter: RejectCounter, plant_name:
         "disarmed": {"ticks": rec.disarmed_ticks, "s": rec.disarmed_ticks * h.cfg.sim.dt,
                      "disarmed_at": [t * h.cfg.sim.dt for t in rec.disarms],
                      "armed_at": [t * h.cfg.sim.dt for t in rec.arms]},
+        "touchdowns": [{"tick": k, "t": k * h.cfg.sim.dt, "speed_m_s": v} for k, v in rec.touchdowns],
         "rejected": counter.counts(), "host": host,
     })

@@ -122,14 +122,18 @@ def _compiled_step(airframe: Airframe, sim: Sim) -> Path | None:
     return codegen.compile_functions("qc_plant_step", [_step_function(airframe, sim)])
 
 
-def _step_function(airframe: Airframe, sim: Sim) -> ca.Function:
-    """``plant_motor_step(x, omega, d, ground_z) -> x_next``: RK4 of eq. 3 on the motor speeds' wrench,
-    then the ground's contact (:func:`model.ground.with_ground`)."""
+def free_step(airframe: Airframe, sim: Sim) -> ca.Function:
+    """``plant_free_step(x, omega, d) -> x_next``: RK4 of eq. 3 on the motor speeds' wrench, no ground."""
     x, omega, d = ca.SX.sym("x", quadrotor.NX), ca.SX.sym("omega", 4), ca.SX.sym("d", quadrotor.ND)
     step = quadrotor.rk4(quadrotor.dynamics(airframe), sim.dt, sim.substeps, name="plant_step")
     u = ca.mtimes(ca.DM(quadrotor.drive_map(airframe)), omega * omega)
-    free = ca.Function("plant_free_step", [x, omega, d], [step(x, u, d)], ["x", "omega", "d"], ["x_next"])
-    return ground.with_ground(free, "plant_motor_step")
+    return ca.Function("plant_free_step", [x, omega, d], [step(x, u, d)], ["x", "omega", "d"], ["x_next"])
+
+
+def _step_function(airframe: Airframe, sim: Sim) -> ca.Function:
+    """``plant_motor_step(x, omega, d, ground_z) -> x_next``: :func:`free_step`, then the ground's contact
+    (:func:`model.ground.with_ground`)."""
+    return ground.with_ground(free_step(airframe, sim), "plant_motor_step")
 
 
 class BuiltinPlant:

@@ -35,7 +35,8 @@ SOLVERS = "position_ctrl.solvers"
 
 
 class PositionOCP:
-    """Eq. 5-7 solved by ``[position] solver`` (``ground_z``: the ground the track stays above, None: none); ``step(x0, X_ref, U_ref)`` returns the trajectory as a
+    """Eq. 5-7 solved by ``[position] solver`` (``ground_z``: the ground the track stays above, None: none);
+    ``step(x0, X_ref, U_ref)`` returns the trajectory as a
     :class:`foundation.state.Prediction`; :attr:`info` says how the solver fared."""
 
     def __init__(self, airframe: Airframe, cfg: PositionStage, ground_z: float | None = None) -> None:

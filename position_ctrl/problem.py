@@ -47,7 +47,6 @@ from foundation.errors import RunError
 from foundation.state import Prediction
 from model import ground, quadrotor
 
-
 #: m/s: a vehicle that would touch down at most this fast with its motors idle, its reference on the ground,
 #: is landed (ArduCopter's final landing descent, LAND_SPEED, is 0.5 m/s)
 LAND_SPEED = 0.5

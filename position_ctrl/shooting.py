@@ -5,9 +5,9 @@ strategies that solve it to convergence (``ipopt``, ``fatrop`` in :mod:`position
 decision variables ``w = [vec(X (13 x N+1)), vec(U (4 x N))]``, parameters
 ``p = [x0, vec(X_ref), vec(U_ref)]``, the cost the sum of the problem's squared residuals, and the
 constraints ``[x_0 - x0, f(x_k, u_k) - x_{k+1} (k < N), T^-1 u_k (k < N)]`` with bounds 0 (the
-dynamics) and ``[0, 1]`` (the motor box), and with a ground the rows ``z_k <= ground_z (1 <= k <= N)``
-after them (:meth:`position_ctrl.problem.PositionProblem.ground_rows`). :class:`NlpStrategy` solves it with a CasADi ``nlpsol``
-plugin, warm-started from the previous solution shifted by one sample (and its multipliers); a
+dynamics) and ``[0, 1]`` (the motor box), and with a ground the rows ``z_k <= ground_z``
+(``1 <= k <= N``) after them (:meth:`position_ctrl.problem.PositionProblem.ground_rows`).
+:class:`NlpStrategy` solves it with a CasADi ``nlpsol`` plugin, warm-started from the previous solution shifted by one sample (and its multipliers); a
 strategy that needs the variables and constraints in another order gives the permutation.
 """
 

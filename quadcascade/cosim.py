@@ -98,6 +98,7 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     result.refs_rejected = wire.rejected.total
     result.position_solver_failures = pos_h.solver_failures
     result.missed_commands, result.failsafe = failsafe.missed, failsafe.reason
+    result.touchdowns = [(tick * cfg.sim.dt, speed) for tick, speed in plant_h.rec.touchdowns]
     return result
 
 

@@ -46,7 +46,7 @@ def judge(r: RunResult, *, run_counts: verdict.Counts | None = None, incomplete:
     return verdict.judge(r.config.verdict, t=r.t, states=r.X, setpoints=r.P_ref,
                          counts=counts(r) if run_counts is None else run_counts, incomplete=incomplete,
                          failsafe=failsafe or ((r.failsafe,) if r.failsafe else ()), stages_lost=stages_lost,
-                         disarmed=disarmed, host=host)
+                         disarmed=disarmed, touchdowns=r.touchdowns, host=host)
 
 
 def summarize(r: RunResult, judged: verdict.Verdict | None = None) -> dict[str, Any]:
@@ -72,6 +72,7 @@ def summarize(r: RunResult, judged: verdict.Verdict | None = None) -> dict[str, 
         "rejected_references": r.refs_rejected,
         "position_solver_failures": r.position_solver_failures,
         "missed_commands": r.missed_commands,
+        "touchdowns": [{"t": t, "speed_m_s": v} for t, v in r.touchdowns],
         "solve_ms": {stage: summary(ms) for stage, ms in r.solve_ms.items()},
         "wall_s": r.wall_s,
     }

@@ -116,6 +116,14 @@ def _disarmed(plant: dict[str, Any]) -> tuple[str, ...]:
             + (f" (armed again at t = {', '.join(f'{t:.3f}' for t in back)} s)" if back else ""),)
 
 
+def _touchdowns(plant: dict[str, Any]) -> list[tuple[float, float]]:
+    """The plant's record of touchdowns as ``(t s, vertical speed m/s)``."""
+    out = plant.get("touchdowns")
+    if not isinstance(out, list):
+        return []
+    return [(float(d.get("t", 0.0)), float(d.get("speed_m_s", 0.0))) for d in out if isinstance(d, dict)]
+
+
 def _logs(r: RunResult, m: dict[str, Any], folder: Path, bridge: dict[str, Any]) -> dict[str, Any]:
     """Write ``flight.mcap``; what went into it and into the bridge's ``flight.tlog`` (``metrics.json`` ``logs``)."""
     start = time.perf_counter()
@@ -162,7 +170,8 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
     host_figures = host.figures(host_section)
     if not (folder / "plant.npz").exists():
         v = verdict.judge(spec.config.verdict, counts=run_counts, incomplete=incomplete or "no plant record",
-                          failsafe=failsafe, stages_lost=lost, disarmed=_disarmed(plant), host=host_figures)
+                          failsafe=failsafe, stages_lost=lost, disarmed=_disarmed(plant),
+                          touchdowns=_touchdowns(plant), host=host_figures)
         m: dict[str, Any] = {"scenario": spec.scenario, "controller": spec.controller, "mode": spec.mode,
                              "complete": False, "mse_cm2": None, "samples": 0, "verdict": v.to_dict(),
                              "rejected_inputs": rejected, "rejected_gcs": rejected_gcs,
@@ -173,6 +182,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
         write_json(folder / "metrics.json", m)
         return m
     r = load_run(spec, folder, plant.get("plant", "builtin"))
+    r.touchdowns = _touchdowns(plant)
     r.qp_failures = run_counts.qp_failures
     r.motor_limit_violations = int(att.get("motor_limit_violations", 0))
     r.position_solver_failures = run_counts.solver_failures

@@ -43,6 +43,7 @@ class RunResult:
     position_solver_failures: int = 0  #: position solves whose solver did not report success (flown anyway)
     missed_commands: int = 0  #: states (every h_a) the in-process attitude stage gave no command for
     failsafe: str = ""  #: why the motors were cut in process ("" if they were not; :class:`quadcascade.cosim.Failsafe`)
+    touchdowns: list[tuple[float, float]] = field(default_factory=list)  #: (t s, vertical speed m/s) per touchdown
 
 
 def controls_per_tick(cfg: Config, n: int, ticks: np.ndarray, U: np.ndarray) -> np.ndarray:

@@ -76,9 +76,10 @@ QUAT_DRIFT_TOL = 0.05
 #: the solver's inf (CasADi clips infinite bounds to it); only the motor box is bounded here
 INF = 1e8
 #: with a ground, HPIPM bounds every state of the QP (its interface declares all or none): the steps of the
-#: states besides z are bounded by this, far beyond any step (an infinite bound, clipped to :data:`INF`,
-#: keeps HPIPM's complementarity from meeting its exit test)
-STATE_BOX = 1e3
+#: states besides z are bounded by +-this, far beyond any step (m, m/s, 1, rad/s). Infinite bounds (clipped
+#: to :data:`INF`) kept HPIPM from meeting its exit test in every sample, and so did 1e3 in a cold start
+#: with the ground 3 m up (tests/position_ctrl/test_position_ground.py); 1e2 converges in both
+STATE_BOX = 1e2
 #: indices of the ``info`` output of the step function
 DEFECT, QP_RESIDUAL, STEP, BOX_EXCESS, QP_COST, LAM_A, LAM_X = range(7)
 

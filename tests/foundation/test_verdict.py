@@ -123,10 +123,10 @@ def test_counts_within_their_tolerance_are_ok(cfg: Config) -> None:
 
 
 def test_exit_codes_are_distinct_documented_and_ordered_by_severity() -> None:
-    assert vd.KINDS == ("host_overloaded", "failsafe", "disarmed", "diverged", "stage_lost", "incomplete",
-                        "solver_failures", "overruns", "rejected_input")
+    assert vd.KINDS == ("host_overloaded", "failsafe", "disarmed", "hard_landing", "diverged", "stage_lost",
+                        "incomplete", "solver_failures", "overruns", "rejected_input")
     codes = [vd.EXIT_CODES[k] for k in vd.KINDS]
-    assert sorted(codes) == list(range(10, 19))  # each kind its own code; a failsafe run also diverges
+    assert sorted(codes) == list(range(10, 20))  # each kind its own code; a failsafe run also diverges
     assert not set(codes) & {errors.EXIT_OK, errors.EXIT_USAGE, errors.EXIT_PEER, errors.EXIT_RUNTIME,
                              errors.EXIT_INTERRUPTED}
     assert (errors.EXIT_OK, errors.EXIT_USAGE, errors.EXIT_PEER, errors.EXIT_RUNTIME) == (0, 2, 3, 4)
@@ -189,3 +189,18 @@ def test_verdict_bounds_load_from_toml(tmp_path: Path) -> None:
     assert c.verdict.max_position_error_m == 0.5 and c.verdict.max_rejected_inputs == 10
     assert c.verdict.max_tilt_deg == 60.0 and c.to_dict()["verdict"]["max_overruns"] == 0.05
     assert (Config().verdict.max_position_error_m, Config().verdict.max_tilt_deg) == (2.0, 60.0)
+
+
+def test_a_touchdown_faster_than_the_bound_is_a_hard_landing(cfg: Config) -> None:
+    """[verdict] max_touchdown_speed (default 1 m/s): at the bound ok, above it hard_landing (exit 19) with
+    the hardest touchdown and how many; behind a failsafe (the cut says why it fell), ahead of diverged."""
+    assert cfg.verdict.max_touchdown_speed == 1.0
+    assert judge(cfg.verdict, touchdowns=[(2.0, 0.4), (5.0, 1.0)]).ok
+    v = judge(cfg.verdict, touchdowns=[(2.0, 0.4), (5.0, 4.43), (7.0, 1.2)])
+    assert kinds(v) == ["hard_landing"] and v.exit_code == errors.EXIT_HARD_LANDING == 19
+    assert "4.43 m/s at t = 5.000 s" in v.reasons[0].detail and "2 of 3 touchdowns" in v.reasons[0].detail
+    both = judge(cfg.verdict, touchdowns=[(1.0, 3.0)], failsafe=["cut"],
+                 positions=[[0.0, 0.0, 0.0], [0.0, 0.0, 5.0]], setpoints=np.zeros((2, 3)))
+    assert kinds(both) == ["failsafe", "hard_landing", "diverged"]
+    soft = cfg.replace(verdict={"max_touchdown_speed": 5.0})
+    assert judge(soft.verdict, touchdowns=[(1.0, 4.43)]).ok

@@ -47,8 +47,9 @@ def test_compiled_plant_step_equals_casadis(tmp_path: Path) -> None:
             x = np.r_[rng.standard_normal(6), rng.standard_normal(4), 3 * rng.standard_normal(3)]
             w = af.hover_speed + 200 * rng.standard_normal(4)
             d = 5 * rng.standard_normal(3)
-            want = np.asarray(plant._step_fn(x, w, d)).reshape(-1)
-            got = plant._compiled(x, w, d)[0]
+            gz = 0.1 * rng.standard_normal()  # the ground anywhere about the states: in contact or not
+            want = np.asarray(plant._step_fn(x, w, d, gz)).reshape(-1)
+            got = plant._compiled(x, w, d, np.array([gz]))[0]
             worst = max(worst, float(np.max(np.abs(got - want) / np.maximum(1.0, np.abs(want)))))
         assert worst <= 1e-12
 

@@ -22,6 +22,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from foundation.config import Airframe, Sim
+from foundation.scenarios import FREE_AIR_GROUND_Z
 from foundation.state import STATE_NAMES, hover_state
 from model import quadrotor
 from plant.fmu import FmuError, FmuMapping, build_fmu, check_fmu, fmu_main
@@ -315,13 +316,13 @@ def test_step_function_is_the_builtin_model() -> None:
                                  Sim(dt=0.002, substeps=2))):
         builtin = BuiltinPlant(af, sim)
         fn = fmu_build.step_function("motors", "nominal", sim.dt, sim.substeps, af.g)
-        p = [af.mass, *af.inertia, af.a, af.b, af.c]
+        p = [af.mass, *af.inertia, af.a, af.b, af.c, FREE_AIR_GROUND_Z]  # the ground's height comes last
         rng = np.random.default_rng(3)
         for _ in range(50):
             x = x_start() + 0.1 * rng.standard_normal(quadrotor.NX)
             w = HOVER + 50 * rng.standard_normal(4)
             d = rng.standard_normal(3)
-            xb = np.asarray(builtin._step_fn(x, w, d)).reshape(-1)
+            xb = np.asarray(builtin._step_fn(x, w, d, FREE_AIR_GROUND_Z)).reshape(-1)
             xb[quadrotor.Q] /= np.linalg.norm(xb[quadrotor.Q])
             xf = np.asarray(fn(x, w, d, p)).reshape(-1)
             assert np.max(np.abs(xb - xf)) < 1e-14
@@ -687,7 +688,7 @@ def test_logs_go_to_the_right_plant(fmu_sets: Callable[[int], Fmus], fmi: int) -
 def test_variant_runs_and_matches_its_model(fmus: Fmus, fmi: int) -> None:
     n = 1000
     fn = fmu_build.step_function("motors", "motorlag_gyro", SIM.dt, SIM.substeps, AF.g)
-    p = [AF.mass, *AF.inertia, AF.a, AF.b, AF.c, 0.03]
+    p = [AF.mass, *AF.inertia, AF.a, AF.b, AF.c, 0.03, FREE_AIR_GROUND_Z]
     with FmuPlant(fmus.variant, AF, SIM, sigma=SIGMA, params={"tau_motor": 0.03}) as fmu:
         assert fmu.interface.motor_initial
         xf = run(fmu, n)
@@ -712,7 +713,7 @@ def test_variant_gyroscopic_term() -> None:
     x = np.zeros(quadrotor.NX + 4)
     x[quadrotor.Q] = (1.0, 0.0, 0.0, 0.0)
     x[quadrotor.W] = (1.0, 2.0, 3.0)
-    p = [1.0, 1.0, 2.0, 3.0, AF.a, AF.b, AF.c, 0.02]
+    p = [1.0, 1.0, 2.0, 3.0, AF.a, AF.b, AF.c, 0.02, FREE_AIR_GROUND_Z]
     xdot = np.asarray(f(x, np.zeros(4), np.zeros(3), p)).reshape(-1)
     omega = np.array([1.0, 2.0, 3.0])
     expected = -np.cross(omega, np.array([1.0, 2.0, 3.0]) * omega) / np.array([1.0, 2.0, 3.0])

@@ -1,0 +1,49 @@
+"""Flights from the ground, in process: the scripted ``hop`` (take-off, hover, landing) and ``gcs`` parked."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from foundation import scenarios
+from foundation.config import Config
+from quadcascade import cosim, metrics
+
+
+@pytest.fixture(scope="module")
+def hop() -> cosim.RunResult:
+    return cosim.run(Config(), scenarios.get("hop"), "cascade")
+
+
+def test_hop_takes_off_hovers_and_lands_softly(hop: cosim.RunResult) -> None:
+    r, dt = hop, Config().sim.dt
+    z = r.X[:, 2]
+    at = {s: round(s / dt) for s in (0.5, 3.5, 4.5, 12.0)}
+    assert z[0] == 0.0 and np.all(z[: at[0.5]] > -0.01)  # from the ground (the preview sees the climb coming)
+    assert np.all(np.abs(z[at[3.5]:at[4.5]] + scenarios.HOP_HEIGHT) < 0.05)  # hovering 1 m above home
+    assert z.max() <= 0.0  # never below the ground
+    landed = int(np.argmax((z == 0.0) & (np.arange(len(z)) > at[4.5])))  # back on the ground
+    assert 8.0 <= landed * dt <= 9.5
+    assert np.all(z[landed:] == 0.0) and np.all(r.X[landed:] == r.X[-1])  # and rests there
+    assert np.all(np.abs(r.omega[landed + 300:]) < 1e-6)  # the motors idle (rad/s) from the next sample on
+    assert len(r.touchdowns) >= 1 and max(v for _, v in r.touchdowns) < 0.5  # a soft landing
+    assert np.max(np.linalg.norm(r.X[:, 0:2], axis=1)) < 0.01  # straight up and down
+    v = metrics.judge(r)
+    assert v.ok, v.summary()
+    assert metrics.summarize(r)["touchdowns"] == [{"t": t, "speed_m_s": s} for t, s in r.touchdowns]
+
+
+def test_gcs_in_process_stays_parked_with_the_motors_idle() -> None:
+    """The gcs scenario on its own (no ground station): landed at home, its set point home on the ground:
+    the position stage predicts the rest (no solve), the motors idle, nothing moves."""
+    r = cosim.run(Config(), scenarios.get("gcs"), "cascade", duration=3.0)
+    assert np.all(r.X == r.X[0]) and r.X[0, 2] == scenarios.HOME_GROUND_Z
+    assert np.all(np.abs(r.omega) < 1e-6) and not r.touchdowns
+    assert metrics.judge(r).ok
+
+
+def test_a_hard_landing_fails_the_run() -> None:
+    """The same hop judged with a stricter touchdown bound than it flew: hard_landing, exit code 19."""
+    r = cosim.run(Config().replace(verdict={"max_touchdown_speed": 0.01}), scenarios.get("hop"), "cascade")
+    v = metrics.judge(r)
+    assert v.kind == "hard_landing" and v.exit_code == 19
