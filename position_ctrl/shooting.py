@@ -8,7 +8,8 @@ constraints ``[x_0 - x0, f(x_k, u_k) - x_{k+1} (k < N), T^-1 u_k (k < N)]`` with
 dynamics) and ``[0, 1]`` (the motor box), and with a ground the rows ``z_k <= ground_z``
 (``1 <= k <= N``) after them (:meth:`position_ctrl.problem.PositionProblem.ground_rows`).
 :class:`NlpStrategy` solves it with a CasADi ``nlpsol`` plugin, warm-started from the previous solution
-shifted by one sample (and its multipliers); a strategy that needs the variables and constraints in another order gives the permutation.
+shifted by one sample (and its multipliers); a strategy that needs the variables and constraints in another
+order gives the permutation.
 """
 
 from __future__ import annotations
