@@ -11,7 +11,7 @@ from foundation import config as config_mod
 from foundation import runargs
 from foundation.config import Airframe, ConfigError, Sim
 from foundation.errors import QuadcascadeError
-from model import quadrotor
+from model import ground, quadrotor
 from plant.fmu.build import VARIANTS, build_fmu
 from plant.fmu.mapping import FmuError, FmuMapping, describe_interface, inspect_fmu, load_mapping, mapping_from_config
 
@@ -62,7 +62,7 @@ def _parser() -> _Parser:
                    help="model: " + "; ".join(f"{k}: {v}" for k, v in VARIANTS.items()))
     b.add_argument("--param", action="extend", nargs="+", default=[], metavar="NAME=VALUE",
                    help="parameter start value, e.g. mass=1.6 (names: "
-                        f"{' '.join(quadrotor.parameter_names('motorlag_gyro'))})")
+                        f"{' '.join(quadrotor.parameter_names('motorlag_gyro'))} {ground.GROUND_PARAM})")
     b.add_argument("--dt", type=float, default=0.001, help="fixed internal step, s (default 0.001)")
     b.add_argument("--substeps", type=int, default=1, help="RK4 sub-steps per internal step (default 1)")
     b.add_argument("-o", "--output", required=True, metavar="FILE.fmu", help="where to write the FMU")
@@ -80,7 +80,7 @@ def _parser() -> _Parser:
 
 
 def _parse_params(items: list[str], variant: str) -> dict[str, float]:
-    known = quadrotor.parameter_names(variant)
+    known = (*quadrotor.parameter_names(variant), ground.GROUND_PARAM)
     out: dict[str, float] = {}
     for item in items:
         name, sep, text = item.partition("=")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy import read_model_description, simulate_fmu
 
 from bridge.messages import ActuatorMsg
 from foundation import scenarios, verdict
@@ -17,7 +18,7 @@ from foundation.scenarios import FREE_AIR_GROUND_Z, Scenario
 from foundation.state import NMOTORS, hover_state
 from model import ground, quadrotor
 from plant import simulator
-from plant.fmu import build_fmu
+from plant.fmu import build_fmu, fmu_main
 from plant.fmu_plant import FmuPlant
 from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant, Disturbance, Plant, PlantError
@@ -148,3 +149,18 @@ def test_the_ground_in_free_air_leaves_the_trajectory_bit_for_bit() -> None:
 def test_a_ground_that_is_not_a_number_is_refused_in_one_line(plant: Plant) -> None:
     with pytest.raises(PlantError, match="ground_z = nan m must be a finite number"):
         plant.reset(hover_state(), 0, ground_z=float("nan"))
+
+
+def test_an_fmu_built_with_its_ground_elsewhere_rests_there(tmp_path: Path) -> None:
+    """``quadcascade fmu build --param ground_z=-1.5``: the parameter's start value is the FMU's ground (a
+    plant that does not set it, as a foreign tool would not, lands there)."""
+    out = tmp_path / "g.fmu"
+    assert fmu_main(["build", "--param", "ground_z=-1.5", "-o", str(out)]) == 0
+    md = read_model_description(str(out))
+    var = next(v for v in md.modelVariables if v.name == "ground_z")
+    assert float(var.start) == -1.5 and var.causality == "parameter" and var.min is None
+    idle = {f"omega{i}": 0.0 for i in range(4)}  # the inputs' start values are the hover speeds
+    res = simulate_fmu(str(out), stop_time=1.0, output_interval=0.01, start_values={"pz_start": -2.0, **idle},
+                       output=["pz", "vz"])
+    assert res["pz"][-1] == -1.5 and res["vz"][-1] == 0.0  # dropped 0.5 m onto its ground
+    assert res["pz"][10] < -1.9  # falling, at first
