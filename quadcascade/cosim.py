@@ -86,7 +86,7 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
                 cmd = att_h.on_reference(received) or cmd
         cmd = att_h.on_state(state) or cmd  # plant -> MAVLink -> attitude stage
         if cmd is None and link is not None:
-            cmd = hover_command(cfg, state.tick)  # no reference has arrived yet
+            cmd = hover_command(cfg, state.tick, scenario.landed)  # no reference has arrived yet
         state = plant_h.on_actuator(wire.carry(failsafe.fly(state.tick, cmd)))
         if progress is not None and time.perf_counter() >= next_report:
             progress(plant_h.tick / n)
@@ -147,8 +147,9 @@ def reference_link(cfg: Config, delay: float, loss: float, seed: int,
     return Impairment(loss, delay, seed, REFERENCE_LINK, tick, dt=cfg.sim.dt)
 
 
-def hover_command(cfg: Config, tick: int) -> ActuatorMsg:
-    return ActuatorMsg(tick, 0, 0, quadrotor.hover_speeds(cfg.airframe))
+def hover_command(cfg: Config, tick: int, landed: bool = False) -> ActuatorMsg:
+    """The command before the first reference: hover speeds, or idle motors on the ground (``landed``)."""
+    return ActuatorMsg(tick, 0, 0, np.zeros(4) if landed else quadrotor.hover_speeds(cfg.airframe))
 
 
 class MemoryWire:
