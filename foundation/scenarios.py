@@ -116,7 +116,7 @@ HOP_START = 1.0  #: s: the set point leaves the ground
 HOP_HEIGHT = 1.0  #: m above home
 HOP_CLIMB = 0.5  #: m/s
 #: m/s: slower than PX4's MPC_LAND_SPEED (0.7 m/s): at 0.5 m/s the set point reaches the ground with the
-#: vehicle still 5 cm above it and braking, and it bounced (0.25 m) before it landed
+#: vehicle still 5 cm above it and braking, and it bounced (up to 0.66 m) before it landed
 HOP_DESCENT = 0.25
 HOP_LAND = 4.5  #: s: the descent starts
 

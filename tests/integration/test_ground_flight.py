@@ -47,3 +47,10 @@ def test_a_hard_landing_fails_the_run() -> None:
     r = cosim.run(Config().replace(verdict={"max_touchdown_speed": 0.01}), scenarios.get("hop"), "cascade")
     v = metrics.judge(r)
     assert v.kind == "hard_landing" and v.exit_code == 19
+
+
+def test_hop_with_the_monolithic_controller_lands_as_well() -> None:
+    r = cosim.run(Config(), scenarios.get("hop"), "monolithic")
+    assert r.X[:, 2].min() < -0.95 and r.X[-1, 2] == 0.0 and np.all(r.X[-1, 3:6] == 0.0)
+    assert max(v for _, v in r.touchdowns) < 0.5
+    assert metrics.judge(r).ok
