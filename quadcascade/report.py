@@ -114,6 +114,11 @@ def table(metrics: dict[str, Any]) -> str:
         lines.append(f"  position solves not converged       {metrics['position_solver_failures']:10d}")
     if metrics.get("rejected_references"):
         lines.append(f"  references refused by the attitude  {metrics['rejected_references']:10d}")
+    touchdowns = metrics.get("touchdowns")
+    if touchdowns:
+        hardest = max(touchdowns, key=lambda d: d["speed_m_s"])
+        lines.append(f"  touchdowns                          {len(touchdowns):10d} (hardest "
+                     f"{hardest['speed_m_s']:.3g} m/s at t = {hardest['t']:.3f} s)")
     link = metrics.get("reference_link")
     if link:
         lines.append(f"  reference link: delay {link['delay_s'] * 1e3:g} ms, loss {link['loss']:g} "

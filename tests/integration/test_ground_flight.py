@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
 from foundation import scenarios
 from foundation.config import Config
-from quadcascade import cosim, metrics
+from quadcascade import cosim, metrics, report
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +32,11 @@ def test_hop_takes_off_hovers_and_lands_softly(hop: cosim.RunResult) -> None:
     assert np.max(np.linalg.norm(r.X[:, 0:2], axis=1)) < 0.01  # straight up and down
     v = metrics.judge(r)
     assert v.ok, v.summary()
-    assert metrics.summarize(r)["touchdowns"] == [{"t": t, "speed_m_s": s} for t, s in r.touchdowns]
+    summary = metrics.summarize(r)
+    assert summary["touchdowns"] == [{"t": t, "speed_m_s": s} for t, s in r.touchdowns]
+    hardest = max(r.touchdowns, key=lambda ts: ts[1])
+    line = rf"touchdowns +{len(r.touchdowns)} \(hardest {hardest[1]:.3g} m/s at t = {hardest[0]:.3f} s\)"
+    assert re.search(line, report.table(summary))
 
 
 def test_gcs_in_process_stays_parked_with_the_motors_idle() -> None:
