@@ -674,9 +674,12 @@ def describe_interface(fi: FmuInterface) -> list[str]:
     ]
     if fi.motor_initial:
         lines.append(f"  initial motor speeds: {fmt(fi.motor_initial)}")
+    airframe = {k: v for k, v in fi.airframe_params.items() if k != GROUND_PARAM}
     lines.append("  airframe parameters (recognised; quadcascade's plant keeps the FMU's own values): "
-                 + (", ".join(f"{k} -> {v.name}" if k != v.name else k for k, v in fi.airframe_params.items())
-                    or "none"))
+                 + (", ".join(f"{k} -> {v.name}" if k != v.name else k for k, v in airframe.items()) or "none"))
+    gv = fi.airframe_params.get(GROUND_PARAM)
+    lines.append(f"  ground: {gv.name} (set from the scenario, docs/fmu.md)" if gv is not None else
+                 "  ground: no ground_z parameter (the FMU's own ground, or none)")
     if not fi.mapping.is_default:
         lines += describe_mapping(fi)
     lines += [f"  warning (trust_scale): {c}" for c in unit_conflicts(fi)]  # flown as given: the user said so

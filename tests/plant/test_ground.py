@@ -18,7 +18,7 @@ from foundation.scenarios import FREE_AIR_GROUND_Z, Scenario
 from foundation.state import NMOTORS, hover_state
 from model import ground, quadrotor
 from plant import simulator
-from plant.fmu import build_fmu, fmu_main
+from plant.fmu import build_fmu, check_fmu, fmu_main
 from plant.fmu_plant import FmuPlant
 from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant, Disturbance, Plant, PlantError
@@ -164,3 +164,9 @@ def test_an_fmu_built_with_its_ground_elsewhere_rests_there(tmp_path: Path) -> N
                        output=["pz", "vz"])
     assert res["pz"][-1] == -1.5 and res["vz"][-1] == 0.0  # dropped 0.5 m onto its ground
     assert res["pz"][10] < -1.9  # falling, at first
+
+
+def test_fmu_check_says_where_the_ground_comes_from(fmu_paths: dict[str, Path]) -> None:
+    text = check_fmu(fmu_paths["fmi2"], load=False)
+    assert "ground: ground_z (set from the scenario" in text
+    assert "ground_z" not in text.split("airframe parameters")[1].splitlines()[0]
