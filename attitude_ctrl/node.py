@@ -24,7 +24,7 @@ from bridge import security
 from bridge.links import MavLink, ZenohLink, open_zenoh, publisher, zenoh_start
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_PLANT_LISTEN, MavConnection, udpout
 from bridge.session import add_zenoh_args, zenoh_default
-from foundation import realtime, runargs, runtime, scenarios
+from foundation import realtime, runargs, runtime
 from foundation.service import run_service
 from foundation.ticks import ticks_for
 
@@ -57,9 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     session = open_zenoh(ns, rt)
     put_event = publisher(session, keys.event("attitude"))
     rt.log.sink = lambda text: put_event(text.encode())
-    # the MAVLink vehicle the ground station sees (docs/gcs.md); armed at the start unless the scenario
-    # starts landed and waits for the ground station (gcs: Scenario.armed)
-    vehicle = Vehicle(cfg, armed=scenarios.get(spec.scenario).armed, log=rt.log)
+    vehicle = Vehicle(cfg, log=rt.log)  # the MAVLink vehicle the ground station sees (docs/gcs.md); starts armed
     relay = AttitudeRelay(rt, h, rx, tx, vehicle, ticks_for(cfg, spec.run_duration),
                           publisher(session, keys.gcs_down), publisher(session, keys.metric("attitude")), ns.mav_listen)
     rt.route(ZenohLink(session, keys.reference, rt, spec.impairment("attitude.reference")), relay.on_references)

@@ -7,11 +7,11 @@
   at a constant 1 m/s along each edge, 4 s per edge -- +y to (0, 4, 0) at 5 s, up (-z) to
   (0, 4, -4) at 9 s, -y to (0, 0, -4) at 13 s, down to the origin at 17 s -- and holds
   there until the end (19 s).
-* ``gcs``: starts **landed** at home on the ground (z = 0, motors idle, the flight controller
-  disarmed) and waits for the ground station: its own set point is home on the ground for the
+* ``gcs``: starts **landed** at home on the ground (z = 0, motors idle) and waits for the ground
+  station: its own set point is home on the ground for the
   whole run (``--duration``, default 60 s); a ground station's set points and arming steer it
   (docs/gcs.md).
-* ``hop``: ``gcs`` scripted, without a ground station: starts landed at home, armed; at t = 1 s
+* ``hop``: ``gcs`` scripted, without a ground station: starts landed at home; at t = 1 s
   the set point climbs at :data:`HOP_CLIMB` to :data:`HOP_HEIGHT` above home, holds there until
   :data:`HOP_LAND` and descends at :data:`HOP_DESCENT` back onto home (at 8.5 s), where it rests to
   the end (12 s).
@@ -56,7 +56,6 @@ class Scenario:
     #: the ground plane's z (world NED, m; the vehicle is above it while z < ground_z)
     ground_z: float = FREE_AIR_GROUND_Z
     landed: bool = False  #: starts at rest on the ground at home, motors idle (else hovering at the origin)
-    armed: bool = True  #: the flight controller is armed at the start (a landed gcs run waits to be armed)
 
     @property
     def ground_constraint(self) -> bool:
@@ -135,8 +134,8 @@ SCENARIOS: dict[str, Scenario] = {
     "step": Scenario("step", 5.0, _step, "1 m step along y at t = 1 s (paper sec. 6.1)"),
     "rectangle": Scenario("rectangle", 19.0, _rectangle,
                           "4 m x 4 m square in the Y-Z plane at 1 m/s per edge (paper sec. 6.2)"),
-    "gcs": Scenario("gcs", 60.0, _home, "landed at home, disarmed, waiting for the ground station",
-                    ground_z=HOME_GROUND_Z, landed=True, armed=False),
+    "gcs": Scenario("gcs", 60.0, _home, "landed at home, motors idle, waiting for the ground station",
+                    ground_z=HOME_GROUND_Z, landed=True),
     "hop": Scenario("hop", 12.0, _hop, f"landed at home: take off to {HOP_HEIGHT:g} m at t = {HOP_START:g} s, "
                     f"hover, land from t = {HOP_LAND:g} s at {HOP_DESCENT:g} m/s", ground_z=HOME_GROUND_Z,
                     landed=True),

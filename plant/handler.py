@@ -105,8 +105,7 @@ class PlantHandler:
         self._timeout_ticks = max(1, round(cfg.sim.command_timeout / cfg.sim.dt))
         self._window_ticks = max(cfg.ticks_a, round(cfg.sim.accept_window / cfg.sim.dt))
         self.clock_start: float | None = None  #: perf_counter() when the run's clock started (services)
-        #: the flight controller's armed flag of the newest command taken (at first: the scenario's)
-        self.armed = sc.armed
+        self.armed = True  #: the flight controller's armed flag of the newest command taken
         # the stamps of the states published in the accept window, by tick: the control latency of a
         # command that does not echo its state's stamp (the standard wire: HIL_ACTUATOR_CONTROLS)
         self._stamps: list[tuple[int, int]] = [(-1, 0)] * (self._window_ticks // cfg.ticks_a + 2)

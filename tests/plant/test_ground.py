@@ -120,12 +120,21 @@ def test_a_gentle_touchdown_is_no_hard_landing(plant: Plant) -> None:
 def test_a_landed_scenario_starts_on_the_ground_with_the_motors_idle() -> None:
     h = PlantHandler(CFG, BuiltinPlant(AF, SIM), "realtime", 100, seed=0, scenario=scenarios.get("gcs"))
     assert h.plant.state[2] == scenarios.HOME_GROUND_Z == h.plant.ground_z
-    assert not h.armed  # gcs waits for the ground station
-    for _ in range(100):
+    for _ in range(100):  # no command yet: the realtime plant flies its initial one, idle on the ground
         h.advance(0)
-    assert h.rec.disarmed_ticks == 0 and not h.rec.touchdowns  # parked disarmed: no fault, no touchdown
+    assert not h.rec.touchdowns
     X, omega = h.trajectory()
     assert np.all(omega == 0.0) and np.all(X == X[0])
+
+
+def test_disarmed_on_the_ground_is_parked_in_the_air_it_is_disarmed() -> None:
+    """The plant counts the ticks flown disarmed (the verdict's ``disarmed``) only from above the ground."""
+    for scenario, counted in ((scenarios.get("gcs"), 0), (scenarios.get("hover"), 20)):
+        h = PlantHandler(CFG, BuiltinPlant(AF, SIM), "lockstep", 20, seed=0, scenario=scenario)
+        while not h.done:
+            h.on_actuator(ActuatorMsg(h.tick, 0, 0, speeds(AF.hover_thrust)), armed=False)
+        assert h.rec.disarms == [0] and h.rec.disarmed_ticks == counted
+        assert np.all(h.trajectory()[1] == 0.0)  # the motors idled either way
 
 
 def test_the_ground_in_free_air_leaves_the_trajectory_bit_for_bit() -> None:

@@ -31,15 +31,13 @@ def test_hop_in_lockstep_equals_the_in_process_hop(tmp_path: Path, cfg: Config) 
     assert m["verdict"]["ok"], m["verdict"]
 
 
-def test_gcs_in_lockstep_starts_disarmed_and_stays_parked(tmp_path: Path) -> None:
-    """The gcs scenario without a ground station: the flight controller disarmed from the start, the motors
-    idle, nothing moves; parked disarmed on the ground is no fault (verdict ok)."""
+def test_gcs_in_lockstep_stays_parked(tmp_path: Path) -> None:
+    """The gcs scenario without a ground station: landed, its set point home on the ground: the position
+    stage predicts the rest, the motors idle, nothing moves (verdict ok)."""
     m = run(RunSpec(scenario="gcs", controller="cascade", mode="lockstep", duration=3.0), tmp_path)
     with np.load(tmp_path / "plant.npz") as data:
         X, omega = data["X"], data["omega"]
-    assert np.all(X == X[0]) and X[0, 2] == 0.0 and np.all(omega == 0.0)
+    assert np.all(X == X[0]) and X[0, 2] == 0.0 and np.all(np.abs(omega) < 1e-6)
     plant = json.loads((tmp_path / "plant.json").read_text())
-    assert plant["disarmed"]["ticks"] == 0 and not plant["touchdowns"]
+    assert not plant["touchdowns"]
     assert m["verdict"]["ok"], m["verdict"]
-    attitude = json.loads((tmp_path / "attitude.json").read_text())
-    assert attitude["vehicle"]["armed"] is False
