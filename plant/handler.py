@@ -22,7 +22,7 @@ sensor output.
   (``MAV_MODE_FLAG_SAFETY_ARMED`` clear; ``armed=False`` to :meth:`on_actuator`) idles the
   motors (zero speed, whatever the command says) until an armed command comes; the plant
   records the ticks flown disarmed (from above the ground: a vehicle parked disarmed on the ground,
-  as ``gcs`` starts, is no fault) and each change as an event (docs/gcs.md).
+  before a take-off or after a landing, is no fault) and each change as an event (docs/gcs.md).
 
 **The ground** (docs/conventions.md, "The ground"): the scenario says where the ground is and how the
 run starts (:meth:`foundation.scenarios.Scenario.initial_state`: hovering at the origin, or landed at
