@@ -8,9 +8,8 @@
   (0, 4, -4) at 9 s, -y to (0, 0, -4) at 13 s, down to the origin at 17 s -- and holds
   there until the end (19 s).
 * ``gcs``: starts **landed** at home on the ground (z = 0, motors idle) and waits for the ground
-  station: its own set point is home on the ground for the
-  whole run (``--duration``, default 60 s); a ground station's set points and arming steer it
-  (docs/gcs.md).
+  station: its own set point is home on the ground for the whole run (``--duration``, default
+  60 s); a ground station's set points and arming steer it (docs/gcs.md).
 * ``hop``: ``gcs`` scripted, without a ground station: starts landed at home; at t = 1 s
   the set point climbs at :data:`HOP_CLIMB` to :data:`HOP_HEIGHT` above home, holds there until
   :data:`HOP_LAND` and descends at :data:`HOP_DESCENT` back onto home (at 8.5 s), where it rests to
