@@ -46,7 +46,7 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
         duration: float | None = None, sigma: float = 0.0, seed: int = 0, preview: bool = True,
         plant: Plant | None = None, plant_name: str = "builtin", ref_delay: float = 0.0, ref_loss: float = 0.0,
         progress: Callable[[float], None] | None = None) -> RunResult:
-    """Fly ``scenario`` with ``controller`` from hover at the origin, in one process.
+    """Fly ``scenario`` with ``controller`` from its start (hovering at the origin, or landed), in one process.
 
     The three handlers are the ones the services run; here they exchange the same encoded
     messages through memory instead of MAVLink and Zenoh (:class:`MemoryWire`). Without
@@ -60,9 +60,10 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     n = ticks_for(cfg, scenario.duration if duration is None else duration)
     impaired = ref_delay != 0.0 or ref_loss != 0.0
     plant = BuiltinPlant(cfg.airframe, cfg.sim, sigma) if plant is None else plant
-    plant_h = PlantHandler(cfg, plant, "lockstep", n, seed)
+    plant_h = PlantHandler(cfg, plant, "lockstep", n, seed, scenario=scenario)
     link = reference_link(cfg, ref_delay, ref_loss, seed, lambda: plant_h.tick) if impaired else None
-    pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview)
+    pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview,
+                            ground_z=scenario.ground_z if scenario.ground_constraint else None)
     att_h = AttitudeHandler(cfg, controller, "realtime" if impaired else "lockstep",
                             clock=lambda: plant_h.tick * cfg.sim.dt)  # the runner's own clock: sim time
     wire = MemoryWire()
@@ -85,7 +86,7 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
                 cmd = att_h.on_reference(received) or cmd
         cmd = att_h.on_state(state) or cmd  # plant -> MAVLink -> attitude stage
         if cmd is None and link is not None:
-            cmd = hover_command(cfg, state.tick)  # no reference has arrived yet
+            cmd = hover_command(cfg, state.tick, scenario.landed)  # no reference has arrived yet
         state = plant_h.on_actuator(wire.carry(failsafe.fly(state.tick, cmd)))
         if progress is not None and time.perf_counter() >= next_report:
             progress(plant_h.tick / n)
@@ -97,6 +98,7 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     result.refs_rejected = wire.rejected.total
     result.position_solver_failures = pos_h.solver_failures
     result.missed_commands, result.failsafe = failsafe.missed, failsafe.reason
+    result.touchdowns = [(tick * cfg.sim.dt, speed) for tick, speed in plant_h.rec.touchdowns]
     return result
 
 
@@ -145,8 +147,9 @@ def reference_link(cfg: Config, delay: float, loss: float, seed: int,
     return Impairment(loss, delay, seed, REFERENCE_LINK, tick, dt=cfg.sim.dt)
 
 
-def hover_command(cfg: Config, tick: int) -> ActuatorMsg:
-    return ActuatorMsg(tick, 0, 0, quadrotor.hover_speeds(cfg.airframe))
+def hover_command(cfg: Config, tick: int, landed: bool = False) -> ActuatorMsg:
+    """The command before the first reference: hover speeds, or idle motors on the ground (``landed``)."""
+    return ActuatorMsg(tick, 0, 0, np.zeros(4) if landed else quadrotor.hover_speeds(cfg.airframe))
 
 
 class MemoryWire:

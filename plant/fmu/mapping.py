@@ -30,6 +30,7 @@ from fmpy.model_description import ModelDescription, ModelVariable
 from foundation.config import PlantSection
 from foundation.errors import EXIT_USAGE, QuadcascadeError
 from foundation.state import STATE_NAMES
+from model.ground import GROUND_PARAM
 from model.quadrotor import MOTOR_STATES, parameter_names
 
 
@@ -45,8 +46,9 @@ WRENCH_INPUTS: tuple[str, ...] = ("F", "tau_x", "tau_y", "tau_z")
 DISTURBANCE_INPUTS: tuple[str, ...] = ("d_x", "d_y", "d_z")
 START_SUFFIX = "_start"
 MOTOR_STARTS: tuple[str, ...] = tuple(m + START_SUFFIX for m in MOTOR_STATES)
-#: The parameters the plant recognises: the airframe's (model.quadrotor's parameter vector) and tau_motor.
-RECOGNISED_PARAMS: tuple[str, ...] = parameter_names("motorlag_gyro")
+#: The parameters the plant recognises: the airframe's (model.quadrotor's parameter vector), tau_motor and
+#: the ground's height ground_z (model.ground; the plant sets it from the scenario when the FMU has it).
+RECOGNISED_PARAMS: tuple[str, ...] = (*parameter_names("motorlag_gyro"), GROUND_PARAM)
 SUPPORTED_FMI = ("2.0", "3.0")
 
 #: Every name a mapping may map (our side).
@@ -66,7 +68,7 @@ OUR_UNITS: dict[str, str] = {
     **{n: "rad/s" for n in MOTOR_INPUTS}, "F": "N", "tau_x": "N.m", "tau_y": "N.m", "tau_z": "N.m",
     **{n: "rad/s2" for n in DISTURBANCE_INPUTS}, **{n: "rad/s" for n in MOTOR_STARTS},
     "mass": "kg", "Ixx": "kg.m2", "Iyy": "kg.m2", "Izz": "kg.m2", "a": "N.s2/rad2", "b": "N.m.s2/rad2",
-    "c": "N.m.s2/rad2", "tau_motor": "s",
+    "c": "N.m.s2/rad2", "tau_motor": "s", GROUND_PARAM: "m",
 }
 _RAD = 180.0 / math.pi
 #: Units a mapping's ``[scale]`` may name instead of a number: our unit -> {unit: FMU value per our unit}.
@@ -672,9 +674,12 @@ def describe_interface(fi: FmuInterface) -> list[str]:
     ]
     if fi.motor_initial:
         lines.append(f"  initial motor speeds: {fmt(fi.motor_initial)}")
+    airframe = {k: v for k, v in fi.airframe_params.items() if k != GROUND_PARAM}
     lines.append("  airframe parameters (recognised; quadcascade's plant keeps the FMU's own values): "
-                 + (", ".join(f"{k} -> {v.name}" if k != v.name else k for k, v in fi.airframe_params.items())
-                    or "none"))
+                 + (", ".join(f"{k} -> {v.name}" if k != v.name else k for k, v in airframe.items()) or "none"))
+    gv = fi.airframe_params.get(GROUND_PARAM)
+    lines.append(f"  ground: {gv.name} (set from the scenario, docs/fmu.md)" if gv is not None else
+                 "  ground: no ground_z parameter (the FMU's own ground, or none)")
     if not fi.mapping.is_default:
         lines += describe_mapping(fi)
     lines += [f"  warning (trust_scale): {c}" for c in unit_conflicts(fi)]  # flown as given: the user said so
