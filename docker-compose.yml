@@ -57,6 +57,7 @@
 #   INJECT_LOSS=P  INJECT_DELAY_MS=MS  every receiver drops (seeded by SEED) / delays its inputs
 #   SECRETS_DIR=folder  the deployment's credentials (default: the qc-secrets volume, docs/security.md)
 #   GCS_KEY_FILE=/secrets/gcs.key  sign the ground-station link (a key file in the secrets folder)
+#   GCS_TRUST=172.17.0.1           let these addresses (comma-separated IP or IP:PORT) steer unsigned
 #   QC_INSECURE=1  no MAVLink signing, Zenoh over plain tcp instead of TLS: for debugging only
 #   QC_CGROUP_PARENT=/  the services' cgroups beside the host's processes, each with its own CPU weight
 #     (cgroupfs driver; with the systemd driver a slice, e.g. qc.slice; default: Docker's)
@@ -186,6 +187,7 @@ services:
       LINGER: "0"
       GCS: ${GCS:-}
       QC_GCS_KEY_FILE: ${GCS_KEY_FILE:-}
+      QC_GCS_TRUST: ${GCS_TRUST:-}
       QC_ZENOH_CONFIG: /secrets/zenoh/bridge.json5
     cpu_shares: 2048
     volumes:

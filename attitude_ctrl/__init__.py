@@ -7,6 +7,7 @@
 * :mod:`attitude_ctrl.controller` -- ``AttitudeController``: resampling + RTI, state in, control out.
 * :mod:`attitude_ctrl.handler` -- ``AttitudeHandler``: states and references in, commands out (no I/O).
 * :mod:`attitude_ctrl.vehicle` -- ``Vehicle``: the vehicle a ground station sees (arming, parameters).
+* :mod:`attitude_ctrl.steering` -- ``Steering``: flight modes, commands, offboard set points, the mission.
 * :mod:`attitude_ctrl.relay` -- ``AttitudeRelay``: the handler on the wires (decode, send, watchdogs, record).
 * :mod:`attitude_ctrl.node` -- the attitude service (routes, timers): MAVLink to the plant, Zenoh from the position one.
 * :mod:`attitude_ctrl.__main__` -- ``python -m attitude_ctrl`` = ``quadcascade attitude``.

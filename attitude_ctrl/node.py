@@ -18,11 +18,12 @@ import argparse
 
 from attitude_ctrl.handler import AttitudeHandler
 from attitude_ctrl.relay import AttitudeRelay
-from attitude_ctrl.vehicle import GCS_PACE_S, Vehicle
+from attitude_ctrl.vehicle import GCS_PACE_S, STEER_S, Vehicle
 from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.links import MavLink, ZenohLink, open_zenoh, publisher, zenoh_start
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_PLANT_LISTEN, MavConnection, udpout
+from bridge.messages import encode
 from bridge.session import add_zenoh_args, zenoh_default
 from foundation import realtime, runargs, runtime
 from foundation.service import run_service
@@ -57,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     session = open_zenoh(ns, rt)
     put_event = publisher(session, keys.event("attitude"))
     rt.log.sink = lambda text: put_event(text.encode())
-    vehicle = Vehicle(cfg, log=rt.log)  # the MAVLink vehicle the ground station sees (docs/gcs.md); starts armed
+    put_setpoint = publisher(session, keys.setpoint)  # the ground station's set points -> the position stage
+    # the MAVLink vehicle the ground station sees (docs/gcs.md); starts armed, flying its scenario (MISSION)
+    vehicle = Vehicle(cfg, log=rt.log, publish=lambda sp: put_setpoint(encode(sp)))
     relay = AttitudeRelay(rt, h, rx, tx, vehicle, ticks_for(cfg, spec.run_duration),
                           publisher(session, keys.gcs_down), publisher(session, keys.metric("attitude")), ns.mav_listen)
     rt.route(ZenohLink(session, keys.reference, rt, spec.impairment("attitude.reference")), relay.on_references)
@@ -66,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     rt.route(ZenohLink(session, keys.gcs_up, rt), relay.on_gcs)
     rt.every(1.0, relay.beat)
     rt.every(GCS_PACE_S, relay.serve_gcs)  # the ground station's queue and paced parameter lists
+    rt.every(STEER_S, relay.steer)  # flight modes that complete, the mission's progress
     rt.every(runtime.MAX_WAIT_S, relay.watch_end)
     rt.watch(*relay.watches)
     rt.events(h.rec.events)

@@ -118,6 +118,12 @@ class AttitudeRelay:
         if self.gcs.inbox or self.vehicle.listing:
             self.gcs.serve(now, self.h.newest_state_tick)
 
+    def steer(self, now: float) -> None:
+        """The navigator's timer: modes that complete, the mission's next item (docs/gcs.md)."""
+        out = self.vehicle.progress(now)
+        if out is not None:
+            self.put_gcs(out)
+
     def on_states(self, msgs: Sequence[Any]) -> None:
         perf_ns, now_ns, h = time.perf_counter_ns, service.now_ns(), self.h
         p0, rx_ns = perf_ns(), self.rx.rx_ns  # foundation.hops: the datagram was in hand at rx_ns
@@ -126,8 +132,10 @@ class AttitudeRelay:
         if not self.exact:  # the state of the last tick ends the run (run_control): the plant takes no answer
             states = [st for st in states if st.tick != self.planned]
         send, hop_add, seen, clock = self.tx.link.send, self.hop_log.add, self.plant.seen, self.rt.clock
+        observe = self.vehicle.steering.observe
         for st in h.answerable(states):
             seen(clock())
+            observe(st.tick, st.x)
             p_c = perf_ns()
             cmd = h.take(st, now_ns)
             if cmd is not None:

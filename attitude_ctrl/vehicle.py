@@ -52,16 +52,17 @@ from typing import Any
 
 import numpy as np
 
+from attitude_ctrl.steering import NAV_COMMANDS, Steering
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_codec import MavCodec
 from bridge.mavlink_mapping import MAVLinkMessage, mavlink
-from bridge.messages import ActuatorMsg
+from bridge.messages import ActuatorMsg, SetpointMsg
 from foundation.config import Config
 from foundation.rejects import RejectCounter
 from foundation.state import NMOTORS
 
-#: HEARTBEAT.custom_mode of the vehicle flying its scenario (MAVProxy names 3 "AUTO" for multirotors)
-CUSTOM_MODE_AUTO = 3
+#: HEARTBEAT.custom_mode of the vehicle flying its scenario: PX4's AUTO.MISSION (the scenario is its mission)
+CUSTOM_MODE_AUTO = mav.px4_custom_mode("MISSION")
 #: HEARTBEAT.base_mode without the armed flag
 BASE_MODE = (mavlink.MAV_MODE_FLAG_HIL_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
              | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
@@ -72,6 +73,7 @@ PARAM_LIST_S = 1.0  #: one source's PARAM_REQUEST_LIST starts a list at most onc
 MAX_PARAM_LISTS = 8  #: parameter lists pending at once (one per source); more requests are refused
 GCS_QUEUE = 64  #: gcs/up payloads waiting at most; more are dropped and counted (``gcs_queue_full``)
 GCS_PER_PASS = 2  #: gcs/up payloads answered in one pass of the 2 ms loop (the rest wait for the next)
+STEER_S = 0.1  #: the navigator checks its modes and mission this often (attitude_ctrl.steering)
 GCS_PACE_S = 0.01  #: one gcs/down payload of PARAM_VALUEs at most this often (1600 values/s)
 #: the control loops of SYS_STATUS (the attitude stage's, the position stage's, the motors)
 _ATTITUDE_LOOPS = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
@@ -79,6 +81,17 @@ _ATTITUDE_LOOPS = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
 _POSITION_LOOPS = (mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
 _MOTORS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+#: the sensors: the plant's state stands for the gyroscope, accelerometer, magnetometer and GPS (a
+#: simulated vehicle's estimate is the true state), and the pre-arm check MAVSDK reads as "armable"
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+_PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+#: MAV_CMD_REQUEST_MESSAGE's messages the vehicle sends on request (the rest: UNSUPPORTED)
+REQUESTABLE = frozenset({mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+                         mavlink.MAVLINK_MSG_ID_HEARTBEAT})
+_MISSION = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                      "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT"})
+_MISSION_READ = frozenset({"MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST"})
 
 # --------------------------------------------------------------------------------------------
 # Parameters
@@ -161,7 +174,8 @@ class Vehicle:
     """
 
     def __init__(self, cfg: Config, *, armed: bool = True, component: mav.Component = mav.ATTITUDE_CTRL,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, publish: Callable[[SetpointMsg], Any] | None = None,
+                 mode: str = "MISSION") -> None:
         self.cfg = cfg
         self.component = component
         self.armed = armed
@@ -181,6 +195,9 @@ class Vehicle:
         self._lists: dict[tuple[int, int], list[Any]] = {}
         self._solves = 0
         self._last_beat: float | None = None
+        self._degraded = False
+        #: the navigator: flight modes, set points, the mission (attitude_ctrl.steering)
+        self.steering = Steering(cfg, publish, mode=mode, counter=self.counter, log=self._log)
 
     # -- out ----------------------------------------------------------------------------------
     def system_status(self, *, degraded: bool = False) -> int:
@@ -193,17 +210,20 @@ class Vehicle:
         """The vehicle's HEARTBEAT (see the module's docstring)."""
         base = BASE_MODE | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
         return mavlink.MAVLink_heartbeat_message(self.component.mav_type, self.component.autopilot, base,
-                                                 CUSTOM_MODE_AUTO, self.system_status(degraded=degraded), 3)
+                                                 self.steering.custom_mode(), self.system_status(degraded=degraded), 3)
 
-    def sys_status(self, *, reference_lost: bool = False, load: float = 0.0,
-                   errors: int = 0) -> mavlink.MAVLink_sys_status_message:
-        """SYS_STATUS: the loops present, enabled (the motors only when armed) and healthy (the
-        position loops not while the reference is lost); ``load`` the RTI's share of ``h_a``;
-        ``errors`` the inputs refused so far; no battery (voltage UINT16_MAX, current and
-        remaining -1)."""
-        present = _ATTITUDE_LOOPS | _POSITION_LOOPS | _MOTORS
+    def sys_status(self, *, reference_lost: bool = False, load: float = 0.0, errors: int = 0,
+                   stale: bool = False) -> mavlink.MAVLink_sys_status_message:
+        """SYS_STATUS: the loops and sensors present, enabled (the motors only when armed) and
+        healthy (the position loops not while the reference is lost, the sensors not while the
+        plant's states are ``stale`` or none came yet, the pre-arm check neither); ``load`` the
+        RTI's share of ``h_a``; ``errors`` the inputs refused so far; no battery (voltage
+        UINT16_MAX, current and remaining -1)."""
+        present = _ATTITUDE_LOOPS | _POSITION_LOOPS | _MOTORS | _SENSORS | _PREARM
         enabled = present if self.armed else present & ~_MOTORS
-        health = present & ~(_POSITION_LOOPS if reference_lost else 0)
+        no_state = stale or self.steering.x is None
+        health = present & ~(_POSITION_LOOPS if reference_lost else 0) & ~(_SENSORS if no_state else 0) \
+            & ~(_PREARM if reference_lost or no_state else 0)
         permille = int(min(1000, max(0, round(load * 1000)))) if math.isfinite(load) else 1000
         return mavlink.MAVLink_sys_status_message(present, enabled, health, permille, 0xFFFF, -1, -1, 0,
                                                   min(int(errors), 0xFFFF), 0, 0, 0, 0)
@@ -219,8 +239,10 @@ class Vehicle:
         elapsed = now - self._last_beat if self._last_beat is not None else 0.0
         self._last_beat = now
         load = float(sum(new)) / (1e3 * elapsed) if elapsed > 0 else 0.0
-        hb = self.heartbeat(degraded=reference_lost or stale)
-        return hb, self.pack(hb, self.sys_status(reference_lost=reference_lost, load=load, errors=errors))
+        self._degraded = reference_lost or stale
+        hb = self.heartbeat(degraded=self._degraded)
+        return hb, self.pack(hb, self.sys_status(reference_lost=reference_lost, load=load, errors=errors, stale=stale),
+                             mav.extended_sys_state(self.steering.landed_state()), mav.home_position(self.cfg.home))
 
     def pack(self, *msgs: MAVLinkMessage) -> bytes:
         """The gcs/down payload of ``msgs`` (MAVLink frames of this component, unsigned: Zenoh
@@ -240,11 +262,11 @@ class Vehicle:
         ``tick``: the newest state tick (for the record of arming events); ``now``: the loop's
         clock (s), when a PARAM_REQUEST_LIST starts its list (sent by :meth:`paced`).
         """
-        if len(payload) < 2 or payload[0] & ~mav.UP_SIGNED:
+        if len(payload) < 2 or payload[0] & ~(mav.UP_SIGNED | mav.UP_TRUSTED):
             self.counter.reject("gcs_envelope", f"gcs/up payload of {len(payload)} bytes, flags "
                                                 f"{payload[0] if payload else None}")
             return []
-        signed = bool(payload[0] & mav.UP_SIGNED)
+        signed = bool(payload[0] & (mav.UP_SIGNED | mav.UP_TRUSTED))  # allowed to steer: signed, or trusted
         replies: list[MAVLinkMessage] = []
         for m in self._rx.parse(payload[1:]):
             replies += self.handle(m, signed, tick, now)
@@ -256,12 +278,31 @@ class Vehicle:
         return ts in (0, self.component.system_id) and tc in (0, self.component.component_id)
 
     def handle(self, m: Any, signed: bool, tick: int | None = None, now: float = 0.0) -> list[MAVLinkMessage]:
-        """The replies to one ground-station message (``signed``: it came over a signed link; ``tick``,
-        ``now``: see :meth:`receive`)."""
+        """The replies to one ground-station message (``signed``: it came over a signed link or from a
+        trusted address, ``--gcs-trust``: it may steer; ``tick``, ``now``: see :meth:`receive`)."""
         typ = m.get_type()
         if typ == "HEARTBEAT" or not self._for_me(m):
             return []
         self.handled[typ] = self.handled.get(typ, 0) + 1
+        mode = self.steering.mode
+        replies = self._handle(m, typ, signed, tick, now)
+        if self.steering.mode != mode:  # the new mode at once, not at the next beat
+            replies.append(self.heartbeat(degraded=self._degraded))
+        return replies
+
+    def _unallowed(self, m: Any, typ: str) -> list[MAVLinkMessage]:
+        """A steering message that reached the vehicle unsigned (the bridge refuses them first): counted."""
+        self.counter.reject("mavlink_unsigned_command", f"{typ} on an unsigned link")
+        return [self._text(mavlink.MAV_SEVERITY_WARNING, f"{typ} denied: unsigned")]
+
+    def _handle(self, m: Any, typ: str, signed: bool, tick: int | None, now: float) -> list[MAVLinkMessage]:
+        st = self.steering
+        if typ in _MISSION:
+            if not signed and typ not in _MISSION_READ:
+                return self._unallowed(m, typ)
+            return st.mission_message(m, now)
+        if typ == "SET_POSITION_TARGET_LOCAL_NED":
+            return st.position_target(m, now) if signed else self._unallowed(m, typ)
         if typ == "PARAM_REQUEST_LIST":
             self._request_list((m.get_srcSystem(), m.get_srcComponent()), now)
             return []
@@ -278,7 +319,7 @@ class Vehicle:
             p = self.params[i]
             return [self._value(i), self._text(mavlink.MAV_SEVERITY_WARNING, f"{p.id} is read-only: stays {p.value:g}")]
         if typ in ("COMMAND_LONG", "COMMAND_INT"):
-            return self._command(m, signed, tick)
+            return self._command(m, signed, tick, now)
         if typ == "FILE_TRANSFER_PROTOCOL":  # the bridge answers these already; no file server here either
             return [mav.ftp_nak(m)]
         return []
@@ -347,11 +388,27 @@ class Vehicle:
     def _ack(self, m: Any, result: int) -> mavlink.MAVLink_command_ack_message:
         return mav.command_ack(m, result)
 
-    def _command(self, m: Any, signed: bool, tick: int | None) -> list[MAVLinkMessage]:
+    def _request(self, m: Any) -> list[MAVLinkMessage]:
+        """MAV_CMD_REQUEST_MESSAGE of :data:`REQUESTABLE` (and MAV_CMD_GET_HOME_POSITION): ACCEPTED and the message."""
+        want = mavlink.MAVLINK_MSG_ID_HOME_POSITION if m.command == mavlink.MAV_CMD_GET_HOME_POSITION \
+            else int(m.param1) if math.isfinite(float(m.param1)) else -1
+        if want not in REQUESTABLE:
+            return [self._ack(m, mavlink.MAV_RESULT_UNSUPPORTED)]
+        msg = {mavlink.MAVLINK_MSG_ID_HOME_POSITION: lambda: mav.home_position(self.cfg.home),
+               mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda: mav.extended_sys_state(
+                   self.steering.landed_state()),
+               mavlink.MAVLINK_MSG_ID_HEARTBEAT: lambda: self.heartbeat(degraded=self._degraded)}[want]()
+        return [self._ack(m, mavlink.MAV_RESULT_ACCEPTED), msg]
+
+    def _command(self, m: Any, signed: bool, tick: int | None, now: float = 0.0) -> list[MAVLinkMessage]:
+        if m.command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_GET_HOME_POSITION):
+            return self._request(m)  # a query: on any link
         if not signed:  # the bridge refuses (and answers) these already; a second line of defence
             self.counter.reject("mavlink_unsigned_command", f"{m.get_type()} {m.command} on an unsigned link")
             return [self._ack(m, mavlink.MAV_RESULT_DENIED),
                     self._text(mavlink.MAV_SEVERITY_WARNING, f"command {m.command} denied: link unsigned")]
+        if m.command in NAV_COMMANDS:
+            return self.steering.command(m, self.armed, now)
         if m.get_type() != "COMMAND_LONG" or m.command != mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             return [self._ack(m, mavlink.MAV_RESULT_UNSUPPORTED)]
         want = float(m.param1)
@@ -362,7 +419,7 @@ class Vehicle:
         if want != 0.0:
             return [self._ack(m, mavlink.MAV_RESULT_DENIED), self._text(
                 mavlink.MAV_SEVERITY_WARNING, f"arm/disarm: param1 = {want:g} is neither 1 nor 0")]
-        if self.armed and float(m.param2) != FORCE_DISARM:
+        if self.armed and float(m.param2) != FORCE_DISARM and not self.steering.on_ground():
             return [self._ack(m, mavlink.MAV_RESULT_DENIED), self._text(
                 mavlink.MAV_SEVERITY_WARNING, f"in flight: disarm needs force (param2 {FORCE_DISARM})")]
         if self.armed:
@@ -375,14 +432,23 @@ class Vehicle:
         at = "before the first state" if tick is None else \
             f"tick {tick} (t = {tick * self.cfg.sim.dt:.3f} s)"
         text = (f"{at}: armed by the ground station: motor commands resume" if armed else
-                f"{at}: disarmed by the ground station (forced): motor commands zero, SAFETY_ARMED cleared")
+                f"{at}: disarmed by the ground station: motor commands zero, SAFETY_ARMED cleared")
         self.events.append(text)
         self._log(text)
 
     def record(self) -> dict[str, Any]:
         """The vehicle's part of the stage's statistics."""
         return {"armed": self.armed, "events": self.events, "gcs_handled": self.handled,
-                "parameters": len(self.params)}
+                "parameters": len(self.params), **self.steering.record()}
+
+    def progress(self, now: float) -> bytes | None:
+        """The navigator's timer (:meth:`attitude_ctrl.steering.Steering.progress`): the gcs/down payload of
+        what it says (mission progress, re-asked items, the heartbeat of a new mode), None if nothing."""
+        mode = self.steering.mode
+        out = self.steering.progress(now)
+        if self.steering.mode != mode:
+            out.append(self.heartbeat(degraded=self._degraded))
+        return self.pack(*out) if out else None
 
 
 class VehicleQueue:

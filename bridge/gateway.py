@@ -56,8 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     keys, zenoh_security = zenoh_start(ns)
     # the ground-station stream: to the ground station (--gcs) and into flight.tlog (with --out), or neither
     tlog = TelemetryLog(spec.out / TLOG) if spec.out is not None else None
-    gcs = GroundStation(ns, cfg.sim.dt_us, scenarios.get(spec.scenario).setpoint, tlog) \
-        if ns.gcs or tlog is not None else None
+    gcs = GroundStation(ns, cfg.sim.dt_us, scenarios.get(spec.scenario).setpoint, tlog, home=cfg.home,
+                        ticks_p=cfg.ticks_p) if ns.gcs or tlog is not None else None
     counter = RejectCounter()
     rx = MavConnection(ns.mavlink, mav.BRIDGE, counter, impairment=spec.impairment("bridge"), signing=sg,
                        senders=security.ids(mav.PLANT))
@@ -74,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     if gcs is not None:
         gcs.put_up = publisher(session, keys.gcs_up)
         rt.route(ZenohLink(session, keys.gcs_down, rt), gcs.on_down)  # the vehicle's -> the ground station
+        rt.route(ZenohLink(session, keys.setpoint, rt), gcs.on_setpoint)  # the set points it shows
         if ns.gcs:  # without a ground station nobody sends up: the stream is for the log only
             rt.every(GCS_POLL_S, gcs.poll)  # rate-limited -> the vehicle (gcs/up); never a wake-up
         rt.closing(gcs.close)

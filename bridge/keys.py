@@ -6,6 +6,7 @@ key                                   payload
 ``<prefix>/<vehicle>/state``          :class:`bridge.messages.StateMsg` (bridge -> position stage)
 ``<prefix>/<vehicle>/reference``      :class:`foundation.state.Prediction` (position -> attitude)
 ``<prefix>/<vehicle>/control``        :class:`bridge.messages.ControlMsg` (bridge -> stages: run over)
+``<prefix>/<vehicle>/setpoint``       :class:`bridge.messages.SetpointMsg` (attitude -> position, bridge: steered)
 ``<prefix>/<vehicle>/events/<svc>``   service status / log events of service ``<svc>``
 ``<prefix>/<vehicle>/metrics/<svc>``  metrics of service ``<svc>``
 ``<prefix>/<vehicle>/gcs/up``         a ground-station frame the bridge accepted (bridge -> attitude stage)
@@ -91,6 +92,11 @@ class Keys:
     def control(self) -> str:
         """Key of the run-control messages (ControlMsg) the bridge relays from the plant."""
         return f"{self.root}/control"
+
+    @property
+    def setpoint(self) -> str:
+        """Key of the ground station's set points (SetpointMsg) the vehicle accepted (attitude -> position stage)."""
+        return f"{self.root}/setpoint"
 
     @property
     def events(self) -> str:

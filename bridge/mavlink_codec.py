@@ -112,6 +112,14 @@ class Signing:
 #: Float fields allowed to be NaN (they carry "unknown" by spec), by message type.
 NAN_ALLOWED: dict[str, frozenset[str]] = {
     "ODOMETRY": frozenset({"pose_covariance", "velocity_covariance"}),
+    # a ground station's NaN is MAVLink's "not given" (a take-off's altitude, a reposition's yaw, an
+    # ignored field of a set point): the vehicle reads each (attitude_ctrl.steering) and refuses what it needs
+    "COMMAND_LONG": frozenset(f"param{i}" for i in range(1, 8)),
+    "COMMAND_INT": frozenset({"param1", "param2", "param3", "param4", "z"}),
+    "MISSION_ITEM_INT": frozenset({"param1", "param2", "param3", "param4", "z"}),
+    "MISSION_ITEM": frozenset({"param1", "param2", "param3", "param4", "x", "y", "z"}),
+    "SET_POSITION_TARGET_LOCAL_NED": frozenset({"x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw",
+                                                "yaw_rate"}),
 }
 
 #: Quaternion fields checked for unit norm, by message type (each entry: field names giving

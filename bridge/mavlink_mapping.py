@@ -61,6 +61,7 @@ from bridge.messages import (
     validate,
 )
 from bridge.schema import MessageError
+from foundation.config import Home
 from foundation.rejects import RejectCounter
 from foundation.scenarios import Setpoint
 from foundation.state import NMOTORS, NX, P, Q, V, W
@@ -99,8 +100,11 @@ SYSTEM_ID = 1  #: default MAVLink system id of the vehicle
 PLANT = Component("plant", SYSTEM_ID, mavlink.MAV_COMP_ID_USER1, mavlink.MAV_TYPE_QUADROTOR,
                   mavlink.MAV_AUTOPILOT_INVALID)
 #: The attitude controller is the vehicle's flight controller.
+#: MAV_AUTOPILOT_PX4: its flight modes are PX4's custom modes (:data:`PX4_MODES`), the encoding
+#: MAVSDK, QGroundControl and MAVProxy decode for a PX4 autopilot (a generic autopilot's
+#: custom_mode has no meaning any of them shows).
 ATTITUDE_CTRL = Component("attitude_ctrl", SYSTEM_ID, mavlink.MAV_COMP_ID_AUTOPILOT1,
-                          mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC)
+                          mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
 #: The bridge is an onboard companion relaying MAVLink telemetry to Zenoh.
 BRIDGE = Component("bridge", SYSTEM_ID, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID)
@@ -311,7 +315,8 @@ def hil_to_actuator(m: Any, omega_max: float, dt_us: int) -> ActuatorMsg:
 # Ground-station telemetry (sent by the bridge as the vehicle)
 
 #: the GCS telemetry the bridge sends as the vehicle (each at :data:`TELEMETRY_HZ`)
-TELEMETRY = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED")
+TELEMETRY = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+             "POSITION_TARGET_LOCAL_NED")
 TELEMETRY_HZ = 20.0  #: wall-clock rate of the bridge's GCS telemetry
 STATUS_HZ = 1.0  #: HEARTBEAT and SYS_STATUS of the vehicle (and the bridge's own HEARTBEAT)
 
@@ -373,24 +378,103 @@ def position_target(tick: int, dt_us: int, p: Sequence[float], yaw: float
         float(p[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw), 0.0)
 
 
-def gcs_telemetry(state: StateMsg, dt_us: int, setpoint: Setpoint) -> list[MAVLinkMessage]:
-    """The telemetry of :data:`TELEMETRY` for ``state``; ``setpoint`` is the scenario's set-point
-    function (foundation.scenarios), evaluated at the state's time."""
+def gcs_telemetry(state: StateMsg, dt_us: int, setpoint: Setpoint, home: Home | None = None
+                  ) -> list[MAVLinkMessage]:
+    """The telemetry of :data:`TELEMETRY` for ``state``; ``setpoint`` is the set-point function
+    (the scenario's, or the ground station's plan, :mod:`foundation.setpoints`), evaluated at the
+    state's time; GLOBAL_POSITION_INT from ``home`` (the config's ``[home]`` by default)."""
     p, yaw = setpoint(np.array([sim_time_us(state.tick, dt_us) * 1e-6]))
     return [state_to_attitude(state, dt_us), *telemetry(state, dt_us),
+            global_position(state, dt_us, home or Home()),
             position_target(state.tick, dt_us, p[0], float(yaw[0]))]
+
+
+# --------------------------------------------------------------------------------------------
+# The vehicle a ground station recognises: PX4's flight modes, the landed state, home, global position
+
+#: PX4's custom main modes (HEARTBEAT.custom_mode bits 16-23) and AUTO's sub modes (bits 24-31),
+#: as PX4's px4_custom_mode.h numbers them
+PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD = 3, 4, 6
+PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_LAND = 2, 3, 4, 6
+#: the flight modes the vehicle flies, by the names MAVSDK and QGroundControl show -> (main, sub)
+PX4_MODES: dict[str, tuple[int, int]] = {
+    "POSITION": (PX4_MAIN_POSCTL, 0), "OFFBOARD": (PX4_MAIN_OFFBOARD, 0),
+    "TAKEOFF": (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF), "HOLD": (PX4_MAIN_AUTO, PX4_AUTO_LOITER),
+    "MISSION": (PX4_MAIN_AUTO, PX4_AUTO_MISSION), "LAND": (PX4_MAIN_AUTO, PX4_AUTO_LAND),
+}
+
+
+def px4_custom_mode(mode: str) -> int:
+    """HEARTBEAT.custom_mode of the flight mode ``mode`` (a key of :data:`PX4_MODES`)."""
+    main, sub = PX4_MODES[mode]
+    return (main << 16) | (sub << 24)
+
+
+def px4_mode_name(main: int, sub: int) -> str | None:
+    """The flight mode of a PX4 (main, sub) mode (a DO_SET_MODE's param2, param3), None if the vehicle
+    has none such (an AUTO mode without a sub mode is HOLD, PX4's AUTO.LOITER)."""
+    if main == PX4_MAIN_AUTO and sub == 0:
+        sub = PX4_AUTO_LOITER
+    for name, (m, s) in PX4_MODES.items():
+        if m == main and (s == sub or m != PX4_MAIN_AUTO):
+            return name
+    return None
+
+
+EARTH_RADIUS_M = 6_378_137.0  #: WGS84 equatorial radius: the flat-Earth map of world NED onto lat/lon
+
+
+def ned_to_global(p: Sequence[float] | np.ndarray, home: Home) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m AMSL) of the world NED position ``p`` (m) around ``home``."""
+    lat = home.lat + math.degrees(float(p[0]) / EARTH_RADIUS_M)
+    lon = home.lon + math.degrees(float(p[1]) / (EARTH_RADIUS_M * math.cos(math.radians(home.lat))))
+    return lat, lon, home.alt - float(p[2])
+
+
+def global_to_ned(lat: float, lon: float, alt: float, home: Home) -> tuple[float, float, float]:
+    """World NED (m) of (lat deg, lon deg, alt m AMSL) around ``home`` (the inverse of :func:`ned_to_global`)."""
+    north = math.radians(lat - home.lat) * EARTH_RADIUS_M
+    east = math.radians(lon - home.lon) * EARTH_RADIUS_M * math.cos(math.radians(home.lat))
+    return north, east, home.alt - alt
+
+
+def global_position(state: StateMsg, dt_us: int, home: Home) -> mavlink.MAVLink_global_position_int_message:
+    """GLOBAL_POSITION_INT: lat/lon (1e-7 deg), alt AMSL and above home (mm), velocity (cm/s, NED), heading (cdeg)."""
+    p, v = state.x[P], state.x[V]
+    lat, lon, alt = ned_to_global(p, home)
+    heading = math.degrees(euler(state.x[Q])[2]) % 360.0
+
+    def cm(x: float) -> int:
+        return max(-32768, min(32767, round(x * 100)))
+
+    return mavlink.MAVLink_global_position_int_message(
+        _boot_ms(state.tick, dt_us), round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round(-p[2] * 1000),
+        cm(v[0]), cm(v[1]), cm(v[2]), round(heading * 100) % 36000)
+
+
+def home_position(home: Home) -> mavlink.MAVLink_home_position_message:
+    """HOME_POSITION: ``home`` (the local origin, on the ground), local (0, 0, 0), no approach."""
+    return mavlink.MAVLink_home_position_message(round(home.lat * 1e7), round(home.lon * 1e7),
+                                                 round(home.alt * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                                 0.0, 0.0, 0.0)
+
+
+def extended_sys_state(landed: int) -> mavlink.MAVLink_extended_sys_state_message:
+    """EXTENDED_SYS_STATE: a multicopter (no VTOL state) in the MAV_LANDED_STATE ``landed``."""
+    return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
 
 
 # --------------------------------------------------------------------------------------------
 # The ground-station path over Zenoh: the gcs/up envelope, parameters
 
 UP_SIGNED = 0x01  #: gcs/up flags: the frame came over a signed ground-station link
+UP_TRUSTED = 0x02  #: gcs/up flags: ... from an address the user trusts (``--gcs-trust``: a local tool that cannot sign)
 PARAM_ID_LEN = 16  #: characters of a MAVLink parameter id
 
 
-def up_payload(m: MAVLinkMessage, signed: bool) -> bytes:
+def up_payload(m: MAVLinkMessage, signed: bool, trusted: bool = False) -> bytes:
     """The gcs/up payload of a message the bridge accepted from the ground station: flags + its frame."""
-    return bytes([UP_SIGNED if signed else 0]) + bytes(m.get_msgbuf())
+    return bytes([(UP_SIGNED if signed else 0) | (UP_TRUSTED if trusted else 0)]) + bytes(m.get_msgbuf())
 
 
 def param_value(param_id: str, value: float, index: int, count: int) -> mavlink.MAVLink_param_value_message:

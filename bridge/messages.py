@@ -1,10 +1,10 @@
-"""The four messages of the co-simulation, each declared once, and their exact binary wire encoding.
+"""The five messages of the co-simulation, each declared once, and their exact binary wire encoding.
 
-:class:`StateMsg`, :class:`ActuatorMsg` and :class:`ControlMsg` are defined here; the position
+:class:`StateMsg`, :class:`ActuatorMsg`, :class:`ControlMsg` and :class:`SetpointMsg` are defined here; the position
 stage's prediction is :class:`foundation.state.Prediction` (the one type from the OCP to the
 attitude stage). Each message's wire form is declared once, as data, below: a
 :class:`bridge.schema.Schema` (type byte, fields in wire order with dtype, shape, unit, valid
-range and meaning). :data:`WIRE` compiles the four at import; encoding, decoding, validation
+range and meaning). :data:`WIRE` compiles the five at import; encoding, decoding, validation
 and the message tables of bridge/README.md all come from the declarations
 (``python -m bridge.messages --write bridge/README.md`` regenerates the tables, and
 tests/bridge/test_bridge_messages.py fails when they differ). A new field is a Field line below, its
@@ -29,7 +29,8 @@ float is an IEEE-754 float64, so encoding is exact: ``decode(encode(m))`` is bit
 StateMsg fits a MAVLink TUNNEL payload. Version 2 dropped the controller's wrench from
 ActuatorMsg (the plant needs only motor speeds); version 3 added the Prediction's ``flags`` (a
 shifted fallback, unconverged, late) and the run-control message, which replaced free-form
-STATUSTEXT / text events that any sender could forge. A change of layout bumps :data:`VERSION`.
+STATUSTEXT / text events that any sender could forge; version 4 the ground station's set point
+(:class:`SetpointMsg`). A change of layout bumps :data:`VERSION`.
 
 :func:`decode` validates everything and raises :class:`bridge.schema.MessageError` (a
 ``ValueError``) with a short machine-readable ``reason`` (one of :data:`REJECT_REASONS`) and a
@@ -66,11 +67,12 @@ from foundation.state import (
 )
 
 MAGIC = b"QC"  #: first two bytes of every encoded message
-VERSION = 3  #: wire-format version written by :func:`encode`; :func:`decode` accepts only this
+VERSION = 4  #: wire-format version written by :func:`encode`; :func:`decode` accepts only this
 TYPE_STATE = 1  #: type byte of :class:`StateMsg`
 TYPE_REFERENCE = 2  #: type byte of :class:`foundation.state.Prediction`
 TYPE_ACTUATOR = 3  #: type byte of :class:`ActuatorMsg`
 TYPE_CONTROL = 4  #: type byte of :class:`ControlMsg`
+TYPE_SETPOINT = 5  #: type byte of :class:`SetpointMsg`
 MAX_HORIZON = 1000  #: largest N accepted in a Prediction (the config allows at most 500)
 QUAT_NORM_TOL = 1e-3  #: a quaternion is rejected when ``abs(norm - 1) > QUAT_NORM_TOL``
 #: the same for the rows of a *prediction* (Prediction.X): RK4 at h_p does not keep |q| = 1, and
@@ -99,6 +101,7 @@ REJECT_REASONS: tuple[str, ...] = (
     "solve_time",  # solve_ms < 0
     "motor_speed",  # a negative motor speed
     "flags",  # unknown Prediction flag bits
+    "speed",  # a SetpointMsg's speed <= 0
     "control",  # a ControlMsg of unknown kind, or one that does not fit the run (foundation.runend)
     "future",  # a tick beyond the receiver's acceptance window (foundation.window)
     "stale",  # a tick older than the receiver's acceptance window
@@ -185,6 +188,23 @@ class ControlMsg(_Msg):
         return CONTROL_KINDS.get(self.kind, f"unknown control kind {self.kind}")
 
 
+@dataclass(frozen=True, eq=False)
+class SetpointMsg(_Msg):
+    """A ground station's set point (the vehicle, attitude stage -> position stage; docs/gcs.md).
+
+    The position stage applies it at the first of its samples at or after ``tick`` (never "the
+    newest wins": set points apply in the order of their ticks, then of ``seq``); from there its
+    reference moves straight to ``p`` at ``speed``, with yaw ``yaw``. The vehicle checked it
+    against ``[envelope]`` before it sent it; the position stage checks again.
+    """
+
+    tick: int
+    seq: int
+    p: np.ndarray
+    yaw: float
+    speed: float
+
+
 N = Dim("N", 1, MAX_HORIZON, "horizon")  #: a Prediction's steps, carried in the preamble's n
 TICK = Field("tick", "int64", (), "tick", AtLeast(0, "tick"), "tick of the state (sim time = tick * dt)")
 STAMP = Field("stamp_ns", "int64", (), "ns", AtLeast(0, "stamp"),
@@ -228,16 +248,28 @@ CONTROL = Schema(TYPE_CONTROL, ControlMsg, (
     Field("planned", "int64", (), "tick", AtLeast(0, "control"), "the run's planned number of ticks"),
 ), "run control, the end of a run (plant -> attitude stage, bridge; bridge -> stages)")
 
-WIRE = Wire(MAGIC, VERSION, (STATE, PREDICTION, ACTUATOR, CONTROL))  #: the one wire format, compiled
+SETPOINT = Schema(TYPE_SETPOINT, SetpointMsg, (
+    Field("tick", "int64", (), "tick", AtLeast(0, "tick"), "the set point applies from the first position sample "
+                                                           "at or after this tick"),
+    Field("seq", "int64", (), "", AtLeast(0, "tick"), "the vehicle's count of its set points (orders those of "
+                                                       "one tick)"),
+    Field("p", "float64", (3,), "m", None, "the set point, world NED (z down)"),
+    Field("yaw", "float64", (), "rad", None, "yaw at the set point"),
+    Field("speed", "float64", (), "m/s", AtLeast(0.0, "speed", strict=True),
+          "speed of the reference towards it (at most `[envelope] speed`)"),
+), "a ground station's set point, checked against the flight envelope (attitude stage -> position stage)")
+
+WIRE = Wire(MAGIC, VERSION, (STATE, PREDICTION, ACTUATOR, CONTROL, SETPOINT))  #: the one wire format, compiled
 _COERCE = {c.schema.cls: c.coerce for c in WIRE.codecs}
 
-Message = StateMsg | Prediction | ActuatorMsg | ControlMsg  #: any bridge message
-M = TypeVar("M", StateMsg, Prediction, ActuatorMsg, ControlMsg)
+Message = StateMsg | Prediction | ActuatorMsg | ControlMsg | SetpointMsg  #: any bridge message
+M = TypeVar("M", StateMsg, Prediction, ActuatorMsg, ControlMsg, SetpointMsg)
 Buffer = bytes | bytearray | memoryview
 
 STATE_SIZE = WIRE.codec(StateMsg).layout(0).size  #: encoded StateMsg size, bytes (128)
 ACTUATOR_SIZE = WIRE.codec(ActuatorMsg).layout(0).size  #: encoded ActuatorMsg size (64)
 CONTROL_SIZE = WIRE.codec(ControlMsg).layout(0).size  #: encoded ControlMsg size (32)
+SETPOINT_SIZE = WIRE.codec(SetpointMsg).layout(0).size  #: encoded SetpointMsg size (64)
 
 
 def reference_size(n: int) -> int:

@@ -27,15 +27,17 @@ from bridge import mavlink_mapping as mav
 from bridge import security
 from bridge.mavlink_codec import VEHICLE_MOVING, MavCodec
 from bridge.mavlink_udp import MavConnection
-from bridge.messages import RUN_FAILED, StateMsg, encode
+from bridge.messages import RUN_FAILED, SetpointMsg, StateMsg, encode, try_decode
 from bridge.tlog import TelemetryLog, tee
 from foundation import service
+from foundation.config import Home
 from foundation.errors import EXIT_OK, EXIT_RUNTIME
 from foundation.ratelimit import SourceLimiter
 from foundation.rejects import RejectCounter
 from foundation.runend import control_fits
 from foundation.runtime import Outcome, Runtime, next_due
 from foundation.scenarios import Setpoint
+from foundation.setpoints import SetpointPlan
 from foundation.ticks import position_input
 from foundation.window import TickWindow
 
@@ -86,10 +88,16 @@ class GroundStation:
     why; MAVFTP requests a NAK "unknown command" (the vehicle has no file server; never relayed)."""
 
     def __init__(self, ns: argparse.Namespace, dt_us: int, setpoint: Setpoint,
-                 log: TelemetryLog | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 log: TelemetryLog | None = None, clock: Callable[[], float] = time.monotonic, *,
+                 home: Home | None = None, ticks_p: int = 1) -> None:
         sg = security.gcs_signing(ns)
         self.signed = sg is not None
+        #: addresses the user trusts to steer unsigned (``--gcs-trust``: local tools that cannot sign)
+        self.trust = security.gcs_trust(ns)
         self.counter = RejectCounter()
+        # a trusted address's frames: parsed without the signature check and the unsigned refusal
+        self.trust_codec = MavCodec(mav.BRIDGE, self.counter)
+        self.trusted = {"datagrams": 0, "relayed": 0}
         # signed with its own key if given; never a vehicle-moving message unsigned (MAVFTP and the commands:
         # answered and, but for queries, counted by on_ground)
         self.conn = MavConnection(ns.gcs, mav.BRIDGE, self.counter, refuse_unsigned=VEHICLE_MOVING - _ANSWERED,
@@ -101,7 +109,10 @@ class GroundStation:
         self.as_vehicle = MavCodec(mav.ATTITUDE_CTRL, signing=self.conn.codec.signing)
         self.down_counter = RejectCounter()  # the attitude stage's gcs/down frames that do not parse
         self.down_rx = MavCodec(mav.BRIDGE, self.down_counter, senders=security.ids(mav.ATTITUDE_CTRL))
-        self.dt_us, self.setpoint = dt_us, setpoint
+        self.dt_us, self.home, self.ticks_p = dt_us, home or Home(), ticks_p
+        #: the set points shown (POSITION_TARGET_LOCAL_NED): the scenario's, then the vehicle's (``setpoint``)
+        self.plan = SetpointPlan(setpoint)
+        self.setpoint_counter = RejectCounter()
         self.put_up: Put | None = None
         self.heard: dict[str, int] = {}
         self.relayed = {"up": 0, "down": 0}
@@ -114,8 +125,30 @@ class GroundStation:
         self._text_at = -math.inf
 
     def describe(self) -> str:
+        trust = (f"; TRUSTED to steer unsigned: {', '.join(map(security.trust_text, self.trust))}" if self.trust
+                 else "")
         return ("ground station " + ("signed" if self.signed else "UNSIGNED: commands that move the vehicle refused")
-                + f"; at most {GCS_RATE:g} messages/s per source, {GCS_TOTAL_RATE:g}/s in total")
+                + trust + f"; at most {GCS_RATE:g} messages/s per source, {GCS_TOTAL_RATE:g}/s in total")
+
+    def is_trusted(self, source: Any) -> bool:
+        """Is the UDP address ``source`` (host, port, ...) one of ``--gcs-trust``'s?"""
+        if not self.trust or not source:
+            return False
+        host, port = str(source[0]), int(source[1])
+        if host.startswith("::ffff:"):
+            host = host[7:]
+        return any(ip == host and (p is None or p == port) for ip, p in self.trust)
+
+    def on_setpoint(self, batch: Sequence[bytes]) -> None:
+        """The vehicle's set points (Zenoh ``setpoint``): shown from the position sample that applies them."""
+        for data in batch:
+            sp = try_decode(data, self.setpoint_counter, SetpointMsg)
+            if sp is None:
+                continue
+            tick = -(-sp.tick // self.ticks_p) * self.ticks_p
+            t0 = tick * self.dt_us * 1e-6
+            last = self.plan.segments[-1].t0 if self.plan.segments else -math.inf
+            self.plan.apply(max(t0, last), sp.p, sp.yaw, sp.speed)
 
     def _send(self, data: bytes) -> None:
         if self.conn.link.send(data):
@@ -124,7 +157,7 @@ class GroundStation:
     def telemetry(self, states: list[StateMsg]) -> None:
         now = time.monotonic()
         if now >= self._next:
-            self._send(self.as_vehicle.pack(*mav.gcs_telemetry(states[-1], self.dt_us, self.setpoint)))
+            self._send(self.as_vehicle.pack(*mav.gcs_telemetry(states[-1], self.dt_us, self.plan, self.home)))
             self._next = next_due(self._next, now, GCS_PERIOD_S)
 
     def beat(self, now: float) -> None:
@@ -160,7 +193,14 @@ class GroundStation:
             if not allow(source, now):  # before parsing: a flood costs a recvfrom and a dict look-up
                 counter.reject("gcs_rate_limited", f"a datagram from {source}")
                 continue
-            msgs = parse(data)
+            trusted = self.trust and self.is_trusted(source)
+            if trusted:
+                self.trusted["datagrams"] += 1
+                msgs = self.trust_codec.parse(data)
+                for m in msgs:
+                    m._gcs_trusted = True
+            else:
+                msgs = parse(data)
             for i in range(1, len(msgs)):  # several frames in one datagram: each counts against the limits
                 if not allow(source, now):
                     counter.reject("gcs_rate_limited", f"{len(msgs) - i} messages from {source}")
@@ -185,11 +225,13 @@ class GroundStation:
                 if m.target_system in (0, mav.SYSTEM_ID) and m.target_component in (0, mav.ATTITUDE_CTRL.component_id):
                     self._answer("ftp_nak", mav.ftp_nak(m))
                 continue
-            if not self.signed and typ in ("COMMAND_LONG", "COMMAND_INT"):
+            trusted = getattr(m, "_gcs_trusted", False)
+            if not self.signed and not trusted and typ in ("COMMAND_LONG", "COMMAND_INT"):
                 self._unsigned_command(m)
                 continue
-            self.put_up(mav.up_payload(m, self.signed and m.get_signed()))
+            self.put_up(mav.up_payload(m, self.signed and m.get_signed(), trusted))
             self.relayed["up"] += 1
+            self.trusted["relayed"] += trusted
 
     def _answer(self, what: str, *msgs: Any) -> None:
         self._send(self.as_vehicle.pack(*msgs))
@@ -220,7 +262,8 @@ class GroundStation:
     def record(self) -> dict[str, Any]:
         """The link's part of ``bridge.json``."""
         return {"gcs_heard": self.heard, "gcs_relayed": self.relayed, "gcs_answered": self.answered,
-                "gcs_bytes": self.bytes}
+                "gcs_bytes": self.bytes, "gcs_trust": [security.trust_text(a) for a in self.trust],
+                "gcs_trusted": self.trusted}
 
 
 class TelemetryRelay:

@@ -2,6 +2,8 @@
 
     --mavlink-key FILE   the 32-byte MAVLink 2 signing key, 64 hex digits (env QC_MAVLINK_KEY_FILE)
     --gcs-key FILE       the bridge only: sign the ground-station link with this key (env QC_GCS_KEY_FILE)
+    --gcs-trust ADDR     the bridge only: let this address (IP or IP:PORT; repeatable, env QC_GCS_TRUST, comma-
+                         separated) steer the vehicle unsigned: a local tool that cannot sign (docs/gcs.md)
     --insecure           no signing, no Zenoh authentication: for debugging only (env QC_INSECURE=1)
 
 The Zenoh half (``--zenoh-config FILE``, env ``QC_ZENOH_CONFIG``) is in :mod:`bridge.session`.
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import ipaddress
 import os
 from pathlib import Path
 
@@ -23,6 +26,7 @@ from foundation.errors import UsageError
 
 KEY_ENV = "QC_MAVLINK_KEY_FILE"
 GCS_KEY_ENV = "QC_GCS_KEY_FILE"
+GCS_TRUST_ENV = "QC_GCS_TRUST"
 INSECURE_ENV = "QC_INSECURE"
 #: the link id each component signs with (a receiver tracks timestamps per link id, system and component)
 LINK_IDS = {"plant": 1, "attitude_ctrl": 2, "bridge": 3}
@@ -49,6 +53,10 @@ def add_security_args(p: argparse.ArgumentParser, *, mavlink: bool = True, gcs: 
         g.add_argument("--gcs-key", default=os.environ.get(GCS_KEY_ENV) or None, metavar="FILE",
                        help=f"sign the ground-station link with this key (env {GCS_KEY_ENV}); without it the link "
                             "is unsigned and commands that move the vehicle are refused")
+        g.add_argument("--gcs-trust", action="append", default=None, metavar="ADDR",
+                       help=f"let a ground station at ADDR (an IP address, or IP:PORT) steer the vehicle without "
+                            f"signing: a local tool that cannot sign (repeatable; env {GCS_TRUST_ENV}, "
+                            "comma-separated); logged at start-up")
     g.add_argument("--insecure", action="store_true", default=_truthy(os.environ.get(INSECURE_ENV)),
                    help=f"no MAVLink signing and no Zenoh authentication: for debugging only (env {INSECURE_ENV}=1)")
 
@@ -101,6 +109,51 @@ def gcs_signing(ns: argparse.Namespace) -> Signing | None:
     """The ground-station link's signing: ``--gcs-key`` if given (the GCS's own key), else None."""
     path = getattr(ns, "gcs_key", None)
     return Signing(read_key(path), GCS_LINK_ID) if path else None
+
+
+class TrustError(UsageError):
+    """A ``--gcs-trust`` address is not an IP address (or IP:PORT)."""
+
+
+def parse_trust(text: str) -> tuple[str, int | None]:
+    """``(ip, port or None)`` of a ``--gcs-trust`` address: ``127.0.0.1``, ``127.0.0.1:14550``, ``::1``,
+    ``[::1]:14550``; a :class:`TrustError` otherwise (a host name is refused: trust is by address)."""
+    t = text.strip()
+    host, port = t, None
+    if t.startswith("["):
+        host, _, rest = t[1:].partition("]")
+        if rest:
+            if not rest.startswith(":"):
+                raise TrustError(f"--gcs-trust {text!r}: expected [IPv6]:PORT")
+            port = rest[1:]
+    elif t.count(":") == 1:
+        host, port = t.split(":")
+    try:
+        ip = str(ipaddress.ip_address(host))
+    except ValueError:
+        raise TrustError(f"--gcs-trust {text!r}: not an IP address (give e.g. 127.0.0.1 or 127.0.0.1:14550; "
+                         "trust is by address, never by name)") from None
+    if port is None:
+        return ip, None
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise TrustError(f"--gcs-trust {text!r}: port {port!r} is not in 1-65535")
+    return ip, int(port)
+
+
+def gcs_trust(ns: argparse.Namespace) -> tuple[tuple[str, int | None], ...]:
+    """The addresses of ``--gcs-trust`` (or, without any, of ``QC_GCS_TRUST``), parsed."""
+    given = getattr(ns, "gcs_trust", None)
+    if given is None:
+        given = [a for a in os.environ.get(GCS_TRUST_ENV, "").replace(" ", ",").split(",") if a]
+    return tuple(dict.fromkeys(parse_trust(a) for a in given))
+
+
+def trust_text(addr: tuple[str, int | None]) -> str:
+    """``ip`` or ``ip:port`` (``[ip]:port`` for IPv6) of a trusted address."""
+    ip, port = addr
+    if port is None:
+        return ip
+    return f"[{ip}]:{port}" if ":" in ip else f"{ip}:{port}"
 
 
 def describe(sg: Signing | None, senders: tuple[Component, ...] = ()) -> str:

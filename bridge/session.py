@@ -366,8 +366,8 @@ def rights(k: Keys, insider: bool = False) -> dict[str, dict[str, list[str]]]:
     such forgeries)."""
     r = {
         "position": {"put": [k.reference, k.event("position"), k.metric("position")],
-                     "subscribe": [k.state, k.control]},
-        "attitude": {"put": [k.event("attitude"), k.metric("attitude"), k.gcs_down],
+                     "subscribe": [k.state, k.control, k.setpoint]},
+        "attitude": {"put": [k.event("attitude"), k.metric("attitude"), k.gcs_down, k.setpoint],
                      "subscribe": [k.reference, k.gcs_up]},
         "observer": {"put": [], "subscribe": [k.all]},
     }

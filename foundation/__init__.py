@@ -2,6 +2,7 @@
 
 * :mod:`foundation.config` -- the typed configuration (Table 1 defaults, TOML overrides).
 * :mod:`foundation.scenarios` -- the paper's scenarios as set-point functions (``Setpoint``).
+* :mod:`foundation.setpoints` -- a ground station's set points: the flight envelope, the plan they make.
 * :mod:`foundation.state` -- the state / control layout (eq. 3) and the prediction type.
 * :mod:`foundation.ticks` -- integer simulation time.
 * :mod:`foundation.stats` -- the one quantile summary.

@@ -300,6 +300,49 @@ class VerdictBounds:
         _validate(self, "verdict")
 
 
+@dataclass(frozen=True)
+class Home:
+    """Where the vehicle's local frame is on the Earth (``[home]``; docs/gcs.md): the origin of
+    world NED, on the ground. The ground station sees HOME_POSITION and GLOBAL_POSITION_INT from it
+    (a flat-Earth map of north/east metres onto latitude/longitude: exact enough for a flight of a
+    few hundred metres)."""
+
+    lat: float = param(47.397742, unit="deg", doc="latitude of the local origin (WGS84)", lo=-90.0, hi=90.0)
+    lon: float = param(8.545594, unit="deg", doc="longitude of the local origin (WGS84)", lo=-180.0, hi=180.0)
+    alt: float = param(488.0, unit="m", doc="altitude of the local origin above mean sea level", lo=-1000.0,
+                       hi=10000.0)
+
+    def __post_init__(self) -> None:
+        _validate(self, "home")
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Where a ground station may send the vehicle (``[envelope]``; docs/gcs.md): every set point
+    (offboard, take-off, landing, reposition, mission item) must lie in the box and ask for at
+    most ``speed``; the position stage's reference moves to a new set point at ``speed`` (or the
+    slower speed asked)."""
+
+    box_min: tuple[float, ...] = param((-10.0, -10.0, -5.0), unit="m", doc="least x, y, z (world NED; z down: "
+                                       "-5 is 5 m above home)", lo=-1e4, hi=1e4, length=3)
+    box_max: tuple[float, ...] = param((10.0, 10.0, 0.0), unit="m", doc="largest x, y, z (world NED; z = 0 is "
+                                       "home's ground)", lo=-1e4, hi=1e4, length=3)
+    speed: float = param(1.0, unit="m/s", doc="largest speed of the reference towards a set point", lo=0.0,
+                         lo_open=True, hi=20.0)
+    takeoff_altitude: float = param(1.0, unit="m", doc="take-off height above home when the command gives none",
+                                    lo=0.0, lo_open=True, hi=1e4)
+    reached: float = param(0.1, unit="m", doc="a set point is reached within this distance (and below a tenth "
+                           "of speed): take-off, landing and mission items complete then", lo=0.0, lo_open=True,
+                           hi=100.0)
+
+    def __post_init__(self) -> None:
+        _validate(self, "envelope")
+        for i, axis in enumerate("xyz"):
+            if self.box_min[i] >= self.box_max[i]:
+                raise ConfigError(f"[envelope] box_min[{i}] = {self.box_min[i]:g} must be below box_max[{i}] = "
+                                  f"{self.box_max[i]:g} (the box's {axis})")
+
+
 #: the keys of a plant mapping (the map file's, and ``[plant]``'s besides ``fmu`` and ``map``)
 PLANT_MAP_KEYS: tuple[str, ...] = ("inputs", "initial_state", "disturbance", "trust_scale", "names", "scale",
                                    "fmu_params")
@@ -393,6 +436,8 @@ class Config:
     sim: Sim = field(default_factory=Sim)
     verdict: VerdictBounds = field(default_factory=VerdictBounds)
     plant: PlantSection = field(default_factory=PlantSection)
+    home: Home = field(default_factory=Home)
+    envelope: Envelope = field(default_factory=Envelope)
 
     def __post_init__(self) -> None:
         if abs(self.sim.dt * 1e6 - self.sim.dt_us) > 1e-6:
@@ -433,7 +478,8 @@ class Config:
 
 
 _SECTIONS: dict[str, type] = {"airframe": Airframe, "position": PositionStage,
-                              "attitude": AttitudeStage, "sim": Sim, "verdict": VerdictBounds, "plant": PlantSection}
+                              "attitude": AttitudeStage, "sim": Sim, "verdict": VerdictBounds, "plant": PlantSection,
+                              "home": Home, "envelope": Envelope}
 
 
 def _plant_section(values: Mapping[str, Any], source: Path | None) -> PlantSection:

@@ -23,12 +23,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from bridge.messages import ControlMsg, StateMsg
+from bridge.messages import ControlMsg, SetpointMsg, StateMsg
 from foundation.config import Config
 from foundation.rejects import RejectCounter
 from foundation.runargs import RunMode
 from foundation.runend import control_fits
 from foundation.scenarios import Setpoint
+from foundation.setpoints import SetpointPlan, envelope_violation
 from foundation.state import PREDICTION_LATE, PREDICTION_UNCONVERGED, Prediction
 from foundation.window import TickWindow
 from position_ctrl.controller import PositionController
@@ -42,7 +43,12 @@ class PositionHandler:
     def __init__(self, cfg: Config, setpoint: Setpoint, mode: RunMode, preview: bool = True, *,
                  counter: RejectCounter | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
-        self.controller = PositionController(cfg, setpoint, preview)
+        #: the scenario's set points, then the ground station's (foundation.setpoints; without one: the scenario's)
+        self.plan = SetpointPlan(setpoint)
+        self.controller = PositionController(cfg, self.plan, preview)
+        self._setpoints: list[SetpointMsg] = []  #: accepted, waiting for their sample (by tick, then seq)
+        self._setpoint_seq = -1  #: the newest seq accepted
+        self.setpoints: list[dict[str, float | int | list[float]]] = []  #: those applied: at which tick, what
         self.mode = mode
         self.counter = counter if counter is not None else RejectCounter()
         #: realtime acceptance of states (a restarted stage joins the running flight through it)
@@ -126,7 +132,45 @@ class PositionHandler:
                 return None
         return self._solve(msg)
 
+    def on_setpoint(self, msg: SetpointMsg) -> None:
+        """A ground station's set point from the vehicle: kept until the first sample at or after its
+        tick, if it is inside the envelope, newer than the last (``seq``) and its tick one the stage
+        expects (from the acceptance window behind its newest state to one sample ahead of it); else
+        refused and counted (``envelope``, ``stale``, ``future``)."""
+        why = envelope_violation(self.cfg.envelope, msg.p, msg.speed)
+        if why is not None:
+            self.counter.reject("envelope", f"set point {msg.seq} for tick {msg.tick}: {why}")
+            return
+        if msg.seq <= self._setpoint_seq:
+            self.counter.reject("stale", f"set point {msg.seq}, after set point {self._setpoint_seq}")
+            return
+        newest, slack = self._newest, self.window.slack_ticks
+        if newest >= 0 and msg.tick < newest - slack:
+            self.counter.reject("stale", f"set point {msg.seq} for tick {msg.tick}, the newest state is tick {newest}")
+            return
+        if newest >= 0 and msg.tick > newest + slack + self.cfg.ticks_p:
+            self.counter.reject("future", f"set point {msg.seq} for tick {msg.tick}, the newest state is tick "
+                                          f"{newest}")
+            return
+        self._setpoint_seq = msg.seq
+        self._setpoints.append(msg)
+        self._setpoints.sort(key=lambda m: (m.tick, m.seq))
+
+    def _apply_setpoints(self, tick: int) -> None:
+        """The set points due at the sample ``tick`` (theirs at or before it), in order: the plan moves on from here."""
+        due = self._setpoints
+        while due and due[0].tick <= tick:
+            sp = due.pop(0)
+            t0 = tick * self.cfg.sim.dt
+            self.plan.apply(t0, sp.p, sp.yaw, sp.speed)
+            self.setpoints.append({"tick": tick, "seq": sp.seq, "t0": t0, "p": sp.p.tolist(), "yaw": sp.yaw,
+                                   "speed": sp.speed})
+            self.events.append(f"t = {t0:.3f} s: set point {sp.seq} ({', '.join(f'{v:.2f}' for v in sp.p)}) m "
+                               f"from the ground station, at {sp.speed:g} m/s")
+
     def _solve(self, msg: StateMsg) -> Prediction:
+        if self._setpoints:
+            self._apply_setpoints(msg.tick)
         pred = self.controller.step(msg.tick, msg.x)
         self.solve_ms.append(pred.solve_ms)
         info = self.controller.ocp.info

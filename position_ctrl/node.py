@@ -45,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     relay = PositionRelay(rt, h, ticks_for(spec.config, spec.run_duration), publisher(session, keys.reference),
                           publisher(session, keys.metric("position")))
     rt.route(ZenohLink(session, keys.control, rt), relay.on_controls)
+    rt.route(ZenohLink(session, keys.setpoint, rt), relay.on_setpoints)  # the ground station's, from the vehicle
     rt.route(ZenohLink(session, keys.state, rt, spec.impairment("position")), relay.on_states)  # -> references
     rt.watch(relay.bridge)
     rt.events(h.events)

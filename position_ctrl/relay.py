@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from bridge.messages import ControlMsg, StateMsg, encode, try_decode
+from bridge.messages import ControlMsg, SetpointMsg, StateMsg, encode, try_decode
 from foundation import service
 from foundation.record import Column
 from foundation.runtime import Outcome, Runtime
@@ -74,6 +74,13 @@ class PositionRelay:
                 else:
                     self.counter.reject("control", why)
 
+    def on_setpoints(self, batch: Sequence[bytes]) -> None:
+        """The ground station's set points, as the vehicle accepted them: the handler keeps each for its sample."""
+        for data in batch:
+            msg = try_decode(data, self.counter, SetpointMsg)
+            if msg is not None:
+                self.h.on_setpoint(msg)
+
     def on_states(self, batch: Sequence[bytes]) -> None:
         """Every state, in order (the acceptance window decides, not the newest arrival)."""
         self.bridge.seen()
@@ -91,6 +98,7 @@ class PositionRelay:
         stats = {"service": "position", "mode": h.mode, "solve_ms": summary(h.solve_ms),
                  "solves": len(h.solve_ms), "solver_failures": h.solver_failures,
                  "overruns": h.overruns, "events": h.events, "rejected": self.counter.counts(),
+                 "setpoints": h.setpoints,
                  "host": self.rt.host_record()}
         service.publish_summary(self.put_metrics, self.rt.spec, "position", stats)
         self.rt.log(f"stopping ({end.reason}); {len(h.solve_ms)} solves, {h.solver_failures} not converged, "

@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: the plant is the clock master (deterministic); realtime: wall-clock paced")
     p.add_argument("--gcs", nargs="?", const="udpout:127.0.0.1:14550", default=None, metavar="ENDPOINT",
                    help="forward telemetry to a ground station (default udpout:127.0.0.1:14550)")
+    p.add_argument("--gcs-trust", action="append", default=[], metavar="ADDR",
+                   help="let the ground station at ADDR (IP or IP:PORT; repeatable) steer the vehicle without "
+                        "signing: a local tool that cannot sign (docs/gcs.md); logged, and in metrics.json")
     p.add_argument("--inject", action="append", default=[], metavar="FAULT[@T]",
                    help="inject a fault at simulation time T s (repeatable): kill:STAGE@T, stop:STAGE:SECONDS@T, "
                    "restart:STAGE@T, loss:P, delay:MS, forge:actuator-future@T, forge:state-future@T, "
@@ -206,6 +209,8 @@ def cmd_sim(ns: argparse.Namespace, out: TextIO) -> int:
 def _service_extra(ns: argparse.Namespace) -> dict[str, list[str]]:
     """The services' own flags from ``run``'s: the ground station, CPU pinning, realtime priority."""
     extra: dict[str, list[str]] = {"bridge": ["--gcs", ns.gcs]} if ns.gcs else {}
+    for addr in ns.gcs_trust:
+        extra.setdefault("bridge", []).extend(["--gcs-trust", addr])
     pins = realtime.pinning() if ns.pin_cpus else {}
     for s in ("plant", "attitude"):
         flags = (["--cpu", ",".join(map(str, sorted(pins[s])))] if s in pins else []) + (
@@ -227,6 +232,11 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
         from bridge.mavlink_udp import parse_endpoint
 
         parse_endpoint(ns.gcs)
+    if ns.gcs_trust:  # and an address to trust that is none
+        from bridge.security import parse_trust
+
+        for addr in ns.gcs_trust:
+            parse_trust(addr)
     injected = tuple(faults_mod.parse(f) for f in ns.inject)  # and a bad fault
     loss, delay = faults_mod.wire_settings(injected)
     spec = dataclasses.replace(spec, loss=loss, delay_ms=delay)

@@ -32,7 +32,9 @@ import numpy as np
 from foundation import hops, scenarios, verdict
 from foundation.errors import RunError
 from foundation.runargs import RunSpec
+from foundation.scenarios import Setpoint
 from foundation.service import write_json
+from foundation.setpoints import SetpointPlan
 from foundation.stats import summary
 from model import quadrotor
 from quadcascade import flightlog, host, metrics, report
@@ -66,6 +68,18 @@ def _rejections(stats: dict[str, Any], link: str | None = None) -> int:
     return sum(total(v) for k, v in rejected.items() if k != GCS_LINK)
 
 
+def steered(setpoint: Setpoint, position: dict[str, Any]) -> Setpoint:
+    """The set points the run flew: the scenario's, then those a ground station sent that the position
+    stage applied (``position.json`` ``setpoints``, each from the sample that took it; docs/gcs.md)."""
+    applied = position.get("setpoints") or []
+    if not isinstance(applied, list) or not applied:
+        return setpoint
+    plan = SetpointPlan(setpoint)
+    for sp in applied:
+        plan.apply(float(sp["t0"]), sp["p"], float(sp["yaw"]), float(sp["speed"]))
+    return plan
+
+
 def load_run(spec: RunSpec, out: Path, plant_name: str = "builtin") -> RunResult:
     """The plant's record in ``out`` (and the attitude stage's controls) as a :class:`RunResult`."""
     try:
@@ -78,7 +92,7 @@ def load_run(spec: RunSpec, out: Path, plant_name: str = "builtin") -> RunResult
             U = controls_per_tick(spec.config, len(omega), data["ticks"], data["U"])
     except (OSError, KeyError, ValueError):  # no record of the controller: the wrench the motors produced
         U = np.array([quadrotor.control_from_motor_speeds(spec.config.airframe, w) for w in omega]).reshape(-1, 4)
-    p_ref, _ = scenarios.get(spec.scenario).setpoint(t)
+    p_ref, _ = steered(scenarios.get(spec.scenario).setpoint, _read_json(out / "position.json"))(t)
     return RunResult(scenario=spec.scenario, controller=spec.controller, config=spec.config, seed=spec.seed,
                      sigma=spec.sigma, preview=spec.preview, ticks=ticks, t=t, X=X, P_ref=p_ref, U=U, omega=omega,
                      solve_ms={}, plant_name=plant_name)
@@ -181,6 +195,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
                                                  disarmed=_disarmed(plant), host=host_figures))
     m["rejected_inputs"] = rejected
     m["rejected_gcs"] = rejected_gcs
+    m["gcs_trust"] = bridge.get("gcs_trust", [])  # the addresses let steer unsigned (--gcs-trust)
     m["zenoh_refused"] = zenoh_refused  # sessions the router refused (bridge.sessions_log): not the flight's
     m["zenoh_sessions"] = sessions
     m["position_overruns"] = run_counts.overruns

@@ -210,7 +210,7 @@ def test_heartbeats() -> None:
     hb = {c.name: wire([mm.heartbeat(c, armed=True)], mc.MavCodec(c))[0] for c in
           (mm.PLANT, mm.ATTITUDE_CTRL, mm.BRIDGE)}
     a = hb["attitude_ctrl"]
-    assert a.type == mavlink.MAV_TYPE_QUADROTOR and a.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
+    assert a.type == mavlink.MAV_TYPE_QUADROTOR and a.autopilot == mavlink.MAV_AUTOPILOT_PX4
     assert a.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and a.get_srcComponent() == 1
     assert hb["plant"].autopilot == mavlink.MAV_AUTOPILOT_INVALID and hb["plant"].base_mode == 0
     assert hb["bridge"].type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER

@@ -23,6 +23,7 @@ from bridge.messages import (
     WIRE,
     ActuatorMsg,
     ControlMsg,
+    SetpointMsg,
     StateMsg,
     decode,
     encode,
@@ -107,7 +108,7 @@ def test_sizes_and_layout() -> None:
     assert len(encode(reference_msg(30))) == reference_size(30) == 48 + 8 * (26 + 17 * 30)
     assert len(encode(ControlMsg(5000, CONTROL_COMPLETE, 5000))) == CONTROL_SIZE == 32
     data = encode(state_msg())
-    assert data[:2] == b"QC" and data[2] == 1 and data[3] == VERSION == 3
+    assert data[:2] == b"QC" and data[2] == 1 and data[3] == VERSION == 4
 
 
 def test_decoded_arrays_are_read_only_and_messages_frozen() -> None:
@@ -189,6 +190,7 @@ def _patch(data: bytes, offset: int, fmt: str, value: object) -> bytes:
 def bad_inputs() -> list[tuple[str, bytes]]:
     s, r, a = encode(state_msg()), encode(reference_msg(5)), encode(actuator_msg())
     c = encode(ControlMsg(5000, CONTROL_COMPLETE, 5000))
+    sp = encode(SetpointMsg(300, 2, np.array([1.0, 2.0, -1.0]), 0.0, 1.0))
     n5 = 5
     x_row = 48 + 8 * 13  # first row of X in a Prediction
     cases: list[tuple[str, bytes]] = [
@@ -233,6 +235,10 @@ def bad_inputs() -> list[tuple[str, bytes]]:
         ("sample_time", _patch(r, 24, "<d", -0.3)),
         ("solve_time", _patch(r, 32, "<d", -1.0)),
         ("motor_speed", _patch(a, 32 + 8, "<d", -1.0)),
+        ("speed", _patch(sp, len(sp) - 8, "<d", 0.0)),  # a set point's speed must be > 0
+        ("nonfinite", _patch(sp, 24, "<d", float("nan"))),  # its x
+        ("version", sp[:3] + bytes([3]) + sp[4:]),  # before SetpointMsg
+        ("size", sp[:-8]),
     ]
     return cases
 

@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from bridge import mavlink_mapping as mav
-from bridge import relay
+from bridge import relay, security
 from bridge.mavlink_codec import MavCodec
 from bridge.mavlink_mapping import mavlink
 from bridge.relay import GroundStation
@@ -36,9 +36,9 @@ class Clock:
 class Station:
     """A GroundStation listening on a free loopback port, and ground stations' sockets talking to it."""
 
-    def __init__(self) -> None:
+    def __init__(self, trust: list[str] | None = None) -> None:
         self.clock = Clock()
-        ns = argparse.Namespace(gcs="udpin:127.0.0.1:0", gcs_key=None)
+        ns = argparse.Namespace(gcs="udpin:127.0.0.1:0", gcs_key=None, gcs_trust=trust or [])
         self.gs = GroundStation(ns, 1000, get("hover").setpoint, clock=self.clock)
         self.up: list[bytes] = []
         self.gs.put_up = self.up.append
@@ -190,3 +190,46 @@ def test_an_unsigned_arm_is_denied_with_a_reason_and_mavftp_is_not_supported(st:
     gcs.settimeout(0.3)
     with pytest.raises(TimeoutError):  # nothing more: the UNSUPPORTED came alone
         replies(gcs, 1)
+
+
+def test_a_trusted_address_steers_unsigned_every_other_is_denied_and_counted() -> None:
+    """``--gcs-trust`` (issue 23): the frames of a trusted address go up marked trusted, commands and
+    all; the same command from another port of the host is denied and counted, as ever."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    st = Station([f"127.0.0.1:{port}"])
+    try:
+        assert "TRUSTED to steer unsigned: 127.0.0.1:" + str(port) in st.gs.describe()
+        trusted = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        trusted.bind(("127.0.0.1", port))
+        st.socks.append(trusted)
+        other = st.client()
+        takeoff = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, float("nan"),
+                                                       0, 0, float("nan"))
+        count = mavlink.MAVLink_mission_count_message(1, 1, 2)
+        trusted.sendto(MavCodec(GCS).pack(takeoff, count), st.addr)
+        st.pump()
+        assert [u[0] for u in st.up] == [mav.UP_TRUSTED, mav.UP_TRUSTED] and st.gs.counter.counts() == {}
+        assert [m.get_type() for m in MavCodec(GCS).parse(st.up[0][1:])] == ["COMMAND_LONG"]
+        other.sendto(MavCodec(GCS).pack(takeoff, count), st.addr)
+        st.pump()
+        assert len(st.up) == 2 and st.gs.counter.counts() == {"mavlink_unsigned_command": 2}
+        assert sorted(m.get_type() for m in replies(other, 2)) == ["COMMAND_ACK", "STATUSTEXT"]
+        rec = st.gs.record()
+        assert rec["gcs_trust"] == [f"127.0.0.1:{port}"] and rec["gcs_trusted"] == {"datagrams": 1, "relayed": 2}
+    finally:
+        st.close()
+
+
+@pytest.mark.parametrize(("text", "want"), [("127.0.0.1", ("127.0.0.1", None)), ("10.0.0.2:14550", ("10.0.0.2", 14550)),
+                                            ("::1", ("::1", None)), ("[::1]:14550", ("::1", 14550))])
+def test_trusted_addresses_are_ip_addresses(text: str, want: tuple[str, int | None]) -> None:
+    assert security.parse_trust(text) == want
+
+
+@pytest.mark.parametrize("text", ["localhost", "127.0.0.1:0", "127.0.0.1:99999", "1.2.3", "[::1]x"])
+def test_a_trusted_address_that_is_none_is_a_usage_error(text: str) -> None:
+    with pytest.raises(security.TrustError):
+        security.parse_trust(text)

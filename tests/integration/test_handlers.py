@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from attitude_ctrl.handler import AttitudeHandler
-from bridge.messages import ActuatorMsg, StateMsg
+from bridge.messages import ActuatorMsg, SetpointMsg, StateMsg
 from foundation.config import Config
 from foundation.scenarios import get
 from foundation.state import Prediction, hover_state
@@ -14,6 +14,7 @@ from model import quadrotor
 from plant.handler import PlantHandler
 from plant.simulator import BuiltinPlant
 from position_ctrl.handler import PositionHandler
+from position_ctrl.reference import reference_trajectory
 
 
 def hover_state_msg(tick: int) -> StateMsg:
@@ -175,3 +176,25 @@ def test_resampling_ahead_of_the_next_step_changes_no_command(cfg: Config) -> No
     with_prepare = fly(True)
     assert len(with_prepare) > cfg.ticks_p // cfg.ticks_a  # across a new reference
     assert with_prepare == fly(False)
+
+
+def test_a_ground_station_set_point_applies_at_the_first_sample_at_or_after_its_tick(cfg: Config) -> None:
+    """The vehicle's SetpointMsg (docs/gcs.md): kept until its sample, in tick order, checked again
+    against the envelope; the reference then leads to it (the preview's last point nearer it)."""
+    pos = PositionHandler(cfg, get("hover").setpoint, "lockstep")
+    tp = cfg.ticks_p
+    assert pos.on_state(hover_state_msg(0)) is not None
+    pos.on_setpoint(SetpointMsg(tp + 1, 0, np.array([1.0, 0.0, -1.0]), 0.0, 1.0))  # between two samples
+    pos.on_setpoint(SetpointMsg(tp + 1, 0, np.array([5.0, 0.0, -1.0]), 0.0, 1.0))  # the same seq again: stale
+    pos.on_setpoint(SetpointMsg(tp, 1, np.array([20.0, 0.0, -1.0]), 0.0, 1.0))  # outside the box
+    pos.on_setpoint(SetpointMsg(50 * tp, 2, np.array([0.0, 1.0, -1.0]), 0.0, 1.0))  # far beyond the window
+    assert pos.counter.counts() == {"stale": 1, "envelope": 1, "future": 1}
+    assert pos.on_state(hover_state_msg(tp)) is not None and pos.setpoints == []  # tick tp < tp + 1: not yet
+    ref = pos.on_state(hover_state_msg(2 * tp))
+    assert ref is not None and [s["tick"] for s in pos.setpoints] == [2 * tp]
+    t0 = 2 * tp * cfg.sim.dt
+    assert np.allclose(pos.plan.at(t0)[0], 0.0) and np.allclose(pos.plan.at(t0 + 10.0)[0], (1.0, 0.0, -1.0))
+    # the reference moves towards it at 1 m/s (the preview of the solve at 2 tp: N h_p = 9 s ahead)
+    X_ref, _ = reference_trajectory(pos.plan, t0, cfg.position.N, cfg.position.h, cfg.airframe)
+    assert np.allclose(X_ref[0, :3], 0.0) and np.allclose(X_ref[2, :3], 0.6 * np.array([1, 0, -1]) / np.sqrt(2))
+    assert np.allclose(X_ref[-1, :3], (1.0, 0.0, -1.0))

@@ -121,7 +121,7 @@ def test_the_parameter_protocol_lists_reads_and_keeps_parameters_read_only(cfg: 
 def test_arming_is_honoured_only_signed_and_a_disarm_in_flight_must_be_forced(cfg: Config) -> None:
     v = vehicle.Vehicle(cfg)
     hb = v.heartbeat()
-    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC,
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
                                                        vehicle.CUSTOM_MODE_AUTO)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
     assert v.heartbeat(degraded=True).system_status == mavlink.MAV_STATE_CRITICAL
@@ -142,11 +142,11 @@ def test_arming_is_honoured_only_signed_and_a_disarm_in_flight_must_be_forced(cf
     assert mav.armed_by_tick(hil, cfg.sim.dt_us) == {7: False}
     [ack] = ask(v, arm_cmd(True))
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED and v.armed and v.output(cmd) is cmd
-    [ack] = ask(v, mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 5))
+    [ack] = ask(v, mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0))
     assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
     assert len(v.events) == 2 and "tick 500" in v.events[0] and "disarmed" in v.events[0]
     sys_status = MavCodec(GCS).parse(v.beat(1.0)[1])
-    assert [m.get_type() for m in sys_status] == ["HEARTBEAT", "SYS_STATUS"]
+    assert [m.get_type() for m in sys_status] == ["HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION"]
 
 
 def test_malformed_ground_station_input_is_counted_never_raised(cfg: Config) -> None:
@@ -393,7 +393,7 @@ def test_a_listener_sees_the_vehicle_heartbeat_at_1_hz_the_telemetry_the_paramet
     assert phase == "disarmed", (phase, sorted(seen))
     # the vehicle's heartbeat: component 1, a quadrotor with a generic autopilot, once a second
     armed_beats = [(t, b) for t, b in beats if t_disarm is None or t < t_disarm]
-    assert all((b.type, b.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC) for _, b in beats)
+    assert all((b.type, b.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4) for _, b in beats)
     period = (armed_beats[-1][0] - armed_beats[0][0]) / (len(armed_beats) - 1)
     assert 1 / 1.3 <= period <= 1 / 0.7, period
     assert all(b.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED for _, b in armed_beats)
