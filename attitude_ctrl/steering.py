@@ -141,18 +141,21 @@ class Steering:
 
     # -- set points --------------------------------------------------------------------------------
     def _go(self, goal: np.ndarray, yaw: float, speed: float | None = None) -> str | None:
-        """Send the set point ``goal`` (yaw NaN: keep) if the envelope allows it; else why not."""
+        """Send the set point ``goal`` (yaw NaN: keep) if the envelope allows it; else why not. Not before
+        the first state: the flight (and the position stage that takes set points) has not begun."""
+        if self.tick is None:
+            return "no state yet: the flight has not begun"
         why = envelope_violation(self.env, goal, speed)
         if why is not None:
             return why
         yaw = yaw if math.isfinite(yaw) else (self.yaw if self.goal is not None else self._yaw_now())
         ticks_p = self.cfg.ticks_p
-        tick = 0 if self.tick is None else (self.tick // ticks_p + 1) * ticks_p
+        tick = (self.tick // ticks_p + 1) * ticks_p
         speed = self.env.speed if speed is None else speed
         self.goal, self.yaw, self._phase_reached = np.array(goal, dtype=float), float(yaw), False
         self.publish(SetpointMsg(tick, self.seq, self.goal, self.yaw, float(speed)))
         self.sent.append({"tick": tick, "seq": self.seq, "p": self.goal.tolist(), "yaw": self.yaw,
-                          "speed": float(speed), "mode": self.mode})
+                          "speed": float(speed)})
         self.seq += 1
         return None
 
