@@ -1,17 +1,19 @@
 """The flight controller's vehicle: MAVLink system 1, component 1 (the attitude stage), docs/gcs.md.
 
 The attitude stage is the flight controller (:data:`bridge.mavlink_mapping.ATTITUDE_CTRL`,
-MAV_COMP_ID_AUTOPILOT1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC). :class:`Vehicle` is its
+MAV_COMP_ID_AUTOPILOT1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4: its modes are PX4's custom modes). :class:`Vehicle` is its
 behaviour towards a ground station, without sockets (the messages are built and read by
 :mod:`bridge.mavlink_mapping`):
 
-* **HEARTBEAT** (1 Hz, :meth:`Vehicle.heartbeat`): ``base_mode`` = HIL | STABILIZE | GUIDED |
-  AUTO | CUSTOM_MODE (+ SAFETY_ARMED when armed), ``custom_mode`` = :data:`CUSTOM_MODE_AUTO`
-  (the vehicle flies its scenario; 3 is the number MAVProxy names "AUTO" for multirotors);
+* **HEARTBEAT** (1 Hz, and at once on a change of mode, :meth:`Vehicle.heartbeat`): ``base_mode`` =
+  HIL | STABILIZE | GUIDED | AUTO | CUSTOM_MODE (+ SAFETY_ARMED when armed), ``custom_mode`` the
+  PX4 flight mode of :class:`attitude_ctrl.steering.Steering` (AUTO.MISSION,
+  :data:`CUSTOM_MODE_AUTO`, while it flies its scenario);
   ``system_status`` STANDBY (disarmed), ACTIVE (armed), CRITICAL (armed, but flying on a lost
   reference or without fresh states).
-* **SYS_STATUS** (1 Hz, :meth:`Vehicle.sys_status`): the control loops present / enabled /
-  healthy, the RTI's load, refused inputs.
+* **SYS_STATUS** (1 Hz, :meth:`Vehicle.sys_status`): the control loops and sensors present / enabled /
+  healthy, the pre-arm check (MAVSDK's "armable"), the RTI's load, refused inputs; with it
+  EXTENDED_SYS_STATE (the landed state) and HOME_POSITION (``[home]``).
 * **Parameters** (:func:`param_table`): the configuration the services fly
   (``[airframe]``, ``[position]``, ``[attitude]``, ``[sim]``), as float32 PARAM_VALUEs with ids
   of at most 16 characters (``AF_MASS``, ``POS_Q_Z``, ``ATT_R_TX``, ``SIM_CMD_TMO``...).
@@ -19,11 +21,12 @@ behaviour towards a ground station, without sockets (the messages are built and 
   (:meth:`Vehicle.paced`: one list per source at a time, at most one a second), PARAM_REQUEST_READ
   one by index or id. They are **read-only**: PARAM_SET on a signed link is answered with the
   current value and a STATUSTEXT; unsigned it is refused (at the bridge already).
-* **COMMAND_LONG** MAV_CMD_COMPONENT_ARM_DISARM, honoured only from a signed link, answered
-  with COMMAND_ACK: the arm/disarm state machine. The vehicle is always airborne (there is no
-  ground), so a disarm needs the force value ``param2 = 21196`` (as PX4 and ArduPilot require
-  in flight); disarmed, the stage sends zero motor commands without
-  ``MAV_MODE_FLAG_SAFETY_ARMED`` and the plant idles the motors. Other commands:
+* **COMMAND_LONG** MAV_CMD_COMPONENT_ARM_DISARM, honoured only from a signed link or a trusted
+  address (the gcs/up flags), answered with COMMAND_ACK: the arm/disarm state machine. In the air
+  a disarm needs the force value ``param2 = 21196`` (as PX4 and ArduPilot require); on the ground
+  it does not; disarmed, the stage sends zero motor commands without
+  ``MAV_MODE_FLAG_SAFETY_ARMED`` and the plant idles the motors. The steering commands, offboard
+  set points and the mission protocol: :class:`attitude_ctrl.steering.Steering`. Other commands:
   MAV_RESULT_UNSUPPORTED. MAVFTP: a NAK "unknown command" (no file server; the bridge answers it first).
 * **Its share of the loop** (:class:`VehicleQueue`): a bounded queue of gcs/up payloads, a few
   answered per pass, the parameter lists paced (docs/gcs.md, "A flood degrades the ground

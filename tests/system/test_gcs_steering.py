@@ -1,0 +1,276 @@
+"""Steering the vehicle from real ground-station software (issue 23, docs/gcs.md), slow: a realtime
+``quadcascade run --gcs --gcs-trust 127.0.0.1`` flown by MAVSDK (PyPI ``mavsdk``, its library in
+process) and by MAVProxy (a mission: ``wp load``, ``mode MISSION``), on a trusted address; the
+refusals (an untrusted address, a set point outside the envelope, a malformed mission item) leave
+the flight as it was.
+
+Until the plant has a ground (the ``gcs`` scenario) the vehicle starts hovering at home's ground
+level (the ``hover`` scenario): take-off is a climb, landing a descent to z = 0, where it hovers;
+so these runs end armed (a disarm there would drop it: the ``gcs`` scenario's test will disarm).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bridge import mavlink_mapping as mav
+from bridge.mavlink_codec import MavCodec
+from bridge.mavlink_mapping import mavlink
+from foundation.config import Config
+from quadcascade.launch import free_ports
+
+AT_REST_M = 0.2  #: the flown track at rest within this of the commanded point (issue 23)
+GCS = mav.Component("gcs", 255, mavlink.MAV_COMP_ID_MISSIONPLANNER, mavlink.MAV_TYPE_GCS,
+                    mavlink.MAV_AUTOPILOT_INVALID)
+
+
+def start_run(out: Path, port: int, duration: float, *trust: str) -> subprocess.Popen[str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("QC_")}
+    flags = [f for a in trust for f in ("--gcs-trust", a)]
+    return subprocess.Popen([sys.executable, "-m", "quadcascade", "run", "--mode", "realtime", "--scenario", "hover",
+                             "--duration", str(duration), "--gcs", f"udpout:127.0.0.1:{port}", *flags,
+                             "--out", str(out), "--json"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def finish(run: subprocess.Popen[str], out: Path) -> tuple[int, dict[str, Any], str]:
+    _, err = run.communicate(timeout=300)
+    assert "Traceback" not in err, err[-3000:]
+    return run.returncode, json.loads((out / "metrics.json").read_text()), err
+
+
+def track(out: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's record: times (s) and positions (m, world NED)."""
+    with np.load(out / "plant.npz") as d:
+        return d["t"], d["X"][:, :3]
+
+
+def wait(cond: Any, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+@pytest.mark.slow
+def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path: Path) -> None:
+    """MAVSDK: connect, see health and position, arm, take off to 1 m, go to a point 2 m away
+    (goto_location), land; the run's verdict ok, the track at rest within 0.2 m of each point."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action, ActionResult
+    from mavsdk.plugins.telemetry import Telemetry
+
+    cfg = Config()
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    out = tmp_path / "run"
+    modes: list[str] = []
+    assert int(sdk.add_any_connection(f"udpin://127.0.0.1:{port}")) == 0
+    run = start_run(out, port, 60.0, "127.0.0.1")
+    try:
+        system = sdk.first_autopilot(90.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        telemetry, action = Telemetry(system), Action(system)
+        telemetry.subscribe_flight_mode(lambda *a: modes.append(str(a[-1])))
+        pv: list[Any] = []
+        telemetry.subscribe_position_velocity_ned(lambda p: pv.append(p))
+        wait(lambda: telemetry.health().is_armable and telemetry.health().is_global_position_ok
+             and telemetry.health().is_home_position_ok, 60.0, "health: armable, global position and home ok")
+        home = telemetry.home()
+        assert abs(home.latitude_deg - cfg.home.lat) < 1e-6 and abs(home.absolute_altitude_m - cfg.home.alt) < 0.01
+        wait(lambda: len(pv) > 10, 30.0, "positions")
+        ok = ActionResult.SUCCESS
+        assert action.arm() == ok  # armed already (the hover scenario flies): accepted
+
+        def settled(goal: tuple[float, float, float]) -> bool:
+            p = pv[-1]
+            return (math.dist((p.position.north_m, p.position.east_m, p.position.down_m), goal) < AT_REST_M / 2
+                    and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s, p.velocity.down_m_s) < 0.05)
+
+        def at_rest(phase: str, goal: tuple[float, float, float], timeout: float = 20.0) -> None:
+            wait(lambda: settled(goal), timeout, f"{phase}: at rest at {goal}")
+
+        assert action.takeoff() == ok  # MAVSDK sends no altitude (NaN): [envelope] takeoff_altitude, 1 m
+        at_rest("takeoff", (0.0, 0.0, -1.0))
+        lat, lon, alt = mav.ned_to_global((2.0, 0.0, -1.0), cfg.home)
+        assert action.goto_location(lat, lon, alt, 0.0) == ok
+        at_rest("goto", (2.0, 0.0, -1.0))
+        assert action.land() == ok
+        at_rest("land", (2.0, 0.0, 0.0))
+        telemetry.destroy()
+        action.destroy()
+    finally:
+        rc, m, err = finish(run, out)
+        sdk.destroy()
+    assert "TRUSTED to steer unsigned: 127.0.0.1" in err and m["gcs_trust"] == ["127.0.0.1"]
+    for mode in ("TAKEOFF", "HOLD", "LAND"):
+        assert any(mode in x.upper() for x in modes), modes
+    t, p = track(out)
+    sp = json.loads((out / "position.json").read_text())["setpoints"]
+    commanded = [(0.0, 0.0, -1.0), (2.0, 0.0, -1.0), (2.0, 0.0, 0.0)]
+    # MAVSDK may first switch to HOLD (a set point where the vehicle is: the origin); then the three commands
+    assert all(math.dist(s["p"], (0.0, 0.0, 0.0)) < 0.05 for s in sp[:-3]), sp
+    assert [pytest.approx(s["p"], abs=0.01) for s in sp[-3:]] == commanded, sp
+    ends = [*(s["t0"] for s in sp[-2:]), float(t[-1])]
+    for goal, end in zip(commanded, ends, strict=True):
+        window = (t > end - 0.5) & (t <= end)  # the last 0.5 s before the next command (the run's end)
+        err_m = float(np.linalg.norm(p[window] - np.array(goal), axis=1).max())
+        print(f"at rest before {end:.2f} s: within {err_m:.3f} m of {goal}")
+        assert err_m < AT_REST_M, (goal, err_m)
+    assert m["rejected_inputs"] == 0 and m["complete"], m["services"]["bridge"]
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+
+
+class Link:
+    """A pymavlink-free ground station on a UDP port: the vehicle's frames in, ours out."""
+
+    def __init__(self, port: int | None = None) -> None:
+        self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.s.bind(("127.0.0.1", port or 0))
+        self.s.settimeout(0.2)
+        self.port = self.s.getsockname()[1]
+        self.rx, self.tx = MavCodec(GCS), MavCodec(GCS)
+        self.addr: Any = None
+        self.msgs: list[tuple[float, Any]] = []
+        self.stop = False
+        self.t = threading.Thread(target=self._read, daemon=True)
+        self.t.start()
+
+    def _read(self) -> None:
+        while not self.stop:
+            try:
+                data, self.addr = self.s.recvfrom(65535)
+            except (TimeoutError, OSError):
+                continue
+            now = time.monotonic()
+            self.msgs += [(now, m) for m in self.rx.parse(data)]
+
+    def of(self, typ: str) -> list[Any]:
+        return [m for _, m in self.msgs if m.get_type() == typ]
+
+    def send(self, *msgs: Any, to: Any = None) -> None:
+        self.s.sendto(self.tx.pack(*msgs), to or self.addr)
+
+    def close(self) -> None:
+        self.stop = True
+        self.t.join(2)
+        self.s.close()
+
+
+@pytest.mark.slow
+def test_refusals_are_answered_with_their_reason_counted_and_leave_the_flight_as_it_was(tmp_path: Path) -> None:
+    """An unsigned command from an untrusted address, a set point outside the envelope, a mission
+    with a malformed item: each refused with its reason (COMMAND_ACK / MISSION_ACK and a STATUSTEXT),
+    counted (``rejected_gcs``), and the flight unaffected (no set point sent, the verdict ok)."""
+    cfg = Config()
+    trusted = Link()
+    out = tmp_path / "run"
+    run = start_run(out, trusted.port, 25.0, f"127.0.0.1:{trusted.port}")
+    untrusted = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the same host, another port: not trusted
+    untrusted.bind(("127.0.0.1", 0))
+    try:
+        wait(lambda: len(trusted.of("LOCAL_POSITION_NED")) > 20, 90.0, "the flight's telemetry")
+        takeoff = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan,
+                                                       0, 0, math.nan)
+        untrusted.sendto(MavCodec(GCS).pack(takeoff), trusted.addr)  # answered to the link's endpoint (udpout)
+        wait(lambda: trusted.of("COMMAND_ACK"), 10.0, "the untrusted take-off's COMMAND_ACK")
+        lat, lon, alt = mav.ned_to_global((15.0, 0.0, -1.0), cfg.home)
+        trusted.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_REPOSITION, 0, -1, 0, 0,
+                                                          math.nan, lat, lon, alt))
+        trusted.send(mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 0.0, 0.0, -7.0, 0, 0, 0, 0, 0, 0, 0, 0))
+        trusted.send(mavlink.MAVLink_mission_count_message(1, 1, 2))
+        wait(lambda: trusted.of("MISSION_REQUEST_INT"), 10.0, "the request of item 0")
+        la, lo, _ = mav.ned_to_global((1.0, 0.0, -1.0), cfg.home)
+        trusted.send(mavlink.MAVLink_mission_item_int_message(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                              mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, math.nan,
+                                                              round(la * 1e7), round(lo * 1e7), 1.0))
+        wait(lambda: len(trusted.of("MISSION_REQUEST_INT")) >= 2, 10.0, "the request of item 1")
+        trusted.send(mavlink.MAVLink_mission_item_int_message(1, 1, 1, mavlink.MAV_FRAME_LOCAL_NED,
+                                                              mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                                              10000, 0, -1.0))
+        wait(lambda: trusted.of("MISSION_ACK"), 10.0, "the MISSION_ACK")
+        time.sleep(1.0)
+    finally:
+        rc, m, _ = finish(run, out)
+        trusted.close()
+        untrusted.close()
+    acks = [(a.command, a.result) for a in trusted.of("COMMAND_ACK")]
+    assert acks == [(mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_DENIED),
+                    (mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_RESULT_DENIED)], acks
+    assert [a.type for a in trusted.of("MISSION_ACK")] == [mavlink.MAV_MISSION_UNSUPPORTED_FRAME]
+    texts = [t.text for t in trusted.of("STATUSTEXT")]
+    assert any("box_max[0] = 10" in t for t in texts) and any("box_min[2] = -5" in t for t in texts), texts
+    assert any("item 1: frame 1" in t for t in texts) and any("unsigned" in t for t in texts), texts
+    att = m["services"]["attitude"]
+    assert att["rejected"]["gcs"] == {"command": 1, "envelope": 1, "mission_item": 1}, att["rejected"]
+    assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_unsigned_command": 1}
+    assert m["rejected_gcs"] == 4 and m["rejected_inputs"] == 0
+    assert att["vehicle"]["setpoints"] == [] and att["vehicle"]["mode"] == "MISSION"  # the flight as it was
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+
+
+WPL = "QGC WPL 110\n{}\n"  #: MAVProxy's waypoint file: seq current frame command p1 p2 p3 p4 lat lon alt autocontinue
+
+
+def waypoints(cfg: Config, items: list[tuple[int, tuple[float, float, float]]]) -> str:
+    lines = []
+    for seq, (command, p) in enumerate(items):
+        lat, lon, _ = mav.ned_to_global(p, cfg.home)
+        lines.append(f"{seq}\t0\t{mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}\t{command}\t0\t0\t0\t0\t{lat:.8f}\t{lon:.8f}"
+                     f"\t{-p[2]:.3f}\t1")
+    return WPL.format("\n".join(lines))
+
+
+@pytest.mark.slow
+def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_in_mode_mission(tmp_path: Path) -> None:
+    """MAVProxy (``wp load``, then ``mode MISSION``: PX4's name for AUTO.MISSION, MAVProxy's mode
+    list for a PX4 autopilot) on a trusted address: every item requested and acknowledged, then
+    flown in order (MISSION_ITEM_REACHED), the track at rest within 0.2 m of each item."""
+    from test_gcs import MAVProxy
+
+    cfg = Config()
+    w, to, land = mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND
+    items = [(to, (0.0, 0.0, -1.0)), (w, (2.0, 0.0, -1.0)), (w, (2.0, 2.0, -1.5)), (land, (0.0, 0.0, 0.0))]
+    plan = tmp_path / "mission.txt"
+    plan.write_text(waypoints(cfg, items))
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    out = tmp_path / "run"
+    proxy = MAVProxy(port, tmp_path, "")
+    run = start_run(out, port, 60.0, "127.0.0.1")
+    try:
+        proxy.wait_for("online system 1", 90.0)
+        time.sleep(3.0)  # the flight's states flow: the vehicle takes commands from its first state
+        proxy.say(f"wp load {plan}")
+        proxy.wait_for("Sent all 4 waypoints", 30.0)
+        proxy.say("mode MISSION")
+        proxy.wait_for("DO_SET_MODE: ACCEPTED", 20.0)
+    finally:
+        rc, m, _ = finish(run, out)
+        proxy.close()
+    sp = json.loads((out / "position.json").read_text())["setpoints"]
+    got = [tuple(round(v, 2) for v in s["p"]) for s in sp]
+    assert got == [p for _, p in items], (got, proxy.text[-3000:])
+    vehicle = m["services"]["attitude"]["vehicle"]
+    assert vehicle["mission_items"] == 4 and vehicle["mode"] == "LAND", vehicle
+    t, p = track(out)
+    ends = [*(s["t0"] for s in sp[1:]), float(t[-1])]
+    for (_, goal), end in zip(items, ends, strict=True):
+        window = (t > end - 0.3) & (t <= end)
+        err_m = float(np.linalg.norm(p[window] - np.array(goal), axis=1).max())
+        print(f"at rest before {end:.2f} s: within {err_m:.3f} m of {goal}")
+        assert err_m < AT_REST_M, (goal, err_m)
+    assert m["rejected_inputs"] == 0 and m["rejected_gcs"] == 0, m["services"]["attitude"]["rejected"]
+    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
