@@ -1,8 +1,8 @@
 """The flight controller's vehicle: MAVLink system 1, component 1 (the attitude stage), docs/gcs.md.
 
 The attitude stage is the flight controller (:data:`bridge.mavlink_mapping.ATTITUDE_CTRL`,
-MAV_COMP_ID_AUTOPILOT1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4: its modes are PX4's custom modes). :class:`Vehicle` is its
-behaviour towards a ground station, without sockets (the messages are built and read by
+MAV_COMP_ID_AUTOPILOT1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4: its modes are PX4's custom modes).
+:class:`Vehicle` is its behaviour towards a ground station, without sockets (the messages are built and read by
 :mod:`bridge.mavlink_mapping`):
 
 * **HEARTBEAT** (1 Hz, and at once on a change of mode, :meth:`Vehicle.heartbeat`): ``base_mode`` =
