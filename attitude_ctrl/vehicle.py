@@ -306,6 +306,13 @@ class Vehicle:
             return st.mission_message(m, now)
         if typ == "SET_POSITION_TARGET_LOCAL_NED":
             return st.position_target(m, now) if signed else self._unallowed(m, typ)
+        if typ == "SET_MODE":  # MAVLink's older way (no ACK: the heartbeat says); DO_SET_MODE is answered
+            if not signed:
+                return self._unallowed(m, typ)
+            custom = int(m.custom_mode)
+            _, why = st.set_mode(mav.px4_mode_name((custom >> 16) & 0xFF, (custom >> 24) & 0xFF)
+                                 if m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None, self.armed, now)
+            return [] if why is None else [self._text(mavlink.MAV_SEVERITY_WARNING, f"SET_MODE: {why}"[:50])]
         if typ == "PARAM_REQUEST_LIST":
             self._request_list((m.get_srcSystem(), m.get_srcComponent()), now)
             return []

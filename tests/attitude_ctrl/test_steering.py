@@ -228,6 +228,10 @@ def test_offboard_flies_position_targets_once_the_mode_is_entered_with_a_fresh_o
                     mav.PX4_AUTO_LOITER))
     assert acks(got)[0][1] == mavlink.MAV_RESULT_ACCEPTED and f.v.steering.mode == "HOLD" and len(f.sent) == 1
     assert acks(f.ask(cmd(mavlink.MAV_CMD_DO_SET_MODE, 1, 7, 0)))[0][1] == mavlink.MAV_RESULT_DENIED  # STABILIZED
+    # MAVLink's older SET_MODE: no ACK, the heartbeat says (at once)
+    [hb] = f.ask(mavlink.MAVLink_set_mode_message(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                  mav.px4_custom_mode("POSITION")))
+    assert mavutil.mode_string_v10(hb) == "POSCTL" and f.v.steering.mode == "POSITION"
 
 
 # -- the mission protocol --------------------------------------------------------------------------------
