@@ -117,6 +117,11 @@ class Steering:
             return False
         return bool(-x[P][2] < self.env.reached and np.linalg.norm(x[V]) < self.env.speed / 10)
 
+    def in_envelope(self) -> bool:
+        """The newest state inside ``[envelope]``'s box (the geofence of SYS_STATUS; before the first state
+        nothing is known to be outside)."""
+        return self.x is None or envelope_violation(self.env, self.x[P]) is None
+
     def landed_state(self) -> int:
         """MAV_LANDED_STATE: TAKEOFF / LANDING while those modes climb / descend, else on the ground or in the air."""
         if self.x is None:

@@ -89,6 +89,9 @@ _MOTORS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
 _PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+#: the geofence: ``[envelope]``'s box, which every set point from a ground station must keep (healthy:
+#: the vehicle is inside it)
+_FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 #: MAV_CMD_REQUEST_MESSAGE's messages the vehicle sends on request (the rest: UNSUPPORTED)
 REQUESTABLE = frozenset({mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
                          mavlink.MAVLINK_MSG_ID_HEARTBEAT})
@@ -222,11 +225,11 @@ class Vehicle:
         plant's states are ``stale`` or none came yet, the pre-arm check neither); ``load`` the
         RTI's share of ``h_a``; ``errors`` the inputs refused so far; no battery (voltage
         UINT16_MAX, current and remaining -1)."""
-        present = _ATTITUDE_LOOPS | _POSITION_LOOPS | _MOTORS | _SENSORS | _PREARM
+        present = _ATTITUDE_LOOPS | _POSITION_LOOPS | _MOTORS | _SENSORS | _PREARM | _FENCE
         enabled = present if self.armed else present & ~_MOTORS
         no_state = stale or self.steering.x is None
         health = present & ~(_POSITION_LOOPS if reference_lost else 0) & ~(_SENSORS if no_state else 0) \
-            & ~(_PREARM if reference_lost or no_state else 0)
+            & ~(_PREARM if reference_lost or no_state else 0) & ~(0 if self.steering.in_envelope() else _FENCE)
         permille = int(min(1000, max(0, round(load * 1000)))) if math.isfinite(load) else 1000
         return mavlink.MAVLink_sys_status_message(present, enabled, health, permille, 0xFFFF, -1, -1, 0,
                                                   min(int(errors), 0xFFFF), 0, 0, 0, 0)

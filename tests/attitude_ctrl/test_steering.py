@@ -99,7 +99,7 @@ def test_sys_status_makes_it_armable_once_states_flow_and_extended_sys_state_say
     s = msgs[1]
     for bit in (mavlink.MAV_SYS_STATUS_PREARM_CHECK, mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO,
                 mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL, mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG,
-                mavlink.MAV_SYS_STATUS_SENSOR_GPS):
+                mavlink.MAV_SYS_STATUS_SENSOR_GPS, mavlink.MAV_SYS_STATUS_GEOFENCE):
         assert s.onboard_control_sensors_present & s.onboard_control_sensors_enabled \
             & s.onboard_control_sensors_health & bit
     assert msgs[2].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND  # at home's ground, at rest
@@ -108,6 +108,8 @@ def test_sys_status_makes_it_armable_once_states_flow_and_extended_sys_state_say
     assert not f.v.sys_status(reference_lost=True).onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
     f.at((0.0, 0.0, -1.0))
     assert f.v.steering.landed_state() == mavlink.MAV_LANDED_STATE_IN_AIR
+    f.at((12.0, 0.0, -1.0))  # outside [envelope]'s box: the geofence unhealthy
+    assert not f.v.sys_status().onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_GEOFENCE
     home = msgs[3]
     assert (home.latitude, home.longitude, home.altitude) == (round(cfg.home.lat * 1e7), round(cfg.home.lon * 1e7),
                                                               round(cfg.home.alt * 1000))

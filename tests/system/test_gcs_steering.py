@@ -235,10 +235,9 @@ def waypoints(cfg: Config, items: list[tuple[int, tuple[float, float, float]]]) 
 
 
 @pytest.mark.slow
-def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_in_mode_mission(tmp_path: Path) -> None:
-    """MAVProxy (``wp load``, then ``mode MISSION``: PX4's name for AUTO.MISSION, MAVProxy's mode
-    list for a PX4 autopilot) on a trusted address: every item requested and acknowledged, then
-    flown in order (MISSION_ITEM_REACHED), the track at rest within 0.2 m of each item."""
+def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_on_mission_start(tmp_path: Path) -> None:
+    """MAVProxy (``wp load``, then ``long MISSION_START``) on a trusted address: every item requested
+    and acknowledged, then flown in order, the track at rest within 0.2 m of each item."""
     from test_gcs import MAVProxy
 
     cfg = Config()
@@ -252,11 +251,16 @@ def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_in_mode_mission(tm
     run = start_run(out, port, 60.0, "127.0.0.1")
     try:
         proxy.wait_for("online system 1", 90.0)
-        time.sleep(3.0)  # the flight's states flow: the vehicle takes commands from its first state
         proxy.say(f"wp load {plan}")
         proxy.wait_for("Sent all 4 waypoints", 30.0)
-        proxy.say("mode MISSION")
-        proxy.wait_for("DO_SET_MODE: ACCEPTED", 20.0)
+        proxy.wait_for("MISSION_ACK: TYPE_MISSION: ACCEPTED", 10.0)
+        deadline = time.monotonic() + 60.0
+        while "MISSION_START: ACCEPTED" not in proxy.text:  # denied until the flight's first state
+            assert time.monotonic() < deadline, proxy.text[-3000:]
+            proxy.say("long MISSION_START")
+            time.sleep(2.0)
+        # MAV_CMD_MISSION_START (MAVProxy's `mode MISSION` fails for a PX4 autopilot: it sends pymavlink's
+        # mode tuple as DO_SET_MODE's param1, "required argument is not a float")
     finally:
         rc, m, _ = finish(run, out)
         proxy.close()
@@ -272,5 +276,6 @@ def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_in_mode_mission(tm
         err_m = float(np.linalg.norm(p[window] - np.array(goal), axis=1).max())
         print(f"at rest before {end:.2f} s: within {err_m:.3f} m of {goal}")
         assert err_m < AT_REST_M, (goal, err_m)
-    assert m["rejected_inputs"] == 0 and m["rejected_gcs"] == 0, m["services"]["attitude"]["rejected"]
+    refused = m["services"]["attitude"]["rejected"]["gcs"]  # only the MISSION_STARTs before the first state
+    assert m["rejected_inputs"] == 0 and set(refused) <= {"command"} and m["rejected_gcs"] == sum(refused.values())
     assert rc == 0 and m["verdict"]["ok"], m["verdict"]
