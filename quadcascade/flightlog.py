@@ -230,8 +230,10 @@ def write_mcap(path: Path, r: RunResult, folder: Path, events: Iterable[str] = (
 def _setpoint(r: RunResult) -> tuple[np.ndarray, np.ndarray]:
     from foundation import scenarios
 
-    p, yaw = scenarios.get(r.scenario).setpoint(np.asarray(r.t, dtype=float))
-    return np.asarray(p).reshape(-1, 3), np.asarray(yaw).reshape(-1)
+    _, yaw = scenarios.get(r.scenario).setpoint(np.asarray(r.t, dtype=float))
+    # the positions the run flew to (a ground station's set points included, quadcascade.recorder.steered);
+    # the yaw the scenario's (a ground station's yaw is in position.json's setpoints)
+    return np.asarray(r.P_ref, dtype=float).reshape(-1, 3), np.asarray(yaw).reshape(-1)
 
 
 def _latencies(folder: Path) -> list[dict[str, float]]:

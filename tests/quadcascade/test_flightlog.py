@@ -72,7 +72,8 @@ def test_the_tlog_reads_back_with_pymavlinks_reader_counts_times_and_rates(tmp_p
             log.write(MavCodec(mav.BRIDGE).pack(mav.heartbeat(mav.BRIDGE)), now_us=T0_US + 50_000 * i + 10)
     log.close()
     assert log.record()["messages"] == {"HEARTBEAT": 2, "ATTITUDE": 40, "LOCAL_POSITION_NED": 40,
-                                        "ATTITUDE_QUATERNION": 40, "POSITION_TARGET_LOCAL_NED": 40}
+                                        "ATTITUDE_QUATERNION": 40, "GLOBAL_POSITION_INT": 40,
+                                        "POSITION_TARGET_LOCAL_NED": 40}
     assert log.record()["span_s"] == pytest.approx(1.95)
     conn = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
     seen: dict[str, list[float]] = {}
@@ -90,7 +91,7 @@ def test_the_tlog_reads_back_with_pymavlinks_reader_counts_times_and_rates(tmp_p
     stats = flightlog.tlog_stats(tmp_path / "flight.tlog")
     assert stats["ATTITUDE 1/1"]["count"] == 40 and stats["HEARTBEAT 1/191"]["count"] == 2
     lines = flightlog.summary(tmp_path / "flight.tlog")
-    assert "162 messages of 5 types over 1.95 s" in lines[0]
+    assert "202 messages of 6 types over 1.95 s" in lines[0]
     row = next(ln for ln in lines if ln.split()[:2] == ["ATTITUDE", "1/1"])
     assert row.split()[2:] == ["40", "20.00"]
 
@@ -107,7 +108,8 @@ def test_the_ground_station_stream_without_a_ground_station_goes_to_the_log_only
     gs.on_down([vehicle.pack(mav.heartbeat(mav.ATTITUDE_CTRL))])
     log.close()
     assert log.record()["messages"] == {"HEARTBEAT": 2, "ATTITUDE": 1, "LOCAL_POSITION_NED": 1,
-                                        "ATTITUDE_QUATERNION": 1, "POSITION_TARGET_LOCAL_NED": 1}
+                                        "ATTITUDE_QUATERNION": 1, "GLOBAL_POSITION_INT": 1,
+                                        "POSITION_TARGET_LOCAL_NED": 1}
     conn = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
     got = []
     while (m := conn.recv_match()) is not None:
@@ -258,4 +260,4 @@ def test_signed_frames_are_logged_as_sent_and_read_back_without_the_key(tmp_path
         _, frame = next(frames(data[i + 8:]))
         flags.append(frame[2])
         i += 8 + len(frame)
-    assert len(flags) == 20 and all(f & 0x01 for f in flags)
+    assert len(flags) == 5 * len(mav.TELEMETRY) and all(f & 0x01 for f in flags)
