@@ -264,7 +264,7 @@ class MAVProxy:
 
 
 @pytest.mark.slow
-def test_mavproxy_sees_system_1_online_armed_in_auto_downloads_every_parameter_and_cannot_disarm_unsigned(
+def test_mavproxy_sees_system_1_online_armed_in_mission_downloads_every_parameter_and_cannot_disarm_unsigned(
         tmp_path: Path) -> None:
     port = free_ports(socket.SOCK_DGRAM, 1)[0]
     mp = MAVProxy(port, tmp_path, "param,arm", "param fetch")
@@ -277,7 +277,7 @@ def test_mavproxy_sees_system_1_online_armed_in_auto_downloads_every_parameter_a
         mp.close()
         rc, m = finish(run, tmp_path / "run")
     lines = mp.lines
-    for needle in ("Detected vehicle 1:1 on link 0", "online system 1", "ARMED", "Mode AUTO"):
+    for needle in ("Detected vehicle 1:1 on link 0", "online system 1", "ARMED", "Mode MISSION"):
         assert any(needle in ln for ln in lines), (needle, mp.text)
     assert not any("DISARMED" in ln for ln in lines), mp.text
     bridge = json.loads((tmp_path / "run" / "bridge.json").read_text())
@@ -312,7 +312,7 @@ def test_mavproxy_signing_with_the_ground_station_key_disarms_and_arms_the_vehic
     finally:
         mp.close()
         rc, m = finish(run, out)
-    for needle in ("online system 1", "Mode AUTO", "Setup signing key"):
+    for needle in ("online system 1", "Mode MISSION", "Setup signing key"):
         assert any(needle in ln for ln in mp.lines), (needle, mp.text)
     d = m["plant_stats"]["disarmed"]
     assert len(d["disarmed_at"]) == 1 and len(d["armed_at"]) == 1 and 1.0 < d["s"] < 20.0, d
