@@ -245,6 +245,9 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
         print(f"run: starting bridge, position, attitude and plant ({ns.mode}); logs in {folder}"
               + (f"; injecting {', '.join(str(f) for f in injected)}" if injected else ""),
               file=sys.stderr, flush=True)
+    if ns.gcs_trust:  # always said: these addresses may steer the vehicle without signing
+        print(f"run: TRUSTED to steer the vehicle unsigned (--gcs-trust): {', '.join(ns.gcs_trust)}",
+              file=sys.stderr, flush=True)
     stopped: launch.StopSignalError | None = None
     try:
         m = launch.run(spec, folder, extra=_service_extra(ns), faults=injected,
