@@ -115,7 +115,8 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
         rc, m, err = finish(run, out)
         sdk.destroy()
     assert "TRUSTED to steer the vehicle unsigned (--gcs-trust): 127.0.0.1" in err  # said at start-up, and logged
-    assert "TRUSTED to steer unsigned: 127.0.0.1" in (out / "bridge.log").read_text() and m["gcs_trust"] == ["127.0.0.1"]
+    assert "TRUSTED to steer unsigned: 127.0.0.1" in (out / "bridge.log").read_text()
+    assert m["gcs_trust"] == ["127.0.0.1"]
     for mode in ("TAKEOFF", "HOLD", "LAND"):
         assert any(mode in x.upper() for x in modes), modes
     t, p = track(out)
