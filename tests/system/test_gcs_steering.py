@@ -6,7 +6,7 @@ the flight as it was.
 
 Until the plant has a ground (the ``gcs`` scenario) the vehicle starts hovering at home's ground
 level (the ``hover`` scenario): take-off is a climb, landing a descent to z = 0, where it hovers;
-so these runs end armed (a disarm there would drop it: the ``gcs`` scenario's test will disarm).
+so these runs end armed (a disarm there would drop it); with the ``gcs`` scenario MAVSDK disarms.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from bridge import mavlink_mapping as mav
 from bridge.mavlink_codec import MavCodec
 from bridge.mavlink_mapping import mavlink
 from foundation.config import Config
+from foundation.scenarios import SCENARIOS
 from quadcascade.launch import free_ports
 
 AT_REST_M = 0.2  #: the flown track at rest within this of the commanded point (issue 23)
@@ -36,10 +37,16 @@ GCS = mav.Component("gcs", 255, mavlink.MAV_COMP_ID_MISSIONPLANNER, mavlink.MAV_
                     mavlink.MAV_AUTOPILOT_INVALID)
 
 
+#: the scenario a ground station flies: ``gcs`` (landed at home, disarmed, waiting) once the plant has a
+#: ground; until then ``hover`` (flying at home's ground level, armed)
+GROUND = "gcs" in SCENARIOS
+SCENARIO = "gcs" if GROUND else "hover"
+
+
 def start_run(out: Path, port: int, duration: float, *trust: str) -> subprocess.Popen[str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("QC_")}
     flags = [f for a in trust for f in ("--gcs-trust", a)]
-    return subprocess.Popen([sys.executable, "-m", "quadcascade", "run", "--mode", "realtime", "--scenario", "hover",
+    return subprocess.Popen([sys.executable, "-m", "quadcascade", "run", "--mode", "realtime", "--scenario", SCENARIO,
                              "--duration", str(duration), "--gcs", f"udpout:127.0.0.1:{port}", *flags,
                              "--out", str(out), "--json"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
@@ -70,7 +77,7 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
     (goto_location), land; the run's verdict ok, the track at rest within 0.2 m of each point."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action, ActionResult
-    from mavsdk.plugins.telemetry import Telemetry
+    from mavsdk.plugins.telemetry import LandedState, Telemetry
 
     cfg = Config()
     port = free_ports(socket.SOCK_DGRAM, 1)[0]
@@ -92,7 +99,7 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
         assert abs(home.latitude_deg - cfg.home.lat) < 1e-6 and abs(home.absolute_altitude_m - cfg.home.alt) < 0.01
         wait(lambda: len(pv) > 10, 30.0, "positions")
         ok = ActionResult.SUCCESS
-        assert action.arm() == ok  # armed already (the hover scenario flies): accepted
+        assert action.arm() == ok  # gcs: armed on the ground; hover: armed already (it flies), accepted
 
         def settled(goal: tuple[float, float, float]) -> bool:
             p = pv[-1]
@@ -109,6 +116,10 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
         at_rest("goto", (2.0, 0.0, -1.0))
         assert action.land() == ok
         at_rest("land", (2.0, 0.0, 0.0))
+        if GROUND:  # landed on the ground: a disarm needs no force (without a ground it would drop the vehicle)
+            wait(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 10.0, "landed")
+            assert action.disarm() == ok
+            wait(lambda: not telemetry.armed(), 5.0, "disarmed")
         telemetry.destroy()
         action.destroy()
     finally:
