@@ -51,6 +51,7 @@ OFFBOARD_FRESH_S = 1.0  #: OFFBOARD is entered only with an offboard set point a
 MISSION_RETRY_S = 0.5  #: an item not sent within this is asked for again ...
 MISSION_RETRIES = 5  #: ... this often, then the upload is abandoned
 MAX_MISSION_ITEMS = 100  #: a longer mission is refused (MAV_MISSION_NO_SPACE)
+RECORDED_SETPOINTS = 1000  #: the first this many set points sent are in the record (all are counted)
 #: mission items the vehicle flies
 MISSION_COMMANDS = {mavlink.MAV_CMD_NAV_WAYPOINT: "waypoint", mavlink.MAV_CMD_NAV_TAKEOFF: "takeoff",
                     mavlink.MAV_CMD_NAV_LAND: "land"}
@@ -159,8 +160,9 @@ class Steering:
         speed = self.env.speed if speed is None else speed
         self.goal, self.yaw, self._phase_reached = np.array(goal, dtype=float), float(yaw), False
         self.publish(SetpointMsg(tick, self.seq, self.goal, self.yaw, float(speed)))
-        self.sent.append({"tick": tick, "seq": self.seq, "p": self.goal.tolist(), "yaw": self.yaw,
-                          "speed": float(speed)})
+        if len(self.sent) < RECORDED_SETPOINTS:
+            self.sent.append({"tick": tick, "seq": self.seq, "p": self.goal.tolist(), "yaw": self.yaw,
+                              "speed": float(speed)})
         self.seq += 1
         return None
 
@@ -451,4 +453,5 @@ class Steering:
         return out
 
     def record(self) -> dict[str, Any]:
-        return {"mode": self.mode, "setpoints": self.sent, "mission_items": len(self.mission)}
+        return {"mode": self.mode, "setpoints": self.sent, "setpoints_sent": self.seq,
+                "mission_items": len(self.mission)}

@@ -165,8 +165,9 @@ class PositionHandler:
             self.plan.apply(t0, sp.p, sp.yaw, sp.speed)
             self.setpoints.append({"tick": tick, "seq": sp.seq, "t0": t0, "p": sp.p.tolist(), "yaw": sp.yaw,
                                    "speed": sp.speed})
-            self.events.append(f"t = {t0:.3f} s: set point {sp.seq} ({', '.join(f'{v:.2f}' for v in sp.p)}) m "
-                               f"from the ground station, at {sp.speed:g} m/s")
+            self._event(len(self.setpoints), f"t = {t0:.3f} s: set point {sp.seq} "
+                                             f"({', '.join(f'{v:.2f}' for v in sp.p)}) m from the ground station, "
+                                             f"at {sp.speed:g} m/s")
 
     def _solve(self, msg: StateMsg) -> Prediction:
         if self._setpoints:
