@@ -292,3 +292,42 @@ def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_on_mission_start(t
     refused = m["services"]["attitude"]["rejected"]["gcs"]  # only the MISSION_STARTs before the first state
     assert m["rejected_inputs"] == 0 and set(refused) <= {"command"} and m["rejected_gcs"] == sum(refused.values())
     assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+
+
+def test_only_the_attitude_stage_puts_set_points_and_the_position_stage_hears_them(tmp_path: Path) -> None:
+    """The Zenoh ACL (bridge/session.py rights): ``setpoint`` is the vehicle's (the attitude stage)
+    alone among the clients; the position stage subscribes to it; the observer's put never arrives
+    (a session's own put reaches its own subscribers without the router: not a case of the ACL)."""
+    import zenoh
+
+    from bridge.keys import keys
+    from bridge.session import build_config, load_config
+    from quadcascade import secrets
+
+    s = secrets.init(tmp_path / "s")
+    k = keys()
+    endpoint = f"tls/127.0.0.1:{free_ports(socket.SOCK_STREAM, 1)[0]}"
+    router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0,
+                                     base=load_config(s.zenoh("bridge"))))
+    sessions: list[Any] = []
+    try:
+        def client(identity: str) -> Any:
+            sessions.append(zenoh.open(build_config("client", [endpoint], [], base=load_config(s.zenoh(identity)))))
+            return sessions[-1]
+
+        heard: list[bytes] = []
+        attitude, position, observer = client("attitude"), client("position"), client("observer")
+        sub = position.declare_subscriber(k.setpoint, lambda x: heard.append(x.payload.to_bytes()))
+        time.sleep(0.5)
+        for who, session in (("observer", observer), ("attitude", attitude)):
+            session.put(k.setpoint, who.encode())
+        deadline = time.monotonic() + 3.0
+        while not heard and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        assert heard == [b"attitude"], heard
+        sub.undeclare()
+    finally:
+        for c in sessions:
+            c.close()
+        router.close()
