@@ -235,8 +235,6 @@ class Steering:
         return float(m.param5), float(m.param6)
 
     def _reposition(self, m: Any) -> tuple[int, str | None]:
-        if self.on_ground() and self.mode != "TAKEOFF":
-            return mavlink.MAV_RESULT_DENIED, "on the ground: take off first"
         lat, lon = self._latlon(m)
         alt = float(m.param7) if m.get_type() == "COMMAND_LONG" else float(m.z)
         frame = getattr(m, "frame", mavlink.MAV_FRAME_GLOBAL)
@@ -247,8 +245,11 @@ class Steering:
             mav.global_to_ned(lat, lon, self.home.alt, self.home)[:2]
         down = here[2] if not math.isfinite(alt) else (-alt if GLOBAL_FRAMES[frame] else self.home.alt - alt)
         speed = float(m.param1)
-        why = self._go(np.array([north, east, down]), float(m.param4),
-                       speed if math.isfinite(speed) and speed > 0 else None)
+        goal, asked = np.array([north, east, down]), speed if math.isfinite(speed) and speed > 0 else None
+        why = envelope_violation(self.env, goal, asked)  # the envelope's reason first
+        if why is None and self.on_ground() and self.mode != "TAKEOFF":
+            why = "on the ground: take off first"
+        why = why or self._go(goal, float(m.param4), asked)
         if why is None:
             self._switch("HOLD")
         return self._accepted(why)

@@ -330,3 +330,13 @@ def test_the_plan_is_the_scenario_until_a_set_point_applies_then_moves_to_it_at_
     with pytest.raises(ValueError):
         plan.apply(3.0, (0.0, 0.0, 0.0), 0.0, 1.0)
     assert envelope_violation(Config().envelope, (0.0, 0.0, -1.0), 1.0) is None
+
+
+def test_a_reposition_on_the_ground_is_denied_and_one_outside_the_envelope_says_so_first(cfg: Config) -> None:
+    f = Fly(cfg)  # at home's ground level, at rest
+    here = mav.ned_to_global((1.0, 0.0, -1.0), cfg.home)
+    got = f.ask(cmd(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, *here))
+    assert acks(got)[0][1] == mavlink.MAV_RESULT_DENIED and "take off first" in texts(got)[0]
+    far = mav.ned_to_global((15.0, 0.0, -1.0), cfg.home)
+    got = f.ask(cmd(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, *far))
+    assert acks(got)[0][1] == mavlink.MAV_RESULT_DENIED and "box_max[0] = 10" in texts(got)[0] and f.sent == []
