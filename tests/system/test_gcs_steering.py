@@ -190,7 +190,7 @@ def test_refusals_are_answered_with_their_reason_counted_and_leave_the_flight_as
     cfg = Config()
     trusted = Link()
     out = tmp_path / "run"
-    run = start_run(out, trusted.port, 25.0, f"127.0.0.1:{trusted.port}")
+    run = start_run(out, trusted.port, 15.0, f"127.0.0.1:{trusted.port}")
     untrusted = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the same host, another port: not trusted
     untrusted.bind(("127.0.0.1", 0))
     try:
