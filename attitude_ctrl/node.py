@@ -60,9 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     rt.log.sink = lambda text: put_event(text.encode())
     put_setpoint = publisher(session, keys.setpoint)  # the ground station's set points -> the position stage
     # the MAVLink vehicle the ground station sees (docs/gcs.md); starts armed, flying its scenario (MISSION)
-    # (the `gcs` scenario waits on the ground for commands: it holds its set point, PX4's AUTO.LOITER)
+    # (the `gcs` scenario waits on the plant's ground for commands: it holds its set point, PX4's AUTO.LOITER)
+    on_ground = spec.scenario == "gcs"
     vehicle = Vehicle(cfg, log=rt.log, publish=lambda sp: put_setpoint(encode(sp)),
-                      mode="HOLD" if spec.scenario == "gcs" else "MISSION")
+                      mode="HOLD" if on_ground else "MISSION", ground=on_ground)
     relay = AttitudeRelay(rt, h, rx, tx, vehicle, ticks_for(cfg, spec.run_duration),
                           publisher(session, keys.gcs_down), publisher(session, keys.metric("attitude")), ns.mav_listen)
     rt.route(ZenohLink(session, keys.reference, rt, spec.impairment("attitude.reference")), relay.on_references)

@@ -83,13 +83,16 @@ class Steering:
     the flight mode at start (MISSION: flying the scenario)."""
 
     def __init__(self, cfg: Config, publish: Callable[[SetpointMsg], Any] | None = None, *,
-                 mode: str = "MISSION", counter: RejectCounter | None = None,
+                 mode: str = "MISSION", ground: bool = False, counter: RejectCounter | None = None,
                  log: Callable[[str], None] | None = None) -> None:
         self.cfg, self.env, self.home = cfg, cfg.envelope, cfg.home
         self.publish = publish or (lambda _msg: None)
         self.counter = counter if counter is not None else RejectCounter()
         self._log = log or (lambda _text: None)
         self.mode = mode
+        #: the plant has a ground at home's level (z = 0): the vehicle can be on it. Without one (the
+        #: paper's scenarios) it is always in the air, z = 0 included: a disarm there needs force
+        self.ground = ground
         self.tick: int | None = None  #: the newest state's tick
         self.x: np.ndarray | None = None  #: ... and the state
         self.goal: np.ndarray | None = None  #: the last set point sent (None: the scenario's)
@@ -111,10 +114,10 @@ class Steering:
         return mav.px4_custom_mode(self.mode)
 
     def on_ground(self) -> bool:
-        """At home's ground level (z = 0; within ``[envelope] reached``) and slower than a tenth of ``speed``
-        (no state yet: not known to be, so False)."""
+        """On the ground: the plant has one (``ground``), and the vehicle is at its level (z = 0; within
+        ``[envelope] reached``) and slower than a tenth of ``speed`` (no state yet: not known to be, so False)."""
         x = self.x
-        if x is None:
+        if x is None or not self.ground:
             return False
         return bool(-x[P][2] < self.env.reached and np.linalg.norm(x[V]) < self.env.speed / 10)
 

@@ -181,7 +181,7 @@ class Vehicle:
 
     def __init__(self, cfg: Config, *, armed: bool = True, component: mav.Component = mav.ATTITUDE_CTRL,
                  log: Callable[[str], None] | None = None, publish: Callable[[SetpointMsg], Any] | None = None,
-                 mode: str = "MISSION") -> None:
+                 mode: str = "MISSION", ground: bool = False) -> None:
         self.cfg = cfg
         self.component = component
         self.armed = armed
@@ -203,7 +203,7 @@ class Vehicle:
         self._last_beat: float | None = None
         self._degraded = False
         #: the navigator: flight modes, set points, the mission (attitude_ctrl.steering)
-        self.steering = Steering(cfg, publish, mode=mode, counter=self.counter, log=self._log)
+        self.steering = Steering(cfg, publish, mode=mode, ground=ground, counter=self.counter, log=self._log)
 
     # -- out ----------------------------------------------------------------------------------
     def system_status(self, *, degraded: bool = False) -> int:

@@ -36,11 +36,13 @@ def state(p: tuple[float, float, float], v: tuple[float, float, float] = (0.0, 0
 
 
 class Fly:
-    """A Vehicle whose set points are kept (as the position stage would get them)."""
+    """A Vehicle whose set points are kept (as the position stage would get them), on a plant with a
+    ground (the ``gcs`` scenario's) unless ``ground`` is False (the paper's scenarios)."""
 
-    def __init__(self, cfg: Config, armed: bool = True) -> None:
+    def __init__(self, cfg: Config, armed: bool = True, ground: bool = True) -> None:
         self.sent: list[SetpointMsg] = []
-        self.v = vehicle.Vehicle(cfg, armed=armed, publish=lambda sp: self.sent.append(decode(encode(sp))))
+        self.v = vehicle.Vehicle(cfg, armed=armed, publish=lambda sp: self.sent.append(decode(encode(sp))),
+                                 ground=ground)
         self.now = 0.0
         self.at((0.0, 0.0, 0.0), tick=1000)
 
@@ -340,3 +342,11 @@ def test_a_reposition_on_the_ground_is_denied_and_one_outside_the_envelope_says_
     far = mav.ned_to_global((15.0, 0.0, -1.0), cfg.home)
     got = f.ask(cmd(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, *far))
     assert acks(got)[0][1] == mavlink.MAV_RESULT_DENIED and "box_max[0] = 10" in texts(got)[0] and f.sent == []
+
+
+def test_without_a_ground_the_vehicle_is_always_in_the_air_and_a_disarm_needs_force(cfg: Config) -> None:
+    f = Fly(cfg, ground=False)  # the paper's scenarios: hovering at z = 0 is flying, not standing
+    assert f.v.steering.landed_state() == mavlink.MAV_LANDED_STATE_IN_AIR
+    assert acks(f.ask(cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)))[0][1] == mavlink.MAV_RESULT_DENIED and f.v.armed
+    got = f.ask(cmd(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, *mav.ned_to_global((1.0, 0.0, -1.0), cfg.home)))
+    assert acks(got)[0][1] == mavlink.MAV_RESULT_ACCEPTED  # no ground to take off from first
