@@ -51,6 +51,7 @@ OFFBOARD_FRESH_S = 1.0  #: OFFBOARD is entered only with an offboard set point a
 MISSION_RETRY_S = 0.5  #: an item not sent within this is asked for again ...
 MISSION_RETRIES = 5  #: ... this often, then the upload is abandoned
 MAX_MISSION_ITEMS = 100  #: a longer mission is refused (MAV_MISSION_NO_SPACE)
+REPEAT_S = 1.0  #: the same refused set point is explained (STATUSTEXT) at most once per this many s
 RECORDED_SETPOINTS = 1000  #: the first this many set points sent are in the record (all are counted)
 #: mission items the vehicle flies
 MISSION_COMMANDS = {mavlink.MAV_CMD_NAV_WAYPOINT: "waypoint", mavlink.MAV_CMD_NAV_TAKEOFF: "takeoff",
@@ -104,6 +105,7 @@ class Steering:
         self.current = 0  #: the mission item flown (MISSION mode)
         self._upload: dict[str, Any] | None = None  #: count, items, next seq, source, asked at, retries
         self._phase_reached = False
+        self._said: tuple[str, float] = ("", -math.inf)  #: the last set point refusal said, and when
 
     # -- what the vehicle shows ------------------------------------------------------------------
     def observe(self, tick: int, x: np.ndarray) -> None:
@@ -174,8 +176,14 @@ class Steering:
         if self.goal is None:
             self._go(np.clip(self._here(), self.env.box_min, self.env.box_max), math.nan)
 
-    def _refuse(self, reason: str, text: str) -> list[MAVLinkMessage]:
+    def _refuse(self, reason: str, text: str, now: float | None = None) -> list[MAVLinkMessage]:
+        """Count a refusal; say why (a STATUSTEXT, a log line), but of a stream of the same refused set
+        point (``now`` given: MAVSDK's offboard resends it at 20 Hz) at most once per :data:`REPEAT_S`."""
         self.counter.reject(reason, text)
+        if now is not None:
+            if text == self._said[0] and now - self._said[1] < REPEAT_S:
+                return []
+            self._said = (text, now)
         self._log(f"ground station refused: {text}")
         return [mav.statustext(mavlink.MAV_SEVERITY_WARNING, text)]
 
@@ -291,9 +299,9 @@ class Steering:
     def position_target(self, m: Any, now: float) -> list[MAVLinkMessage]:
         """A SET_POSITION_TARGET_LOCAL_NED: kept (and flown in OFFBOARD mode), or refused with a STATUSTEXT."""
         if m.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
-            return self._refuse("envelope", f"set point in frame {m.coordinate_frame}: only LOCAL_NED (1)")
+            return self._refuse("envelope", f"setpoint: frame {m.coordinate_frame}: only LOCAL_NED (1)", now)
         if m.type_mask & _POSITION_IGNORED:
-            return self._refuse("envelope", "set point without a position: only position set points")
+            return self._refuse("envelope", "setpoint without a position: only positions", now)
         p = np.array([m.x, m.y, m.z], dtype=float)
         speed = None
         if not m.type_mask & _VELOCITY_IGNORED:
@@ -303,7 +311,7 @@ class Steering:
         yaw = math.nan if m.type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE else float(m.yaw)
         why = envelope_violation(self.env, p, speed)
         if why is not None:
-            return self._refuse("envelope", f"setpoint: {why}")
+            return self._refuse("envelope", f"setpoint: {why}", now)
         old = self.offboard
         self.offboard = (p, yaw, speed, now)
         if self.mode == "OFFBOARD" and (old is None or not np.array_equal(old[0], p) or old[2] != speed

@@ -211,6 +211,7 @@ def test_a_set_point_outside_the_envelope_is_refused_naming_the_bound(cfg: Confi
     sp = mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, *where,
                                                                *v, 0, 0, 0, 0, 0)
     assert bound in texts(f.ask(sp))[0] and f.v.counter.counts() == {"command": 1, "envelope": 1}
+    assert texts(f.ask(sp, sp)) == [] and f.v.counter.counts() == {"command": 1, "envelope": 3}  # a stream: said once
 
 
 def test_offboard_flies_position_targets_once_the_mode_is_entered_with_a_fresh_one(cfg: Config) -> None:

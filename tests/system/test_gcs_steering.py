@@ -146,6 +146,54 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
     assert rc == 0 and m["verdict"]["ok"], m["verdict"]
 
 
+@pytest.mark.slow
+def test_mavsdk_offboard_flies_position_set_points_and_one_outside_the_envelope_is_refused(tmp_path: Path) -> None:
+    """MAVSDK's Offboard plugin: SET_POSITION_TARGET_LOCAL_NED streamed, OFFBOARD entered (DO_SET_MODE),
+    the vehicle at rest within 0.2 m of each point; a point outside the envelope refused (a
+    STATUSTEXT, counted ``envelope``) while the vehicle holds the last good one; ``stop()``: HOLD."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+    from mavsdk.plugins.telemetry import Telemetry
+
+    port = free_ports(socket.SOCK_DGRAM, 1)[0]
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    out = tmp_path / "run"
+    assert int(sdk.add_any_connection(f"udpin://127.0.0.1:{port}")) == 0
+    run = start_run(out, port, 40.0, "127.0.0.1")
+    texts: list[str] = []
+    try:
+        system = sdk.first_autopilot(90.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        telemetry, offboard = Telemetry(system), Offboard(system)
+        telemetry.subscribe_status_text(lambda *a: texts.append(str(a[-1])))
+        wait(lambda: telemetry.health().is_armable, 60.0, "armable")
+
+        def at(goal: tuple[float, float, float]) -> bool:
+            p = telemetry.position_velocity_ned()
+            return math.dist((p.position.north_m, p.position.east_m, p.position.down_m), goal) < AT_REST_M / 2 \
+                and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s, p.velocity.down_m_s) < 0.05
+
+        offboard.set_position_ned(PositionNedYaw(1.0, 1.0, -1.0, 0.0))
+        offboard.start()
+        wait(lambda: at((1.0, 1.0, -1.0)), 25.0, "at (1, 1, -1)")
+        offboard.set_position_ned(PositionNedYaw(1.0, 1.0, -9.0, 0.0))  # 9 m up: above the box
+        wait(lambda: any("box_min[2] = -5" in t for t in texts), 10.0, "the refusal's STATUSTEXT")
+        offboard.set_position_ned(PositionNedYaw(0.0, 2.0, -1.5, 0.0))
+        wait(lambda: at((0.0, 2.0, -1.5)), 25.0, "at (0, 2, -1.5)")
+        offboard.stop()
+        wait(lambda: "HOLD" in str(telemetry.flight_mode()).upper(), 10.0, "HOLD")
+        telemetry.destroy()
+        offboard.destroy()
+    finally:
+        rc, m, _ = finish(run, out)
+        sdk.destroy()
+    sp = json.loads((out / "position.json").read_text())["setpoints"]
+    assert [tuple(s["p"]) for s in sp] == [(1.0, 1.0, -1.0), (0.0, 2.0, -1.5)], sp
+    assert m["services"]["attitude"]["rejected"]["gcs"].get("envelope", 0) >= 1
+    assert m["services"]["attitude"]["vehicle"]["mode"] == "HOLD"
+    assert m["rejected_inputs"] == 0 and rc == 0 and m["verdict"]["ok"], m["verdict"]
+
+
 class Link:
     """A pymavlink-free ground station on a UDP port: the vehicle's frames in, ours out."""
 
