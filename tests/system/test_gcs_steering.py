@@ -77,7 +77,7 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
     (goto_location), land; the run's verdict ok, the track at rest within 0.2 m of each point."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action, ActionResult
-    from mavsdk.plugins.telemetry import LandedState, Telemetry
+    from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
     cfg = Config()
     port = free_ports(socket.SOCK_DGRAM, 1)[0]
@@ -90,9 +90,9 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
         system = sdk.first_autopilot(90.0)
         assert system is not None, "MAVSDK found no autopilot"
         telemetry, action = Telemetry(system), Action(system)
-        telemetry.subscribe_flight_mode(lambda *a: modes.append(str(a[-1])))
+        telemetry.subscribe_flight_mode(lambda m, *_: modes.append(FlightMode(int(m)).name))
         pv: list[Any] = []
-        telemetry.subscribe_position_velocity_ned(lambda p: pv.append(p))
+        telemetry.subscribe_position_velocity_ned(lambda p, *_: pv.append(p))
         wait(lambda: telemetry.health().is_armable and telemetry.health().is_global_position_ok
              and telemetry.health().is_home_position_ok, 60.0, "health: armable, global position and home ok")
         home = telemetry.home()
@@ -128,8 +128,8 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
     assert "TRUSTED to steer the vehicle unsigned (--gcs-trust): 127.0.0.1" in err  # said at start-up, and logged
     assert "TRUSTED to steer unsigned: 127.0.0.1" in (out / "bridge.log").read_text()
     assert m["gcs_trust"] == ["127.0.0.1"]
-    for mode in ("TAKEOFF", "HOLD", "LAND"):
-        assert any(mode in x.upper() for x in modes), modes
+    # MAVSDK decoded PX4's modes: flying the scenario (MISSION), HOLD (MAVSDK's own before take-off), ...
+    assert modes[0] == "MISSION" and {"TAKEOFF", "HOLD", "LAND"} <= set(modes), modes
     t, p = track(out)
     sp = json.loads((out / "position.json").read_text())["setpoints"]
     commanded = [(0.0, 0.0, -1.0), (2.0, 0.0, -1.0), (2.0, 0.0, 0.0)]
@@ -153,7 +153,7 @@ def test_mavsdk_offboard_flies_position_set_points_and_one_outside_the_envelope_
     STATUSTEXT, counted ``envelope``) while the vehicle holds the last good one; ``stop()``: HOLD."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.offboard import Offboard, PositionNedYaw
-    from mavsdk.plugins.telemetry import Telemetry
+    from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
     port = free_ports(socket.SOCK_DGRAM, 1)[0]
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -165,7 +165,7 @@ def test_mavsdk_offboard_flies_position_set_points_and_one_outside_the_envelope_
         system = sdk.first_autopilot(90.0)
         assert system is not None, "MAVSDK found no autopilot"
         telemetry, offboard = Telemetry(system), Offboard(system)
-        telemetry.subscribe_status_text(lambda *a: texts.append(str(a[-1])))
+        telemetry.subscribe_status_text(lambda t, *_: texts.append(str(t)))
         wait(lambda: telemetry.health().is_armable, 60.0, "armable")
 
         def at(goal: tuple[float, float, float]) -> bool:
@@ -181,7 +181,7 @@ def test_mavsdk_offboard_flies_position_set_points_and_one_outside_the_envelope_
         offboard.set_position_ned(PositionNedYaw(0.0, 2.0, -1.5, 0.0))
         wait(lambda: at((0.0, 2.0, -1.5)), 25.0, "at (0, 2, -1.5)")
         offboard.stop()
-        wait(lambda: "HOLD" in str(telemetry.flight_mode()).upper(), 10.0, "HOLD")
+        wait(lambda: FlightMode(int(telemetry.flight_mode())) == FlightMode.HOLD, 10.0, "HOLD")
         telemetry.destroy()
         offboard.destroy()
     finally:
