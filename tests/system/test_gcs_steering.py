@@ -326,13 +326,13 @@ def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_on_mission_start(t
         rc, m, _ = finish(run, out)
         proxy.close()
     sp = json.loads((out / "position.json").read_text())["setpoints"]
-    got = [tuple(round(v, 2) for v in s["p"]) for s in sp]
-    assert got == [p for _, p in items], (got, proxy.text[-3000:])
+    # each item's point as the vehicle read it: MISSION_ITEM_INT's 1e-7 deg (MAVProxy truncates) is 1.1 cm
+    assert [pytest.approx(s["p"], abs=0.02) for s in sp] == [p for _, p in items], (sp, proxy.text[-3000:])
     vehicle = m["services"]["attitude"]["vehicle"]
     assert vehicle["mission_items"] == 4 and vehicle["mode"] == "LAND", vehicle
     t, p = track(out)
     ends = [*(s["t0"] for s in sp[1:]), float(t[-1])]
-    for (_, goal), end in zip(items, ends, strict=True):
+    for goal, end in zip((s["p"] for s in sp), ends, strict=True):  # at rest at each commanded point
         window = (t > end - 0.3) & (t <= end)
         err_m = float(np.linalg.norm(p[window] - np.array(goal), axis=1).max())
         print(f"at rest before {end:.2f} s: within {err_m:.3f} m of {goal}")
