@@ -25,7 +25,7 @@ from bridge.links import MavLink, ZenohLink, open_zenoh, publisher, zenoh_start
 from bridge.mavlink_udp import DEFAULT_ATTITUDE_LISTEN, DEFAULT_PLANT_LISTEN, MavConnection, udpout
 from bridge.messages import encode
 from bridge.session import add_zenoh_args, zenoh_default
-from foundation import realtime, runargs, runtime
+from foundation import realtime, runargs, runtime, scenarios
 from foundation.service import run_service
 from foundation.ticks import ticks_for
 
@@ -59,11 +59,11 @@ def main(argv: list[str] | None = None) -> int:
     put_event = publisher(session, keys.event("attitude"))
     rt.log.sink = lambda text: put_event(text.encode())
     put_setpoint = publisher(session, keys.setpoint)  # the ground station's set points -> the position stage
-    # the MAVLink vehicle the ground station sees (docs/gcs.md); starts armed, flying its scenario (MISSION)
-    # (the `gcs` scenario waits on the plant's ground for commands: it holds its set point, PX4's AUTO.LOITER)
-    on_ground = spec.scenario == "gcs"
-    vehicle = Vehicle(cfg, log=rt.log, publish=lambda sp: put_setpoint(encode(sp)),
-                      mode="HOLD" if on_ground else "MISSION", ground=on_ground)
+    # the MAVLink vehicle the ground station sees (docs/gcs.md): armed, flying its scenario (MISSION), or,
+    # in a scenario flown from a ground station (`gcs`), disarmed on the plant's ground, holding, waiting
+    sc = scenarios.get(spec.scenario)
+    vehicle = Vehicle(cfg, log=rt.log, publish=lambda sp: put_setpoint(encode(sp)), armed=not sc.steered,
+                      mode="HOLD" if sc.steered else "MISSION", ground=sc.landed)
     relay = AttitudeRelay(rt, h, rx, tx, vehicle, ticks_for(cfg, spec.run_duration),
                           publisher(session, keys.gcs_down), publisher(session, keys.metric("attitude")), ns.mav_listen)
     rt.route(ZenohLink(session, keys.reference, rt, spec.impairment("attitude.reference")), relay.on_references)

@@ -55,6 +55,9 @@ class Scenario:
     #: the ground plane's z (world NED, m; the vehicle is above it while z < ground_z)
     ground_z: float = FREE_AIR_GROUND_Z
     landed: bool = False  #: starts at rest on the ground at home, motors idle (else hovering at the origin)
+    #: flown from a ground station: the vehicle starts disarmed, holding, and waits for its commands
+    #: (else it starts armed and flies the scenario's set points: PX4's MISSION)
+    steered: bool = False
 
     @property
     def ground_constraint(self) -> bool:
@@ -133,8 +136,8 @@ SCENARIOS: dict[str, Scenario] = {
     "step": Scenario("step", 5.0, _step, "1 m step along y at t = 1 s (paper sec. 6.1)"),
     "rectangle": Scenario("rectangle", 19.0, _rectangle,
                           "4 m x 4 m square in the Y-Z plane at 1 m/s per edge (paper sec. 6.2)"),
-    "gcs": Scenario("gcs", 60.0, _home, "landed at home, motors idle, waiting for the ground station",
-                    ground_z=HOME_GROUND_Z, landed=True),
+    "gcs": Scenario("gcs", 60.0, _home, "landed at home, disarmed, waiting for the ground station",
+                    ground_z=HOME_GROUND_Z, landed=True, steered=True),
     "hop": Scenario("hop", 12.0, _hop, f"landed at home: take off to {HOP_HEIGHT:g} m at t = {HOP_START:g} s, "
                     f"hover, land from t = {HOP_LAND:g} s at {HOP_DESCENT:g} m/s", ground_z=HOME_GROUND_Z,
                     landed=True),

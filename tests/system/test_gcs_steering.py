@@ -128,8 +128,8 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
     assert "TRUSTED to steer the vehicle unsigned (--gcs-trust): 127.0.0.1" in err  # said at start-up, and logged
     assert "TRUSTED to steer unsigned: 127.0.0.1" in (out / "bridge.log").read_text()
     assert m["gcs_trust"] == ["127.0.0.1"]
-    # MAVSDK decoded PX4's modes: flying the scenario (MISSION), HOLD (MAVSDK's own before take-off), ...
-    assert modes[0] == "MISSION" and {"TAKEOFF", "HOLD", "LAND"} <= set(modes), modes
+    # MAVSDK decoded PX4's modes: the gcs scenario waits disarmed in HOLD (hover: flying it, MISSION), ...
+    assert modes[0] == ("HOLD" if GROUND else "MISSION") and {"TAKEOFF", "HOLD", "LAND"} <= set(modes), modes
     t, p = track(out)
     sp = json.loads((out / "position.json").read_text())["setpoints"]
     commanded = [(0.0, 0.0, -1.0), (2.0, 0.0, -1.0), (2.0, 0.0, 0.0)]
