@@ -23,6 +23,7 @@ from foundation.errors import EXIT_INTERRUPTED, EXIT_USAGE, QuadcascadeError, Us
 from foundation.verdict import Verdict, combine
 from quadcascade import bench_memory, prebuild
 from quadcascade import secrets as secrets_mod
+from quadcascade import view as view_mod
 from quadcascade.paper import command as paper_command
 
 
@@ -78,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="closed-loop simulation in one process (deterministic)")
     _add_run_args(p)
+    view_mod.add_view_arg(p)
 
     p = sub.add_parser("run", help="the four services as separate processes over MAVLink and Zenoh")
     _add_run_args(p, in_process=False)
@@ -98,11 +100,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--insecure", action="store_true",
                    help="no MAVLink signing, no Zenoh authentication or access control: for debugging only "
                         "(by default every run makes a fresh secrets set in <out>/secrets)")
+    view_mod.add_view_arg(p)
 
     for name, what in (("plant", "the simulated quadrotor (MAVLink)"),
                        ("attitude", "the attitude stage (MAVLink + Zenoh)"),
                        ("position", "the position stage (Zenoh)"),
-                       ("bridge", "Zenoh router + MAVLink gateway + run recorder")):
+                       ("bridge", "Zenoh router + MAVLink gateway + run recorder"),
+                       ("view", "the live view of a distributed run in the browser (docs/view.md)")):
         sp = sub.add_parser(name, help=f"service: {what}; --help for its flags", add_help=False)
         sp.add_argument("service_args", nargs=argparse.REMAINDER)
 
@@ -160,7 +164,8 @@ def _load_config(path: Path | None) -> config_mod.Config:
     return config_mod.load(path)
 
 
-def _run_one(ns: argparse.Namespace, cfg: config_mod.Config, controller: runargs.Controller) -> Any:
+def _run_one(ns: argparse.Namespace, cfg: config_mod.Config, controller: runargs.Controller,
+             observe: Any = None) -> Any:
     from foundation import scenarios
     from plant.factory import make_plant
     from quadcascade import cosim
@@ -171,7 +176,7 @@ def _run_one(ns: argparse.Namespace, cfg: config_mod.Config, controller: runargs
     return cosim.run(cfg, scenario, controller,
                      duration=ns.duration, sigma=ns.disturbance, seed=ns.seed, preview=not ns.no_preview,
                      plant=plant, plant_name=plant_name, ref_delay=ns.ref_delay / 1e3, ref_loss=ns.ref_loss,
-                     progress=progress)
+                     progress=progress, observe=observe)
 
 
 def _verdict_exit(command: str, v: Verdict) -> int:
@@ -187,18 +192,29 @@ def cmd_sim(ns: argparse.Namespace, out: TextIO) -> int:
     from quadcascade import host, metrics, report
 
     cfg = _load_config(ns.config)
+    folder = ns.out or Path("results") / f"{ns.scenario}-{ns.controller}"
+    view, feed = None, None
+    if ns.view is not None:
+        from foundation import scenarios
+
+        view = view_mod.View(cfg, web_port=ns.view, rrd=folder / view_mod.RRD)
+        feed = view_mod.SimFeed(view, scenarios.get(ns.scenario).setpoint)
+        print(f"sim: live view at {view.url} (flight.rrd in {folder})", file=sys.stderr, flush=True)
     meter = Meter()
-    r = _run_one(ns, cfg, ns.controller)
+    r = _run_one(ns, cfg, ns.controller, observe=feed)
     m = metrics.summarize(r)
     m["host"] = host.in_process(meter.figures(), float(r.t[-1]), r.wall_s)
-    folder = ns.out or Path("results") / f"{r.scenario}-{r.controller}"
     paths = report.write_run(r, m, folder)
     m["files"] = [str(p) for p in paths]
+    if view is not None and feed is not None:
+        feed.finish(int(r.ticks[-1]), m)
+        view.close()
+        m["files"].append(str(folder / view_mod.RRD))
     if ns.json:
         out.write(json.dumps(m) + "\n")
     else:
         out.write(report.table(m) + "\n")
-        out.write("  wrote " + ", ".join(str(p) for p in paths) + "\n")
+        out.write("  wrote " + ", ".join(m["files"]) + "\n")
     out.flush()
     return _verdict_exit("sim", Verdict.from_dict(m["verdict"]))
 
@@ -231,6 +247,12 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
     loss, delay = faults_mod.wire_settings(injected)
     spec = dataclasses.replace(spec, loss=loss, delay_ms=delay)
     launch.preflight(spec)  # and a bad FMU or plant mapping: nothing has started yet
+    view: tuple[int, int] | None = None
+    if ns.view is not None:  # and a view that cannot start
+        if ns.gcs:
+            raise CliError("--view takes the bridge's ground-station stream: give --view or --gcs, not both")
+        view = (ns.view, view_mod.check_ports(ns.view))
+        print(f"run: live view at {view_mod.view_url('127.0.0.1', *view)}", file=sys.stderr, flush=True)
     if not ns.quiet:
         print(f"run: starting bridge, position, attitude and plant ({ns.mode}); logs in {folder}"
               + (f"; injecting {', '.join(str(f) for f in injected)}" if injected else ""),
@@ -238,7 +260,7 @@ def cmd_run(ns: argparse.Namespace, out: TextIO) -> int:
     stopped: launch.StopSignalError | None = None
     try:
         m = launch.run(spec, folder, extra=_service_extra(ns), faults=injected,
-                       insecure=ns.insecure, check=False)
+                       insecure=ns.insecure, check=False, view=view)
     except launch.LaunchError as exc:
         raise launch.LaunchError(f"{exc} (logs in {folder})") from None
     except launch.StopSignalError as exc:  # SIGINT / SIGTERM: the partial record is written; show it
@@ -356,7 +378,7 @@ COMMANDS = {"sim": cmd_sim, "run": cmd_run, "compare": cmd_compare, "bench": cmd
             "params": cmd_params, "fmu": cmd_fmu, "log": cmd_log}
 
 
-SERVICES = ("plant", "attitude", "position", "bridge")
+SERVICES = ("plant", "attitude", "position", "bridge", "view")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,7 +45,7 @@ from quadcascade.result import RunResult, controls_per_tick
 def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
         duration: float | None = None, sigma: float = 0.0, seed: int = 0, preview: bool = True,
         plant: Plant | None = None, plant_name: str = "builtin", ref_delay: float = 0.0, ref_loss: float = 0.0,
-        progress: Callable[[float], None] | None = None) -> RunResult:
+        progress: Callable[[float], None] | None = None, observe: Observer | None = None) -> RunResult:
     """Fly ``scenario`` with ``controller`` from hover at the origin, in one process.
 
     The three handlers are the ones the services run; here they exchange the same encoded
@@ -53,7 +53,9 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     impairments the run is lockstep (as ``quadcascade run --mode lockstep``). ``ref_delay``
     (s) and ``ref_loss`` (probability) impair the position -> attitude link deterministically
     (:func:`reference_link`); the attitude stage then works as in a realtime run, with the
-    newest reference it has (and, before the first one, hover thrust).
+    newest reference it has (and, before the first one, hover thrust). ``observe`` (the live
+    view's :class:`quadcascade.view.SimFeed`) is called after every tick with what it computed; it
+    only reads (the run flies the same with or without it).
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"unknown controller {controller!r}; use cascade or monolithic")
@@ -86,7 +88,10 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
         cmd = att_h.on_state(state) or cmd  # plant -> MAVLink -> attitude stage
         if cmd is None and link is not None:
             cmd = hover_command(cfg, state.tick)  # no reference has arrived yet
-        state = plant_h.on_actuator(wire.carry(failsafe.fly(state.tick, cmd)))
+        flown = failsafe.fly(state.tick, cmd)
+        if observe is not None:
+            observe(state.tick, state.x, ref, flown.omega, att_h)
+        state = plant_h.on_actuator(wire.carry(flown))
         if progress is not None and time.perf_counter() >= next_report:
             progress(plant_h.tick / n)
             next_report += 1.0
@@ -129,6 +134,9 @@ class Failsafe:
             self.omega = np.zeros_like(self.omega)
         return ActuatorMsg(tick, 0, 0, self.omega)
 
+
+#: ``observe(tick, x, new prediction or None, motor speeds flown, the attitude handler)``
+Observer = Callable[[int, np.ndarray, "Prediction | None", np.ndarray, AttitudeHandler], None]
 
 REFERENCE_LINK = 0x5EED  #: the key of the reference link's loss generator (after the run's seed)
 

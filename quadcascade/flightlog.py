@@ -211,7 +211,7 @@ def write_mcap(path: Path, r: RunResult, folder: Path, events: Iterable[str] = (
                     timestamp=stamp(k), frame_id=NED, id="prediction", lines=[LinePrimitive(
                         thickness=0.02, color=Color(r=0.1, g=0.6, b=1.0, a=1.0),
                         points=[Point3(x=p[0], y=p[1], z=p[2]) for p in Xp[:, P]])])]), ns)
-        for row in _latencies(folder):
+        for row in latencies(folder):
             k = int(row["tick"])
             w.log("/latency", {**row, "t": k * dt_ns / 1e9}, k * dt_ns)
         lines = [(event_tick(e, cfg.sim.dt, last), str(e)) for e in events]
@@ -234,7 +234,7 @@ def _setpoint(r: RunResult) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(p).reshape(-1, 3), np.asarray(yaw).reshape(-1)
 
 
-def _latencies(folder: Path) -> list[dict[str, float]]:
+def latencies(folder: Path) -> list[dict[str, float]]:
     """Per command, what the services timed (foundation.hops): the plant's control latency (state stamped ->
     its command decoded, realtime) and the attitude stage's arrival and compute times (both clocks)."""
     rows: dict[int, dict[str, float]] = {}

@@ -51,7 +51,8 @@ SERVICES = ("bridge", "position", "attitude", "plant")  #: start order
 READY_BEFORE_PLANT = ("bridge", "position", "attitude")
 #: each service's module (its ``main``); ``python -m <package>`` runs the same
 MODULES = {"bridge": "bridge.gateway", "position": "position_ctrl.node", "attitude": "attitude_ctrl.node",
-           "plant": "plant.node"}
+           "plant": "plant.node", "view": "quadcascade.view"}
+VIEW = "view"  #: the live view's process (``--view``, :mod:`quadcascade.view`): no flight service, off the loop
 
 
 class LaunchError(RunError):
@@ -128,7 +129,8 @@ class Launcher:
     """Start the four services; wait for the run; stop everything, whatever happened."""
 
     def __init__(self, spec: RunSpec, out: Path, extra: dict[str, list[str]] | None = None, *,
-                 insecure: bool = False, insider: bool = False, tap: bool = False) -> None:
+                 insecure: bool = False, insider: bool = False, tap: bool = False,
+                 view: tuple[int, int] | None = None) -> None:
         self.spec = spec
         self.extra = extra or {}  #: more flags per service
         self.out = out
@@ -140,7 +142,8 @@ class Launcher:
         self.exits: dict[str, tuple[float, int]] = {}  #: service -> (when its exit was seen, exit code)
         self._logs: dict[str, Any] = {}
         self.pids: dict[str, list[int]] = {}  #: every pid each service had (``pids.json``)
-        names = ("plant", "attitude", "bridge", *(("tap",) if tap else ()))
+        self.view = view  #: the live view's HTTP and relay ports (None: no view)
+        names = ("plant", "attitude", "bridge", *(("tap",) if tap else ()), *(("gcs",) if view is not None else ()))
         udp = dict(zip(names, free_ports(socket.SOCK_DGRAM, len(names)), strict=True))
         zenoh_port = free_ports(socket.SOCK_STREAM, 1)[0]
         self.zenoh = f"{'tcp' if insecure else 'tls'}/127.0.0.1:{zenoh_port}"  # TLS unless --insecure
@@ -172,16 +175,31 @@ class Launcher:
                       "--mavlink-telemetry", f"udpout:127.0.0.1:{udp['bridge']}", "--plant", self.spec.plant,
                       *(["--plant-map", str(self.spec.plant_map)] if self.spec.plant_map is not None else [])],
         }
-        return {s: c + common + sec(s) + self.extra.get(s, []) for s, c in cmds.items()}
+        if self.view is not None:  # fed by the bridge's ground-station stream and Zenoh, as the read-only observer
+            cmds["bridge"] += ["--gcs", f"udpout:127.0.0.1:{udp['gcs']}"]
+            cmds[VIEW] = [sys.executable, "-m", "quadcascade", VIEW, "--port", str(self.view[0]),
+                          "--grpc-port", str(self.view[1]),
+                          "--gcs-listen", f"udpin:127.0.0.1:{udp['gcs']}", "--connect", z]
+        return {s: c + common + (sec(s) if s != VIEW else self._observer()) + self.extra.get(s, [])
+                for s, c in cmds.items()}
+
+    def _observer(self) -> list[str]:
+        return ["--insecure"] if self.secrets is None else ["--zenoh-config", str(self.secrets.zenoh("observer"))]
+
+    @property
+    def services(self) -> tuple[str, ...]:
+        """The processes of this run, in start order (the view right after the bridge, ready before the plant)."""
+        return (SERVICES[0], VIEW, *SERVICES[1:]) if self.view is not None else SERVICES
 
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         for f in ("metrics.json", "plant.npz", "plant.json", "attitude.json", "attitude.npz", "position.json",
                   "bridge.json", "faults.json", "pids.json"):
             (self.out / f).unlink(missing_ok=True)
-        for s in SERVICES:
+        for s in self.services:
             if s == "plant":
-                self.wait_ready(READY_BEFORE_PLANT, max(60.0, 6 * self.spec.peer_timeout))
+                ready = READY_BEFORE_PLANT + ((VIEW,) if self.view is not None else ())
+                self.wait_ready(ready, max(60.0, 6 * self.spec.peer_timeout))
             self._spawn(s, "wb")
 
     def ready_file(self, s: str) -> Path:
@@ -317,7 +335,7 @@ class Launcher:
 
     def stop(self, grace: float = 5.0) -> dict[str, int | None]:
         """SIGINT every service still running, SIGKILL after ``grace`` s; return the exit codes."""
-        for s in SERVICES:
+        for s in self.services:
             self.ready_file(s).unlink(missing_ok=True)
         for p in self.procs.values():
             if p.poll() is None:
@@ -358,12 +376,16 @@ def preflight(spec: RunSpec) -> None:
 
 
 def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str, list[str]] | None = None,
-        faults: tuple[Fault, ...] = (), insecure: bool = False, check: bool = True) -> dict[str, Any]:
+        faults: tuple[Fault, ...] = (), insecure: bool = False, check: bool = True,
+        view: tuple[int, int] | None = None) -> dict[str, Any]:
     """Fly one run with the services as processes; record it (``metrics.json``) and return its metrics.
 
     ``faults``: the timed faults of ``--inject`` (the wire faults are already in ``spec``).
     ``insecure``: no signing, no Zenoh authentication (else a fresh secrets set in ``out/secrets``).
     ``check``: run :func:`preflight` first (``quadcascade run`` has done it already).
+    ``view``: also the live view on these HTTP and relay ports (:mod:`quadcascade.view`, a process of its own, fed
+    by the bridge's ground-station stream and Zenoh; it shows the records and the verdict once the run
+    is recorded, and is stopped with the services).
     SIGINT / SIGTERM (in the main thread) stop the run: the partial record is written, with
     ``interrupted`` (the signal's name), and :class:`StopSignalError` raised carrying it.
     """
@@ -373,7 +395,7 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
     timeout = timeout if timeout is not None else 60.0 + 10.0 * spec.run_duration + 3 * spec.peer_timeout
     forged = {f.target for f in faults if f.kind == "forge"}
     launcher = Launcher(spec, out, extra, insecure=insecure, insider=bool(forged & set(INSIDER_FORGERIES)),
-                        tap="actuator-replay" in forged)
+                        tap="actuator-replay" in forged, view=view)
     tap = Tap(launcher.ports["tap"], launcher.ports["plant"]) if "tap" in launcher.ports else None
     previous = _stop_signals()
     try:
