@@ -364,7 +364,11 @@ def format_study(res: dict[str, Any]) -> str:
 BENCH_RT_PRIORITY = 50  #: the SCHED_FIFO priority of bench-wire's realtime-priority case (plant and attitude stage)
 
 
-def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str, Any]:
+#: ``bench-wire --view``: the realtime cascade without and with the live view, alternated (A B A B)
+VIEW_CASES = ("realtime cascade", "realtime cascade view", "realtime cascade 2", "realtime cascade view 2")
+
+
+def wire_latency(duration: float, out: Path, progress: bool = False, view: bool = False) -> dict[str, Any]:
     """Realtime latency of both controllers and the lockstep real-time factor, services as processes,
     against the host's floor measured first in the same run (:mod:`quadcascade.floor`).
 
@@ -375,6 +379,10 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
     Zenoh over plain tcp instead of mutual TLS). ``hot_us``: the codec hops of :mod:`foundation.hops`
     timed in a hot loop (:func:`hot_hops_us`), after the runs; ``zenoh_rtt_ms``: a Zenoh round trip
     over mutual TLS and over plain tcp, alternated in the same run (:func:`zenoh_round_trips`).
+
+    ``view``: instead, only the realtime cascade without and with the live view (``run --view``: the
+    view's process fed by the bridge's ground-station stream and Zenoh, no browser attached), twice
+    each, alternated (:data:`VIEW_CASES`), against the same floor.
     """
     from foundation import realtime
     from quadcascade import floor, launch
@@ -389,8 +397,10 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
         (fifo, "cascade", "realtime"), ("realtime monolithic", "monolithic", "realtime"),
         ("lockstep cascade", "cascade", "lockstep"), ("lockstep monolithic", "monolithic", "lockstep"),
         ("realtime cascade insecure", "cascade", "realtime"), ("lockstep cascade insecure", "cascade", "lockstep"))
+    if view:
+        cases = tuple((name, "cascade", "realtime") for name in VIEW_CASES)
     pins = realtime.pinning()
-    refusal = realtime.fifo_refusal(BENCH_RT_PRIORITY)  # tried, not guessed: a cgroup may refuse it too
+    refusal = realtime.fifo_refusal(BENCH_RT_PRIORITY) if not view else None  # tried, not guessed
     skipped = {fifo: refusal} if refusal is not None else {}
     for name, controller, mode in cases:  # security on, except the "insecure" runs (the cost of signing + auth)
         if name in skipped:
@@ -401,7 +411,14 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
             extra = {s: ["--cpu", ",".join(map(str, sorted(c)))] for s, c in pins.items()}
         elif name == fifo:
             extra = {s: ["--rt-priority", str(BENCH_RT_PRIORITY)] for s in ("plant", "attitude")}
-        m = launch.run(spec, out / name.replace(" ", "-"), insecure=name.endswith("insecure"), extra=extra)
+        shown = None
+        if " view" in name:
+            from quadcascade import view as view_mod
+
+            port = view_mod.free_port()
+            shown = (port, view_mod.check_ports(port))
+        m = launch.run(spec, out / name.replace(" ", "-"), insecure=name.endswith("insecure"), extra=extra,
+                       view=shown)
         runs[name] = {"latency_ms": m["latency_ms"], "deadline_misses": m["deadline_misses"],
                       "commands": m.get("plant_stats", {}).get("commands"),
                       "realtime_factor": m["realtime_factor"], "mse_cm2": m["mse_cm2"],
@@ -409,6 +426,8 @@ def wire_latency(duration: float, out: Path, progress: bool = False) -> dict[str
                       "verdict": "ok" if m["verdict"]["ok"] else ", ".join(r["kind"] for r in m["verdict"]["reasons"])}
         if progress:
             print(f"bench wire: {name} done", file=sys.stderr, flush=True)
+    if view:
+        return {"duration_s": duration, "floor_ms": base, "runs": runs, "skipped": skipped, "view": True}
     zenoh_rtt = zenoh_round_trips(out / "zenoh-rtt")
     if progress:
         print("bench wire: Zenoh round trips, TLS and plain tcp, done", file=sys.stderr, flush=True)
@@ -590,6 +609,16 @@ def format_wire(res: dict[str, Any]) -> str:
                          f"{f(s['max'])} {s['n']:7d}{tail}")
     for name, why in res.get("skipped", {}).items():
         lines.append(f"{name:22s} not flown: {why}")
+    if res.get("view"):
+        def pooled(with_view: bool, k: str) -> float | None:
+            vals = [r["latency_ms"]["control"].get(k) for n, r in res["runs"].items() if (" view" in n) == with_view]
+            vals = [v for v in vals if isinstance(v, (int, float))]
+            return sum(vals) / len(vals) if vals else None
+        for k in ("median", "p99"):
+            on, off = pooled(True, k), pooled(False, k)
+            ratio = _ratio(on, off)
+            lines.append(f"control latency {k}, with the view / without (mean of the runs): "
+                         + (f"{ratio:.2f}x" if ratio is not None else "-"))
     rtt = res.get("zenoh_rtt_ms")
     if rtt:
         lines.append(f"Zenoh round trip client <-> router on loopback, {rtt['bytes']} B each way (a reference), "

@@ -133,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=runargs.pos_float, default=20.0)
     p.add_argument("--out", type=Path, default=Path("results") / "bench-wire")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--view", action="store_true",
+                   help="only the realtime cascade without and with the live view (run --view), alternated")
 
     bench_memory.add_parser(sub)
     secrets_mod.add_parser(sub)
@@ -337,7 +339,7 @@ def cmd_bench_wire(ns: argparse.Namespace, out: TextIO) -> int:
     from quadcascade import bench, launch
 
     try:
-        result = bench.wire_latency(ns.duration, ns.out, progress=True)
+        result = bench.wire_latency(ns.duration, ns.out, progress=True, view=ns.view)
     except launch.LaunchError as exc:
         raise CliError(str(exc)) from None
     out.write((json.dumps(result) if ns.json else bench.format_wire(result)) + "\n")

@@ -358,6 +358,7 @@ class RunFeed:
         self._pos: tuple[int, np.ndarray] | None = None
         self._q: tuple[int, np.ndarray] | None = None
         self.last_tick = 0  #: the newest pose's tick (events without a tick of their own are shown there)
+        self._last_event: dict[str, str] = {}  #: per service (the bridge says the run's end three times)
         self._thread = threading.Thread(target=self._gcs, name="view-gcs", daemon=True)
 
     def tick(self, time_boot_ms: int) -> int:
@@ -395,6 +396,9 @@ class RunFeed:
     def on_event(self, sample: Any) -> None:  # a Zenoh thread
         who = str(sample.key_expr).rsplit("/", 1)[-1]
         text = sample.payload.to_bytes().decode(errors="replace")
+        if self._last_event.get(who) == text:
+            return
+        self._last_event[who] = text
         from quadcascade.flightlog import event_tick
 
         k = event_tick(text, self.view.dt, self.last_tick)
@@ -506,3 +510,34 @@ def _read(path: Path | None) -> dict[str, Any]:
     except (OSError, ValueError):
         return {}
     return data if isinstance(data, dict) and isinstance(data.get("verdict"), dict) else {}
+
+
+def rrd_ticks(path: Path) -> dict[str, list[int]]:
+    """Entity path -> the ticks of its rows in a recording (``flight.rrd``), read with Rerun's own reader
+    (static rows, which have no tick, as -1)."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list[int]] = {}
+    for chunk in RrdReader(str(path)).stream():
+        batch = chunk.to_record_batch()
+        rows = out.setdefault(chunk.entity_path, [])
+        if "tick" in batch.schema.names:
+            rows += [int(k) for k in batch.column("tick").to_pylist()]
+        else:
+            rows += [-1] * chunk.num_rows
+    return {k: sorted(v) for k, v in sorted(out.items())}
+
+
+def rrd_texts(path: Path, entity: str) -> list[str]:
+    """The TextLog texts of ``entity`` (e.g. ``/verdict``) in a recording."""
+    from rerun.chunk import RrdReader
+
+    texts: list[str] = []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path != entity:
+            continue
+        batch = chunk.to_record_batch()
+        if "TextLog:text" in batch.schema.names:
+            for row in batch.column("TextLog:text").to_pylist():
+                texts += [str(t) for t in (row if isinstance(row, list) else [row])]
+    return texts
