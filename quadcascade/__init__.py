@@ -7,6 +7,7 @@
 * :mod:`quadcascade.prebuild` -- the compiled libraries built before any service starts (``quadcascade prebuild``).
 * :mod:`quadcascade.recorder` -- merges a distributed run's records into ``metrics.json``.
 * :mod:`quadcascade.flightlog` -- ``flight.mcap`` (Foxglove's MCAP) from a run's records; ``quadcascade log``.
+* :mod:`quadcascade.view` -- the live view in the browser (``--view``: Rerun's web viewer, ``flight.rrd``).
 * :mod:`quadcascade.metrics` -- eq. 12's MSE, motor-limit violations, compute times, the verdict.
 * :mod:`quadcascade.host` -- the ``host`` section of ``metrics.json``: the services' host figures, the verdict's.
 * :mod:`quadcascade.report` -- runs to disk (npz, JSON, PNG) and printed tables.

@@ -77,6 +77,15 @@ class ViewError(UsageError):
     """The view cannot start (its port is taken, Rerun is missing): one line, exit code 2."""
 
 
+def require() -> Any:
+    """The ``rerun`` module, or a one-line :class:`ViewError` where it is not installed (the image)."""
+    try:
+        import rerun
+    except ImportError:
+        raise ViewError("the live view needs rerun-sdk: pip install 'quadcascade[view]' (docs/view.md)") from None
+    return rerun
+
+
 def view_port(text: str) -> int:
     """``--view PORT``: a TCP port 1..65535."""
     try:
@@ -104,7 +113,8 @@ def view_url(host: str, web_port: int, grpc_port: int) -> str:
 
 
 def check_ports(web_port: int, bind: str = "127.0.0.1") -> int:
-    """Before a run starts: ``web_port`` is free (else one line); a free port for the relay."""
+    """Before a run starts: Rerun is there and ``web_port`` is free (else one line); a free port for the relay."""
+    require()
     if not _port_free(bind, web_port):
         raise ViewError(f"port {web_port} on {bind} is in use: give --view another PORT")
     grpc = free_port()
@@ -139,10 +149,7 @@ class View:
 
     def __init__(self, cfg: Config, *, web_port: int | None = VIEW_PORT, rrd: Path | None = None,
                  bind: str = "127.0.0.1", host: str | None = None, grpc_port: int | None = None) -> None:
-        try:
-            import rerun as rr
-        except ImportError as exc:
-            raise ViewError(f"the live view needs rerun-sdk ({exc})") from None
+        rr = require()
         self.rr = rr
         self.cfg = cfg
         self.dt = cfg.sim.dt
