@@ -254,14 +254,20 @@ def latencies(folder: Path) -> list[dict[str, float]]:
 
 
 def summary(path: Path) -> list[str]:
-    """The lines ``quadcascade log`` prints for ``path`` (a ``.tlog`` or an ``.mcap``); a
+    """The lines ``quadcascade log`` prints for ``path`` (a ``.tlog``, an ``.mcap`` or the view's ``.rrd``); a
     :class:`LogError` for an unknown extension or a missing or unreadable file."""
     kind = path.suffix.lower()
-    if kind not in (".tlog", ".mcap"):
-        raise LogError(f"{path}: unknown log kind {path.suffix or '(no extension)'!r}: expected a .tlog or an .mcap")
+    if kind not in (".tlog", ".mcap", ".rrd"):
+        raise LogError(f"{path}: unknown log kind {path.suffix or '(no extension)'!r}: expected a .tlog, an .mcap "
+                       "or an .rrd")
     if not path.is_file():
         raise LogError(f"{path}: no such file")
     try:
+        if kind == ".rrd":  # the live view's recording (quadcascade.view), read with Rerun's reader
+            from quadcascade import view
+
+            view.require()
+            return view.rrd_summary(path)
         return tlog_summary(path) if kind == ".tlog" else mcap_summary(path)
     except LogError:
         raise

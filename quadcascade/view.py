@@ -423,8 +423,9 @@ class RunFeed:
 def build_parser() -> argparse.ArgumentParser:
     from bridge.session import add_zenoh_args
     from foundation import runargs
+    from quadcascade.cli import OneLineParser
 
-    p = argparse.ArgumentParser(prog="quadcascade view", description="The live view of a distributed run "
+    p = OneLineParser(prog="quadcascade view", description="The live view of a distributed run "
                                 "(docs/view.md): Rerun's web viewer fed by the bridge's ground-station stream "
                                 "and Zenoh (read-only observer).")
     p.add_argument("--port", type=view_port, default=int(os.environ.get("VIEW_PORT") or VIEW_PORT),
@@ -519,20 +520,28 @@ def _read(path: Path | None) -> dict[str, Any]:
     return data if isinstance(data, dict) and isinstance(data.get("verdict"), dict) else {}
 
 
-def rrd_ticks(path: Path) -> dict[str, list[int]]:
-    """Entity path -> the ticks of its rows in a recording (``flight.rrd``), read with Rerun's own reader
-    (static rows, which have no tick, as -1)."""
+def rrd_rows(path: Path) -> dict[str, list[tuple[int, float]]]:
+    """Entity path -> ``(tick, sim_time s)`` of its rows in a recording (``flight.rrd``), read with Rerun's
+    own reader (static rows, which have neither, as ``(-1, nan)``), in tick order."""
     from rerun.chunk import RrdReader
 
-    out: dict[str, list[int]] = {}
+    out: dict[str, list[tuple[int, float]]] = {}
     for chunk in RrdReader(str(path)).stream():
         batch = chunk.to_record_batch()
         rows = out.setdefault(chunk.entity_path, [])
-        if "tick" in batch.schema.names:
-            rows += [int(k) for k in batch.column("tick").to_pylist()]
+        names = batch.schema.names
+        if "tick" in names:
+            ticks = [int(k) for k in batch.column("tick").to_pylist()]
+            ns = batch.column("sim_time").cast("int64").to_pylist() if "sim_time" in names else [None] * len(ticks)
+            rows += [(k, math.nan if t is None else t / 1e9) for k, t in zip(ticks, ns, strict=True)]
         else:
-            rows += [-1] * chunk.num_rows
+            rows += [(-1, math.nan)] * chunk.num_rows
     return {k: sorted(v) for k, v in sorted(out.items())}
+
+
+def rrd_ticks(path: Path) -> dict[str, list[int]]:
+    """Entity path -> the ticks of its rows (static rows as -1), in order: :func:`rrd_rows` without the times."""
+    return {e: [k for k, _ in rows] for e, rows in rrd_rows(path).items()}
 
 
 def rrd_texts(path: Path, entity: str) -> list[str]:
@@ -548,3 +557,24 @@ def rrd_texts(path: Path, entity: str) -> list[str]:
             for row in batch.column("TextLog:text").to_pylist():
                 texts += [str(t) for t in (row if isinstance(row, list) else [row])]
     return texts
+
+
+def rrd_summary(path: Path) -> list[str]:
+    """``quadcascade log flight.rrd``: entities, rows, the span and each entity's rate (rows per second of
+    simulation time)."""
+    try:
+        rows = rrd_rows(path)
+    except (OSError, ValueError, RuntimeError) as exc:
+        raise ValueError(str(exc)) from None
+    timed = {e: [t for k, t in rs if k >= 0] for e, rs in rows.items()}
+    span = [t for ts in timed.values() for t in ts if not math.isnan(t)]
+    if not span:
+        raise ValueError("no rows on the sim_time timeline (not a quadcascade view recording?)")
+    lines = [f"{path}: Rerun recording, {sum(len(v) for v in rows.values())} rows of {len(rows)} entities, "
+             f"sim time {min(span):.3f} .. {max(span):.3f} s"]
+    lines.append(f"  {'entity':<32} {'rows':>7} {'static':>7} {'rate Hz':>8}")
+    for e, rs in rows.items():
+        t = timed[e]
+        rate = f"{(len(t) - 1) / (t[-1] - t[0]):8.2f}" if len(t) > 1 and t[-1] > t[0] else f"{'-':>8}"
+        lines.append(f"  {e:<32} {len(t):>7} {len(rs) - len(t):>7} {rate}")
+    return lines

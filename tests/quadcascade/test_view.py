@@ -14,7 +14,7 @@ import pytest
 
 from foundation import scenarios
 from foundation.config import Config
-from quadcascade import cosim, view
+from quadcascade import cosim, flightlog, view
 
 
 def qc(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
@@ -45,6 +45,12 @@ def test_sim_view_streams_every_entity_at_its_rate(tmp_path: Path, cfg: Config) 
     assert len(ticks["/world/ned/prediction"]) == m["solve_ms"]["position"]["n"]
     assert ticks["/world/ned/vehicle/body"] == [-1] and ticks["/world/ned/vehicle/axes"] == [-1]  # the model, static
     assert ticks["/verdict"] == [n] and view.rrd_texts(rrd, "/verdict") == ["verdict ok"]
+    times = [t for _, t in view.rrd_rows(rrd)["/world/ned/vehicle"]]
+    assert np.allclose(np.diff(times), 1.0 / view.POSE_HZ)  # the sim_time timeline: 25 Hz
+    lines = flightlog.summary(rrd)  # quadcascade log flight.rrd
+    assert lines[0].startswith(f"{rrd}: Rerun recording, ") and lines[0].endswith("sim time 0.000 .. 2.000 s")
+    row = next(ln.split() for ln in lines if ln.split()[0] == "/world/ned/vehicle")
+    assert row[1:] == [str(len(kept)), "0", f"{view.POSE_HZ:.2f}"]
 
 
 def test_the_view_only_reads_the_run_flies_the_same(tmp_path: Path, cfg: Config) -> None:
