@@ -253,8 +253,10 @@ class Launcher:
 
     def first_failure(self) -> str | None:
         """The service that failed first (a non-zero exit, not stopped on purpose); the bridge last,
-        since it exits because of the others."""
-        failed = [(s == "bridge", t, s) for s, (t, rc) in self.exits.items() if rc != 0 and s not in self.killed]
+        since it exits because of the others. The view is no flight service: its exit fails no run
+        (:meth:`view_failure` says why it ended, after the run)."""
+        failed = [(s == "bridge", t, s) for s, (t, rc) in self.exits.items()
+                  if rc != 0 and s not in self.killed and s != VIEW]
         return min(failed)[2] if failed else None
 
     def wait(self, timeout: float) -> int:
@@ -273,7 +275,7 @@ class Launcher:
                     self._poll()
                     failed = self.first_failure()
                 if failed is not None and failed != "bridge":
-                    self.stop(grace=15.0)
+                    self.stop(grace=15.0, keep_view=True)  # the view shows the record written next
                     self._poll()
                 self.record()
                 failed = self.first_failure()
@@ -283,7 +285,7 @@ class Launcher:
                                       f"(partial record in {self.out / 'metrics.json'})")
                 return self.exits["bridge"][1]
             time.sleep(0.05)
-        self.stop(grace=15.0)
+        self.stop(grace=15.0, keep_view=True)
         self.record()
         raise LaunchError(f"the run did not finish within {timeout:g} s ({self._culprit()}; partial record in "
                           f"{self.out / 'metrics.json'})")
@@ -333,18 +335,20 @@ class Launcher:
             self.killed.discard(s)
             self._spawn(s, "ab")
 
-    def stop(self, grace: float = 5.0) -> dict[str, int | None]:
-        """SIGINT every service still running, SIGKILL after ``grace`` s; return the exit codes."""
-        for s in self.services:
+    def stop(self, grace: float = 5.0, keep_view: bool = False) -> dict[str, int | None]:
+        """SIGINT every service still running (but the view if ``keep_view``), SIGKILL after ``grace`` s;
+        return the exit codes."""
+        procs = {s: p for s, p in self.procs.items() if not (keep_view and s == VIEW)}
+        for s in procs:
             self.ready_file(s).unlink(missing_ok=True)
-        for p in self.procs.values():
+        for p in procs.values():
             if p.poll() is None:
                 try:
                     os.killpg(p.pid, signal.SIGINT)
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + grace
-        for p in self.procs.values():
+        for p in procs.values():
             try:
                 p.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -353,9 +357,17 @@ class Launcher:
                 except ProcessLookupError:
                     pass
                 p.wait()
-        for log in self._logs.values():
-            log.close()
-        return {s: p.returncode for s, p in self.procs.items()}
+        if not keep_view:
+            for log in self._logs.values():
+                log.close()
+        return {s: p.returncode for s, p in procs.items()}
+
+    def view_failure(self) -> str | None:
+        """Why the live view ended badly (its exit code and last line), or None (no view, or it ended well)."""
+        p = self.procs.get(VIEW)
+        if p is None or p.returncode in (None, 0):
+            return None
+        return f"the live view exited with code {p.returncode}: {self.last_line(VIEW)}"
 
     def __enter__(self) -> Launcher:
         self.start()
@@ -423,6 +435,9 @@ def run(spec: RunSpec, out: Path, timeout: float | None = None, extra: dict[str,
             tap.close()
         for sig, handler in (previous or {}).items():
             signal.signal(sig, handler)
+    failure = launcher.view_failure()
+    if failure is not None:  # the flight and its record stand
+        print(f"run: {failure} (logs in {out / 'view.log'})", file=sys.stderr, flush=True)
     path = out / "metrics.json"
     m: dict[str, Any] = json.loads(path.read_text())
     return m

@@ -365,6 +365,7 @@ class RunFeed:
         self._pos: tuple[int, np.ndarray] | None = None
         self._q: tuple[int, np.ndarray] | None = None
         self.last_tick = 0  #: the newest pose's tick (events without a tick of their own are shown there)
+        self.ref_tick = -1  #: the newest prediction's tick
         self._last_event: dict[str, str] = {}  #: per service (the bridge says the run's end three times)
         self._thread = threading.Thread(target=self._gcs, name="view-gcs", daemon=True)
 
@@ -397,7 +398,8 @@ class RunFeed:
         from foundation.state import Prediction
 
         ref = try_decode(sample.payload.to_bytes(), None, Prediction)
-        if ref is not None:
+        if ref is not None and ref.tick > self.ref_tick:  # each sample once (a re-sent one is not shown again)
+            self.ref_tick = ref.tick
             self.view.prediction(ref.tick, np.asarray(ref.X)[:, P])
 
     def on_event(self, sample: Any) -> None:  # a Zenoh thread
