@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -63,6 +64,8 @@ class Chromium:
                 port = int(line.split("ws://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1])
                 break
         assert port is not None, "chromium did not start its DevTools server"
+        # drain its chatter (D-Bus, GPU notices) so that a full pipe never blocks it
+        threading.Thread(target=lambda: [None for _ in self.proc.stderr or ()], daemon=True).start()
         tabs = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=10))
         page = next(t for t in tabs if t["type"] == "page")
         self.ws = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=60)
@@ -106,7 +109,7 @@ class Chromium:
 @pytest.mark.skipif(CHROMIUM is None, reason="no chromium on this machine (apt-get install chromium; .ci/run does)")
 def test_the_live_view_shows_the_flight_in_a_browser_and_records_it(tmp_path: Path, cfg: Config) -> None:
     pytest.importorskip("websocket", reason="websocket-client (the dev extra) drives Chromium")
-    duration = 30.0  # the web viewer's WebAssembly starts in some 5-40 s on a loaded 2-core machine
+    duration = 40.0  # the web viewer's WebAssembly starts in some 5-40 s on a loaded 2-core machine
     out = tmp_path / "run"
     port = view.free_port()
     err = tmp_path / "run.stderr"
@@ -134,22 +137,24 @@ def test_the_live_view_shows_the_flight_in_a_browser_and_records_it(tmp_path: Pa
         renderer = browser.webgl()
         print(f"WebGL renderer: {renderer}")
         assert renderer != "none", "headless Chromium has no WebGL here"
+        flying = False
         while run.poll() is None:  # during the flight: until all three show up
             shot = tmp_path / f"view-{len(shots):02d}.png"
+            flying = run.poll() is None and not (out / "metrics.json").exists()  # the flight goes on
             browser.screenshot(shot)
             shots.append(shot)
             found = entity_pixels(shot)
             if all(n >= MIN_PIXELS for n in found.values()):
                 break
+            flying = False
             time.sleep(1.0)
-        flying = run.poll() is None
     finally:
         if browser is not None:
             browser.close()
         stdout, _ = run.communicate(timeout=300)
     assert shots, "no screenshot was taken while the run flew"
     print(f"screenshot of the live view: {shots[-1]} (pixels of each entity's colour: {found})")
-    assert flying, f"the run ended before the view showed the vehicle, trail and prediction: {found}"
+    assert flying, f"the flight ended before the view showed the vehicle, trail and prediction: {found}"
     assert all(n >= MIN_PIXELS for n in found.values()), f"not all on the page in {shots[-1]}: {found}"
 
     m = json.loads(stdout)
