@@ -449,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from bridge import keys as keys_mod
     from bridge.session import open_retrying, zenoh_default
-    from foundation import runargs
+    from foundation import runargs, service
 
     ns = build_parser().parse_args(argv)
     if ns.grpc_port is None and os.environ.get("VIEW_GRPC_PORT"):
@@ -471,9 +471,7 @@ def main(argv: list[str] | None = None) -> int:
             session.declare_subscriber(keys.events_all, feed.on_event),
             session.declare_subscriber(keys.control, feed.on_control)]
     feed.start()
-    ready = os.environ.get("QC_READY_FILE")
-    if ready:
-        Path(ready).write_text("ready\n")
+    service.ready()  # the launcher starts the plant once the view listens (as it waits for the stages)
     metrics = folder / "metrics.json" if folder is not None else None
     started = time.time()
     deadline: float | None = None
@@ -486,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
             if deadline is not None and time.monotonic() > deadline:
                 break
             stop.wait(0.2)
-        m = _read(metrics) if metrics is not None else {}
+        m = _read(metrics) if metrics is not None and _fresh(metrics, started) else {}
         if m and folder is not None:
             view.records(folder, m)
             print(f"[view] verdict {'ok' if m['verdict'].get('ok') else 'NOT ok'} shown; {view.counts}",
