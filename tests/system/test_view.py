@@ -163,7 +163,8 @@ def test_the_live_view_shows_the_flight_in_a_browser_and_records_it(tmp_path: Pa
     ticks = view.rrd_ticks(out / view.RRD)
     n = round(duration / cfg.sim.dt)
     poses = ticks["/world/ned/vehicle"]
-    assert len(set(poses)) == len(poses) and duration * 2 <= len(poses) <= duration * 20 + 5  # the 20 Hz stream
+    # the ground-station stream: at most 20 a second of the plant's wall clock (the flight; its start a margin)
+    assert len(set(poses)) == len(poses) and duration * 2 <= len(poses) <= 20 * (m["wall_s"] + 2), len(poses)
     assert ticks["/world/ned/setpoint"] and ticks["/world/ned/trail"]
     with np.load(out / "position.npz") as z:
         sent = sorted(int(k) for k in z["ticks"])
