@@ -158,3 +158,21 @@ def test_bench_wire_times_zenoh_over_tls_and_plain_tcp_in_the_same_run(tmp_path:
     assert (tmp_path / "secrets-0" / "tls" / "ca.pem").is_file()  # the TLS case flew with a set of its own
     text = bench.format_wire({"duration_s": 1.0, "runs": {}, "zenoh_rtt_ms": res})
     assert "mutual TLS (secure)" in text and "plain tcp (--insecure)" in text and "TLS / tcp median" in text
+
+
+def test_bench_wire_view_compares_the_runs_with_and_without_the_view() -> None:
+    floor = {"python": _summary(0.1, 0.4)}
+
+    def run(median: float, p99: float) -> dict[str, object]:
+        return {"latency_ms": {"control": _summary(median, p99), "reference": _summary(2.0, 3.0)},
+                "deadline_misses": 0, "realtime_factor": 1.0, "mse_cm2": 7.0, "hops_us": None}
+
+    res = {"duration_s": 2.0, "floor_ms": floor, "skipped": {}, "view": True,
+           "runs": {"realtime cascade": run(0.5, 1.0), "realtime cascade view": run(0.6, 1.5),
+                    "realtime cascade 2": run(0.5, 1.0), "realtime cascade view 2": run(0.4, 0.5)}}
+    assert list(res["runs"]) == list(bench.VIEW_CASES)
+    text = bench.format_wire(res)
+    assert "control latency median, with the view / without (mean of the runs): 1.00x" in text
+    assert "control latency p99, with the view / without (mean of the runs): 1.00x" in text
+    row = next(line for line in text.splitlines() if line.startswith("realtime cascade view 2"))
+    assert row.endswith("python   4.0x   1.2x")  # each run against the floor of the same bench

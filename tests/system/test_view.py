@@ -176,3 +176,30 @@ def test_the_live_view_shows_the_flight_in_a_browser_and_records_it(tmp_path: Pa
     (shown,) = view.rrd_texts(out / view.RRD, "/verdict")
     assert shown == "verdict ok" if m["verdict"]["ok"] else shown.startswith(f"verdict NOT ok: {kinds} (")
     assert "/world/ned/attitude_reference" not in ticks  # not on any wire off the loop (docs/view.md)
+
+
+def test_a_lockstep_run_view_records_each_source_once(tmp_path: Path, cfg: Config) -> None:
+    """Without a browser: what ``run --view`` streamed, read back from ``flight.rrd`` (Rerun's reader)."""
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "quadcascade", "run", "--scenario", "step", "--duration", "2",
+                        "--view", str(view.free_port()), "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = json.loads(r.stdout)
+    assert "live view at http://127.0.0.1:" in r.stderr and "the live view exited" not in r.stderr
+    ticks = view.rrd_ticks(out / view.RRD)
+    n = round(2.0 / cfg.sim.dt)
+    with np.load(out / "position.npz") as z:
+        assert ticks["/world/ned/prediction"] == sorted(int(k) for k in z["ticks"])
+    every = max(1, round(1.0 / (view.POSE_HZ * cfg.sim.dt)))
+    for i in range(4):
+        assert [k for k in ticks[f"/motors/omega_{i}"] if k >= 0] == list(range(0, n, every))
+    poses = ticks["/world/ned/vehicle"]
+    assert poses == sorted(set(poses)) and 0 <= poses[0] and poses[-1] <= n and len(poses) >= 2
+    assert ticks["/world/ned/setpoint"] and len(ticks["/world/ned/trail"]) == len(poses) - 1
+    assert [k for k in ticks["/latency/control_us"] if k >= 0] == []  # lockstep: no hop records
+    assert "/world/ned/attitude_reference" not in ticks
+    events = view.rrd_texts(out / view.RRD, "/events")
+    assert events.count("[bridge] quadcascade: run complete") == 1, events  # said three times, shown once
+    assert view.rrd_texts(out / view.RRD, "/verdict") == ["verdict ok"] and m["verdict"]["ok"]
+    assert (out / "view.log").read_text().count("live view: http://127.0.0.1:") == 1
