@@ -124,9 +124,11 @@ def check_ports(web_port: int, bind: str = "127.0.0.1") -> int:
 
 
 def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A free loopback TCP port, below the kernel's ephemeral range (:func:`quadcascade.launch.free_ports`: a
+    socket bound to port 0 meanwhile cannot take it)."""
+    from quadcascade.launch import free_ports
+
+    return free_ports(socket.SOCK_STREAM, 1)[0]
 
 
 def _port_free(bind: str, port: int) -> bool:
