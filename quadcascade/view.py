@@ -366,7 +366,7 @@ class RunFeed:
         self._stop = threading.Event()
         self._pos: tuple[int, np.ndarray] | None = None
         self._q: tuple[int, np.ndarray] | None = None
-        self.last_tick = 0  #: the newest pose's tick (events without a tick of their own are shown there)
+        self.last_tick = -1  #: the newest pose's tick (events without a tick of their own are shown there)
         self.ref_tick = -1  #: the newest prediction's tick
         self._last_event: dict[str, str] = {}  #: per service (the bridge says the run's end three times)
         self._thread = threading.Thread(target=self._gcs, name="view-gcs", daemon=True)
@@ -389,8 +389,10 @@ class RunFeed:
             else:
                 self.view.setpoint(k, np.array([m.x, m.y, m.z]))
             if self._pos is not None and self._q is not None and self._pos[0] == self._q[0]:
-                self.view.pose(k, self._pos[1], self._q[1])
-                self._pos, self.last_tick = None, max(self.last_tick, k)
+                if k > self.last_tick:  # each tick once (the plant says tick 0 until the first command)
+                    self.view.pose(k, self._pos[1], self._q[1])
+                    self.last_tick = k
+                self._pos = None
 
     def start(self) -> None:
         self._thread.start()
@@ -412,7 +414,7 @@ class RunFeed:
         self._last_event[who] = text
         from quadcascade.flightlog import event_tick
 
-        k = event_tick(text, self.view.dt, self.last_tick)
+        k = event_tick(text, self.view.dt, max(self.last_tick, 0))
         self.view.event(k, f"[{who}] {text}", error="failsafe" in text or "error" in text)
 
     def on_control(self, sample: Any) -> None:  # a Zenoh thread
