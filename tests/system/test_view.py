@@ -54,7 +54,7 @@ class Chromium:
         self.profile = tempfile.mkdtemp(prefix="qc-chromium-")
         self.proc = subprocess.Popen(
             [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--use-gl=angle",
-             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--window-size=1280,800",
+             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--window-size=960,600",
              # loopback only: no host name resolves (the viewer's examples, Chromium's own services)
              "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE localhost , EXCLUDE 127.0.0.1",
              "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
@@ -112,13 +112,18 @@ class Chromium:
 @pytest.mark.skipif(CHROMIUM is None, reason="no chromium on this machine (apt-get install chromium; .ci/run does)")
 def test_the_live_view_shows_the_flight_in_a_browser_and_records_it(tmp_path: Path, cfg: Config) -> None:
     pytest.importorskip("websocket", reason="websocket-client (the dev extra) drives Chromium")
-    duration = 40.0  # the web viewer's WebAssembly starts in some 5-40 s on a loaded 2-core machine
+    # the web viewer's WebAssembly starts in some 5-40 s on a loaded 2-core machine, and then takes in the
+    # stream slower than it flies when the machine is loaded (SwiftShader draws on the CPU)
+    duration = 60.0
     out = tmp_path / "run"
     port = view.free_port()
     err = tmp_path / "run.stderr"
     with err.open("w") as f:
-        run = subprocess.Popen([sys.executable, "-m", "quadcascade", "run", "--mode", "realtime", "--scenario", "step",
-                                "--duration", str(duration), "--view", str(port), "--out", str(out), "--json"],
+        # the rectangle: the vehicle moves from 1 s to 17 s, so its prediction reaches ahead of it (in a hover the
+        # prediction is a point under the vehicle's model)
+        run = subprocess.Popen([sys.executable, "-m", "quadcascade", "run", "--mode", "realtime", "--scenario",
+                                "rectangle", "--duration", str(duration), "--view", str(port), "--out", str(out),
+                                "--json"],
                                stdout=subprocess.PIPE, stderr=f, text=True)
     shots: list[Path] = []
     found: dict[str, int] = {}
