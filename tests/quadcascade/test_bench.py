@@ -169,7 +169,7 @@ def test_bench_wire_view_compares_the_runs_with_and_without_the_view() -> None:
 
     def run(median: float, p99: float) -> dict[str, object]:
         return {"latency_ms": {"control": _summary(median, p99), "reference": _summary(2.0, 3.0)},
-                "deadline_misses": 0, "realtime_factor": 1.0, "mse_cm2": 7.0, "hops_us": None}
+                "deadline_misses": 0, "realtime_factor": 1.0, "mse_cm2": 7.0, "hops_us": None, "verdict": "ok"}
 
     res = {"duration_s": 2.0, "floor_ms": floor, "skipped": {}, "view": True,
            "runs": {"realtime cascade": run(0.5, 1.0), "realtime cascade view": run(0.6, 1.5),
@@ -179,4 +179,4 @@ def test_bench_wire_view_compares_the_runs_with_and_without_the_view() -> None:
     assert "control latency median, with the view / without (mean of the runs): 1.00x" in text
     assert "control latency p99, with the view / without (mean of the runs): 1.00x" in text
     row = next(line for line in text.splitlines() if line.startswith("realtime cascade view 2"))
-    assert row.endswith("python   4.0x   1.2x")  # each run against the floor of the same bench
+    assert row.endswith("python   4.0x   1.2x  ok")  # each run against the floor of the same bench
