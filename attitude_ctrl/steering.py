@@ -235,7 +235,7 @@ class Steering:
         here = self._here()
         north, east = (here[0], here[1]) if not (math.isfinite(lat) and math.isfinite(lon)) or (lat, lon) == (0, 0) \
             else mav.global_to_ned(lat, lon, self.home.alt, self.home)[:2]
-        why = self._go(np.array([north, east, 0.0]), math.nan)
+        why = self._go(np.array([north, east, 0.0]), math.nan, self._land_speed())
         if why is None:
             self._switch("LAND")
         return self._accepted(why)
@@ -333,7 +333,11 @@ class Steering:
         item = self.mission[i]
         here = self._here()
         p = np.array([here[k] if math.isnan(item.p[k]) else item.p[k] for k in range(3)])
-        return self._go(p, item.yaw)
+        return self._go(p, item.yaw, self._land_speed() if item.command == mavlink.MAV_CMD_NAV_LAND else None)
+
+    def _land_speed(self) -> float:
+        """The descent's speed when landing: ``[envelope] land_speed``, at most ``speed``."""
+        return min(self.env.land_speed, self.env.speed)
 
     def mission_message(self, m: Any, now: float) -> list[MAVLinkMessage]:
         """The mission protocol's messages (from an allowed link, but for the read-back requests)."""

@@ -337,6 +337,11 @@ class Envelope:
                          lo_open=True, hi=20.0)
     takeoff_altitude: float = param(1.0, unit="m", doc="take-off height above home when the command gives none",
                                     lo=0.0, lo_open=True, hi=1e4)
+    land_speed: float = param(0.25, unit="m/s", doc="speed of the reference down to the ground when landing "
+                              "(NAV_LAND, a mission's land item; at most speed): slow enough for the controllers, "
+                              "whose model has no ground, to touch down below [verdict] max_touchdown_speed "
+                              "without bouncing (the hop scenario's descent; at 1 m/s it touched down at 1.6 m/s)",
+                              lo=0.0, lo_open=True, hi=20.0)
     reached: float = param(0.1, unit="m", doc="a set point is reached within this distance (and below a tenth "
                            "of speed): take-off, landing and mission items complete then", lo=0.0, lo_open=True,
                            hi=100.0)

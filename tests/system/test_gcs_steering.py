@@ -43,10 +43,12 @@ GROUND = "gcs" in SCENARIOS
 SCENARIO = "gcs" if GROUND else "hover"
 
 
-def start_run(out: Path, port: int, duration: float, *trust: str) -> subprocess.Popen[str]:
+def start_run(out: Path, port: int, duration: float, *trust: str, scenario: str = SCENARIO) -> subprocess.Popen[str]:
+    """A realtime run with the ground station at ``port``; ``scenario``: the ``gcs`` scenario (landed,
+    disarmed, waiting) by default, ``hover`` for the tests of a vehicle already flying (armed, in the air)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("QC_")}
     flags = [f for a in trust for f in ("--gcs-trust", a)]
-    return subprocess.Popen([sys.executable, "-m", "quadcascade", "run", "--mode", "realtime", "--scenario", SCENARIO,
+    return subprocess.Popen([sys.executable, "-m", "quadcascade", "run", "--mode", "realtime", "--scenario", scenario,
                              "--duration", str(duration), "--gcs", f"udpout:127.0.0.1:{port}", *flags,
                              "--out", str(out), "--json"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
@@ -135,7 +137,9 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
     commanded = [(0.0, 0.0, -1.0), (2.0, 0.0, -1.0), (2.0, 0.0, 0.0)]
     # MAVSDK may first switch to HOLD (a set point where the vehicle is: the origin); then the three commands
     assert all(math.dist(s["p"], (0.0, 0.0, 0.0)) < 0.05 for s in sp[:-3]), sp
-    assert [pytest.approx(s["p"], abs=0.01) for s in sp[-3:]] == commanded, sp
+    # the land point is where the vehicle was when it came (NAV_LAND lands there): within at-rest of the goto's
+    assert [pytest.approx(s["p"], abs=0.01) for s in sp[-3:-1]] == commanded[:2], sp
+    assert sp[-1]["p"][2] == 0.0 and math.dist(sp[-1]["p"][:2], commanded[2][:2]) < AT_REST_M / 2, sp
     ends = [*(s["t0"] for s in sp[-2:]), float(t[-1])]
     for goal, end in zip(commanded, ends, strict=True):
         window = (t > end - 0.5) & (t <= end)  # the last 0.5 s before the next command (the run's end)
@@ -159,7 +163,7 @@ def test_mavsdk_offboard_flies_position_set_points_and_one_outside_the_envelope_
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     out = tmp_path / "run"
     assert int(sdk.add_any_connection(f"udpin://127.0.0.1:{port}")) == 0
-    run = start_run(out, port, 40.0, "127.0.0.1")
+    run = start_run(out, port, 40.0, "127.0.0.1", scenario="hover")  # offboard from a vehicle in the air
     texts: list[str] = []
     try:
         system = sdk.first_autopilot(90.0)
@@ -238,7 +242,7 @@ def test_refusals_are_answered_with_their_reason_counted_and_leave_the_flight_as
     cfg = Config()
     trusted = Link()
     out = tmp_path / "run"
-    run = start_run(out, trusted.port, 15.0, f"127.0.0.1:{trusted.port}")
+    run = start_run(out, trusted.port, 15.0, f"127.0.0.1:{trusted.port}", scenario="hover")  # flying, armed
     untrusted = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the same host, another port: not trusted
     untrusted.bind(("127.0.0.1", 0))
     try:
@@ -316,6 +320,11 @@ def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_on_mission_start(t
         proxy.wait_for("Sent all 4 waypoints", 30.0)
         proxy.wait_for("MISSION_ACK: TYPE_MISSION: ACCEPTED", 10.0)
         deadline = time.monotonic() + 60.0
+        if GROUND:  # the gcs scenario waits disarmed on the ground: arm it first, as for a PX4 vehicle
+            while "ARMED" not in proxy.text.replace("DISARMED", ""):  # denied until the flight's first state
+                assert time.monotonic() < deadline, proxy.text[-3000:]
+                proxy.say("arm throttle")
+                time.sleep(2.0)
         while "MISSION_START: ACCEPTED" not in proxy.text:  # denied until the flight's first state
             assert time.monotonic() < deadline, proxy.text[-3000:]
             proxy.say("long MISSION_START")
