@@ -8,15 +8,15 @@ It returns a :class:`Verdict`: ``ok`` and the :class:`Reason` s it is not, most 
 Every reason kind has an exit code (:data:`EXIT_CODES`, in ``foundation.errors``); a verdict's
 exit code is that of its most severe reason, 0 when it is ok. Severity, most severe first::
 
-    host_overloaded > failsafe > disarmed > hard_landing > diverged > stage_lost > incomplete
+    host_overloaded > failsafe > disarmed > diverged > hard_landing > stage_lost > incomplete
         > solver_failures > overruns > rejected_input
 
 (a realtime run whose host did not keep real time (:class:`HostFigures`, :mod:`foundation.host`)
 recorded its host, not its flight: whatever else went wrong, the experiment is invalid > the
 plant had to cut the motors -- the vehicle is lost, and the cut says why > the motors were idled
 because the flight controller was disarmed (a ground station's command): not a fault of the
-controllers, but no run to call ok either > the vehicle hit the ground too fast (a cut or a disarm in
-the air says why it fell, so they come first) > the vehicle is lost > a part of the system is
+controllers, but no run to call ok either > the vehicle is lost > it hit the ground too fast (a
+cut, a disarm in the air or a divergence says why it fell, so they come first) > a part of the system is
 missing > the record is partial > the controllers did not do their job as specified > the inputs
 were dirty). Every kind keeps its own code (10 to 19, :data:`EXIT_CODES`): a run whose motors
 were cut exits 11 even though it also diverged, and a starved realtime run exits 18 whatever its
@@ -54,8 +54,8 @@ EXIT_CODES: dict[str, int] = {
     HOST_OVERLOADED: errors.EXIT_HOST_OVERLOADED,
     FAILSAFE: errors.EXIT_FAILSAFE,
     DISARMED: errors.EXIT_DISARMED,
-    HARD_LANDING: errors.EXIT_HARD_LANDING,
     DIVERGED: errors.EXIT_DIVERGED,
+    HARD_LANDING: errors.EXIT_HARD_LANDING,
     STAGE_LOST: errors.EXIT_STAGE_LOST,
     INCOMPLETE: errors.EXIT_INCOMPLETE,
     SOLVER_FAILURES: errors.EXIT_SOLVER_FAILURES,

@@ -485,3 +485,16 @@ def load_record(out: Path) -> dict[str, Any]:
         return {}
     return data if isinstance(data, dict) else {}
 
+
+def interrupted(record: dict[str, Any]) -> set[str]:
+    """The services the harness stopped, killed or restarted in a run (its ``faults.json``): their
+    loops' stalls are the harness's, not the host's (:func:`quadcascade.host.figures`)."""
+    out: set[str] = set()
+    for done in record.get("injected") or ():
+        try:
+            f = parse(str(done.get("fault", "")))
+        except (UsageError, ValueError, AttributeError):
+            continue
+        if f.kind in PROCESS_FAULTS:
+            out.add(f.target)
+    return out

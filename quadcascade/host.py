@@ -20,7 +20,7 @@ Each service's end-of-run record carries what it measured of its host (``host``:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from typing import Any
 
 from foundation.verdict import HostFigures
@@ -51,15 +51,16 @@ def _share(v: Any) -> float | None:
     return float(v) if isinstance(v, (int, float)) else None
 
 
-def figures(host: Mapping[str, Any]) -> HostFigures:
-    """The verdict's figures from a :func:`section`."""
+def figures(host: Mapping[str, Any], interrupted: Collection[str] = ()) -> HostFigures:
+    """The verdict's figures from a :func:`section`; ``interrupted``: the services the fault harness
+    stopped, killed or restarted (:func:`quadcascade.faults.interrupted`), whose stalls it made."""
     steps = host.get("plant_steps") or {}
     services = host.get("services") or {}
     wait = {n: w for n, s in services.items() if (w := _share(s.get("runqueue_wait"))) is not None}
     throttled = {n: t for n, s in services.items()
                  if isinstance(s.get("cgroup"), Mapping) and (t := _share(s["cgroup"].get("throttled"))) is not None}
-    stalls = {n: s["stalls"]["worst"] for n, s in services.items()
-              if isinstance(s.get("stalls"), Mapping) and isinstance(s["stalls"].get("worst"), Mapping)}
+    stalls = {n: s["stalls"]["worst"] for n, s in services.items() if n not in interrupted
+              and isinstance(s.get("stalls"), Mapping) and isinstance(s["stalls"].get("worst"), Mapping)}
     return HostFigures(realtime=bool(host.get("judged")), realtime_factor=_share(host.get("realtime_factor")),
                        steps=int(steps.get("steps", 0)), late_steps=int(steps.get("late_steps", 0)),
                        late_step_s=float(steps.get("late_step_s", 0.0)),

@@ -38,6 +38,7 @@ from foundation.setpoints import SetpointPlan
 from foundation.stats import summary
 from model import quadrotor
 from quadcascade import flightlog, host, metrics, report
+from quadcascade.faults import interrupted
 from quadcascade.faults import load_record as load_faults
 from quadcascade.result import RunResult, controls_per_tick
 
@@ -181,7 +182,7 @@ def finalize(spec: RunSpec, out: Path | None = None) -> dict[str, Any]:
                                 rejected_inputs=rejected)
     faults = load_faults(folder)
     host_section = host.section(spec.mode, plant, {**services, **({"bridge": bridge} if bridge else {})})
-    host_figures = host.figures(host_section)
+    host_figures = host.figures(host_section, interrupted(faults))
     if not (folder / "plant.npz").exists():
         v = verdict.judge(spec.config.verdict, counts=run_counts, incomplete=incomplete or "no plant record",
                           failsafe=failsafe, stages_lost=lost, disarmed=_disarmed(plant),

@@ -123,7 +123,7 @@ def test_counts_within_their_tolerance_are_ok(cfg: Config) -> None:
 
 
 def test_exit_codes_are_distinct_documented_and_ordered_by_severity() -> None:
-    assert vd.KINDS == ("host_overloaded", "failsafe", "disarmed", "hard_landing", "diverged", "stage_lost",
+    assert vd.KINDS == ("host_overloaded", "failsafe", "disarmed", "diverged", "hard_landing", "stage_lost",
                         "incomplete", "solver_failures", "overruns", "rejected_input")
     codes = [vd.EXIT_CODES[k] for k in vd.KINDS]
     assert sorted(codes) == list(range(10, 20))  # each kind its own code; a failsafe run also diverges
@@ -201,6 +201,6 @@ def test_a_touchdown_faster_than_the_bound_is_a_hard_landing(cfg: Config) -> Non
     assert "4.43 m/s at t = 5.000 s" in v.reasons[0].detail and "2 of 3 touchdowns" in v.reasons[0].detail
     both = judge(cfg.verdict, touchdowns=[(1.0, 3.0)], failsafe=["cut"],
                  positions=[[0.0, 0.0, 0.0], [0.0, 0.0, 5.0]], setpoints=np.zeros((2, 3)))
-    assert kinds(both) == ["failsafe", "hard_landing", "diverged"]
+    assert kinds(both) == ["failsafe", "diverged", "hard_landing"]  # what made it fall, first
     soft = cfg.replace(verdict={"max_touchdown_speed": 5.0})
     assert judge(soft.verdict, touchdowns=[(1.0, 4.43)]).ok

@@ -104,3 +104,21 @@ def test_an_in_process_run_records_its_host_and_is_never_judged_on_it(cfg: Confi
     f = host.figures(section)
     assert not f.realtime and f.runqueue_wait == {"sim": 0.95} and f.throttled == {"sim": 0.9}
     assert judge(cfg.verdict, host=f).ok
+
+
+def test_a_stall_the_fault_harness_made_is_not_the_hosts() -> None:
+    """``stop:position:1.5@2`` stalls the position stage's loop for 1.5 s with no CPU: the harness's
+    doing, so the verdict's host figures leave that service's stalls out (the others' stay)."""
+    from quadcascade import faults
+    from quadcascade import host as qhost
+
+    worst = {"where": "select", "wall_s": 1.495, "thread_cpu_s": 0.0001, "process_cpu_s": 0.001, "at_s": 2.66}
+    section = {"judged": True, "realtime_factor": 1.0, "plant_steps": None,
+               "services": {"position": {"stalls": {"count": 1, "worst": worst}},
+                            "bridge": {"stalls": {"count": 1, "worst": worst}}}}
+    record = {"injected": [{"fault": "stop:position:1.5@2", "tick": 2000}, {"fault": "loss:0.1", "tick": 0}]}
+    stopped = faults.interrupted(record)
+    assert stopped == {"position"}
+    assert set(qhost.figures(section, stopped).stalls) == {"bridge"}
+    assert set(qhost.figures(section).stalls) == {"position", "bridge"}
+    assert faults.interrupted({}) == set() and faults.interrupted({"injected": [{"fault": "nonsense"}]}) == set()
