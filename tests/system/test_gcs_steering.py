@@ -142,7 +142,9 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
     assert sp[-1]["p"][2] == 0.0 and math.dist(sp[-1]["p"][:2], commanded[2][:2]) < AT_REST_M / 2, sp
     ends = [*(s["t0"] for s in sp[-2:]), float(t[-1])]
     for goal, end in zip(commanded, ends, strict=True):
-        window = (t > end - 0.5) & (t <= end)  # the last 0.5 s before the next command (the run's end)
+        # the plant's track in the last 0.1 s before the next command (the run's end): MAVSDK saw it at rest
+        # then (within 0.1 m, below 0.05 m/s) before it sent it; a take-off at 1 m/s reached rest only then
+        window = (t > end - 0.1) & (t <= end)
         err_m = float(np.linalg.norm(p[window] - np.array(goal), axis=1).max())
         print(f"at rest before {end:.2f} s: within {err_m:.3f} m of {goal}")
         assert err_m < AT_REST_M, (goal, err_m)
