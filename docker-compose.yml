@@ -48,7 +48,9 @@
 #     -o fmus/variant.fmu). The path is the one inside the container (/fmus/...), not the host's.
 #   PLANT_MAP=/fmus/NAME.toml  the mapping of a foreign FMU's variables (docs/fmu.md), in FMU_DIR too
 #   GCS=udpout:host.docker.internal:14550  forward telemetry to a ground station on the host
-#     (the traffic comes from the docker bridge's address: listen on 0.0.0.0, not 127.0.0.1)
+#     (the traffic comes from the docker bridge's address: listen on 0.0.0.0, not 127.0.0.1);
+#     GCS=udpout:view:14550 to the live view (profile "view", below)
+#   VIEW_PORT, VIEW_GRPC_PORT, VIEW_LINGER, QC_VIEW_IMAGE  the live view's (profile "view", below)
 #   RESULTS_DIR=folder for the results (default ./results)
 #   QC_IMAGE=name:tag  the image every service runs (default quadcascade:latest; init builds it if missing)
 #   DEPS_IMAGE=..., BASE_IMAGE=...  what `docker-compose build` starts from (default quadcascade-deps:latest
@@ -249,6 +251,39 @@ services:
       - ${FMU_DIR:-./fmus}:/fmus:ro
     command: ["quadcascade", "plant", "--mavlink-listen", "udpin:0.0.0.0:14560",
               "--mavlink-attitude", "udpout:attitude:14561", "--mavlink-telemetry", "udpout:bridge:14562"]
+
+  # Profile "view" (optional; never started without --profile view): the live view in the browser
+  # (docs/view.md), Rerun's web viewer fed by the bridge's ground-station stream and by Zenoh as the
+  # read-only observer. Its image is this one plus Rerun (docker/build.sh --view makes it; some 700 MB
+  # more, so the flight services' image does not carry it). Point the bridge's stream at it:
+  #   GCS=udpout:view:14550 docker-compose --profile view up -d     then open http://127.0.0.1:9090
+  # (the URL with the relay's address is in `docker-compose logs view`). Both ports are published on
+  # 127.0.0.1 only, the same number inside and out (VIEW_PORT, VIEW_GRPC_PORT). It writes
+  # flight.rrd beside metrics.json, shows the records and the verdict once the bridge has written
+  # them, and stays VIEW_LINGER s (default 300) for the browser; `docker-compose down` ends it.
+  # No flight service waits for it: it starts beside the bridge (its servers come up while the stages
+  # start; it waits for the credentials the bridge makes, then joins the router), so that it is there
+  # when the plant's clock starts; it weighs one process on the CPU (cpu_shares 1024, a quarter of the
+  # 2 ms loop's services'; at 256 it took 18 s to start beside the stages at load 3-4 and missed the
+  # first 13 s of the flight).
+  view:
+    <<: *service
+    image: ${QC_VIEW_IMAGE:-quadcascade-view:latest}
+    profiles: ["view"]
+    depends_on:
+      init: {condition: service_completed_successfully}
+      check: {condition: service_completed_successfully}
+    cpu_shares: 1024
+    environment:
+      <<: *environment
+      QC_ZENOH_CONFIG: /secrets/zenoh/observer.json5
+      LINGER: ${VIEW_LINGER:-300}
+    ports:
+      - "127.0.0.1:${VIEW_PORT:-9090}:${VIEW_PORT:-9090}"
+      - "127.0.0.1:${VIEW_GRPC_PORT:-9876}:${VIEW_GRPC_PORT:-9876}"
+    command: ["quadcascade", "view", "--bind", "0.0.0.0", "--host", "127.0.0.1",
+              "--port", "${VIEW_PORT:-9090}", "--grpc-port", "${VIEW_GRPC_PORT:-9876}",
+              "--gcs-listen", "udpin:0.0.0.0:14550", "--connect", "tls/bridge:7447"]
 
   # Profile "dask" (optional; never started without --profile dask): the paper's suite on a Dask
   # cluster of this image -- a scheduler, N single-threaded workers and the suite's client

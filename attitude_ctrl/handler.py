@@ -98,6 +98,7 @@ class AttitudeHandler:
         self.counter = counter if counter is not None else RejectCounter()
         #: realtime acceptance of states, on ``clock`` (the wall clock; the in-process runner gives its sim clock)
         self.states = TickWindow(cfg.sim.dt, cfg.sim.accept_window, clock=clock)
+        self.resyncs = 0  #: the state window re-anchored (foundation.window.TickWindow._resync)
         self._window_ticks = self.states.slack_ticks
         self.controller = controller
         self.mode = mode
@@ -195,6 +196,10 @@ class AttitudeHandler:
             if decision == "duplicate":  # the plant re-sends a state it got no answer to: answer again
                 return last if last is not None and msg.tick == last.tick else None
             self.states.accept(msg.tick, now)
+            if self.states.resyncs > self.resyncs:
+                self.resyncs = self.states.resyncs
+                self.rec.events.append(f"tick {msg.tick}: the state window re-anchored on two agreeing states "
+                                       "beyond it (its anchor came late: a stall)")
         self._pending = msg
         return self._try(now_ns)
 

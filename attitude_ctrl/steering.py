@@ -267,8 +267,10 @@ class Steering:
 
     def _set_mode(self, m: Any, armed: bool, now: float) -> tuple[int, str | None]:
         base, main, sub = float(m.param1), float(m.param2), float(m.param3)
-        if not all(map(math.isfinite, (base, main, sub))) or not int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return mavlink.MAV_RESULT_DENIED, "only PX4 custom modes (base mode with CUSTOM_MODE_ENABLED)"
+        if not all(map(math.isfinite, (base, main, sub))) or not 0 <= base < 256:
+            return mavlink.MAV_RESULT_DENIED, "param1 is not a base mode (0..255)"
+        if not int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:  # a base mode alone, as PX4 reads it
+            return self.set_mode(mav.px4_base_mode_name(int(base)), armed, now)
         return self.set_mode(mav.px4_mode_name(int(main), int(sub)), armed, now)
 
     def set_mode(self, name: str | None, armed: bool, now: float) -> tuple[int, str | None]:

@@ -421,6 +421,17 @@ def px4_mode_name(main: int, sub: int) -> str | None:
     return None
 
 
+def px4_base_mode_name(base: int) -> str | None:
+    """The flight mode PX4 reads from a DO_SET_MODE whose base mode has no CUSTOM_MODE_ENABLED (its
+    commander): AUTO_ENABLED -> AUTO.MISSION (MAVProxy's ``mode 4``), MANUAL_INPUT with GUIDED ->
+    POSCTL; any other (manual, stabilized: a stick this vehicle has not) None."""
+    if base & mavlink.MAV_MODE_FLAG_AUTO_ENABLED:
+        return "MISSION"
+    if base & mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED and base & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED:
+        return "POSITION"
+    return None
+
+
 EARTH_RADIUS_M = 6_378_137.0  #: WGS84 equatorial radius: the flat-Earth map of world NED onto lat/lon
 
 

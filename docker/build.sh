@@ -7,11 +7,15 @@
 #   4. docker build --build-arg DEPS_IMAGE=quadcascade-deps:<hash> --build-arg BASE_IMAGE=... -t quadcascade:latest .
 #      (the source tree only; what `docker-compose build` does with the :latest tag)
 #   5. with Docker's cgroupfs driver, QC_CGROUP_PARENT=/ into .env (once; not when QC_CGROUP_PARENT is set)
+#   6. with --view: docker/make-wheelhouse.sh --extra view -> wheelhouse-view/, then
+#      docker build -f docker/view.Dockerfile wheelhouse-view/ -> quadcascade-view:latest (TAG plus the
+#      live view's extra, some 700 MB more; the compose profile "view", docs/view.md)
 #
-# Usage: docker/build.sh [--no-cache] [--force-base] [TAG]          (default TAG: quadcascade:latest)
+# Usage: docker/build.sh [--no-cache] [--force-base] [--view] [TAG]   (default TAG: quadcascade:latest)
 #
 #   --no-cache    cold build: rebuild the deps image and pass --no-cache to both docker builds
 #   --force-base  rebuild the base image (see build-base-image.sh --force)
+#   --view        also build the view image (env VIEW_IMAGE, default quadcascade-view:latest)
 # Environment: BASE_IMAGE (default quadcascade-base:bookworm; set to e.g. python:3.11-slim-bookworm
 # to use a registry image instead, then step 1 is skipped), PYTHON (for make-wheelhouse.sh).
 # Steps 1-3 are skipped when their result is already there, step 4 uses Docker's layer cache.
@@ -25,11 +29,13 @@ NO_CACHE=()
 COLD=0
 FORCE_BASE=()
 TAG=""
+VIEW=0
 for arg in "$@"; do
     case "$arg" in
         --no-cache) NO_CACHE=(--no-cache); COLD=1 ;;
+        --view) VIEW=1 ;;
         --force-base) FORCE_BASE=(--force) ;;
-        -h | --help) sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h | --help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         -*) echo "build: unknown option: $arg" >&2; exit 2 ;;
         *) TAG="$arg" ;;
     esac
@@ -104,6 +110,21 @@ t_image=$((SECONDS - t0))
 docker run --rm "$TAG" sh -c "python -c 'import casadi, zenoh, pymavlink, fmpy, numpy, matplotlib, quadcascade.cli' && quadcascade --help >/dev/null" \
     || die "import check in $TAG failed"
 
+# 6. the view image (the compose profile "view"): the extra's wheels, installed in a stage of the deps
+# image (cached while the lock and the deps image stay), copied onto TAG in one layer
+t_view=0
+if [[ $VIEW -eq 1 ]]; then
+    t0=$SECONDS
+    VIEW_IMAGE="${VIEW_IMAGE:-quadcascade-view:latest}"
+    "$HERE/make-wheelhouse.sh" --extra view "$REPO/wheelhouse-view"
+    cp "$HERE/view-requirements.lock" "$REPO/wheelhouse-view/"
+    docker build "${NO_CACHE[@]}" "${LEGACY[@]}" -f "$HERE/view.Dockerfile" --build-arg DEPS_IMAGE="$DEPS_IMAGE" \
+        --build-arg QC_IMAGE="$TAG" -t "$VIEW_IMAGE" "$REPO/wheelhouse-view"
+    docker run --rm "$VIEW_IMAGE" sh -c "python -c 'import rerun, quadcascade.view' && quadcascade view --help >/dev/null" \
+        || die "import check in $VIEW_IMAGE failed"
+    t_view=$((SECONDS - t0))
+fi
+
 # 5. where the containers' CPU weights count (docs/realtime.md, "Containers on a shared host"): with
 # Docker's cgroupfs driver every container sits in one /docker cgroup that the host weighs as ONE
 # process against each of its own, and a loaded host then stalls the loop for 250 ms and more. Put
@@ -117,4 +138,5 @@ fi
 
 size="$(docker image inspect -f '{{.Size}}' "$TAG" | awk '{printf "%.0f MB", $1/1e6}')"
 log "image $TAG: $size"
-log "times: base ${t_base} s, wheelhouse ${t_wheels} s, deps image ${t_deps} s, docker build ${t_image} s, total $((SECONDS - START)) s"
+[[ $VIEW -eq 0 ]] || log "view image $VIEW_IMAGE: $(docker image inspect -f '{{.Size}}' "$VIEW_IMAGE" | awk '{printf "%.0f MB", $1/1e6}')"
+log "times: base ${t_base} s, wheelhouse ${t_wheels} s, deps image ${t_deps} s, docker build ${t_image} s, view ${t_view} s, total $((SECONDS - START)) s"

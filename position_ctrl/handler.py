@@ -61,6 +61,7 @@ class PositionHandler:
         self.solver_failures = 0  #: solves whose solver did not report convergence (a shifted fallback sent)
         self.overruns = 0  #: realtime solves slower than h_p
         self.events: list[str] = []
+        self.resyncs = 0  #: realtime: the state window re-anchored (foundation.window.TickWindow._resync)
 
     @property
     def newest_state_tick(self) -> int | None:
@@ -129,6 +130,10 @@ class PositionHandler:
                 return None
             self.window.accept(msg.tick, now)
             self._newest = msg.tick
+            if self.window.resyncs > self.resyncs:
+                self.resyncs = self.window.resyncs
+                self._event(self.resyncs, f"tick {msg.tick}: the state window re-anchored on two agreeing states "
+                                          "beyond it (its anchor came late: a stall)")
             if msg.tick < self._next_due or msg.tick % self.cfg.ticks_a:
                 return None
         return self._solve(msg)

@@ -51,6 +51,7 @@ VIEW_PORT = 9090  #: the web viewer's default HTTP port (``--view`` without a va
 RRD = "flight.rrd"  #: the view's recording in the results folder
 POSE_HZ = 25.0  #: the pose, set point, motor speeds and attitude reference are kept at this rate (sim time)
 TRAIL_S = 20.0  #: seconds of past positions in the trail
+SILENT_S = 10.0  #: ``quadcascade view`` says once when no ground-station datagram came for this long
 APP = "quadcascade"
 #: entity paths and what they show (docs/view.md)
 ENTITIES = {
@@ -360,7 +361,7 @@ class RunFeed:
     def __init__(self, view: View, gcs_listen: str, dt_us: int) -> None:
         from pymavlink import mavutil
 
-        self.view, self.dt_us = view, dt_us
+        self.view, self.dt_us, self.gcs_listen = view, dt_us, gcs_listen
         self.conn = mavutil.mavlink_connection(gcs_listen, source_system=255, source_component=190)
         self.ended = threading.Event()  #: the bridge said the run is over (``control``)
         self._stop = threading.Event()
@@ -375,10 +376,16 @@ class RunFeed:
         return round(time_boot_ms * 1000 / self.dt_us)
 
     def _gcs(self) -> None:
+        quiet_until = time.monotonic() + SILENT_S
         while not self._stop.is_set():
             m = self.conn.recv_match(type=["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED"],
                                      blocking=True, timeout=0.2)
             if m is None:
+                if self.last_tick < 0 and time.monotonic() > quiet_until:
+                    print(f"[view] no ground-station stream at {self.gcs_listen} for {SILENT_S:g} s: point the "
+                          "bridge's --gcs here (compose: GCS=udpout:view:14550); poses and set points need it",
+                          file=sys.stderr, flush=True)
+                    quiet_until = math.inf
                 continue
             k = self.tick(m.time_boot_ms)
             typ = m.get_type()
@@ -469,6 +476,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    _await_credentials(ns, spec.peer_timeout)
     session = open_retrying(ns, spec.peer_timeout)
     keys = keys_mod.keys(ns.vehicle)
     subs = [session.declare_subscriber(keys.reference, feed.on_reference),
@@ -502,6 +510,31 @@ def main(argv: list[str] | None = None) -> int:
         feed.stop()
         view.close()
     return 0
+
+
+def _await_credentials(ns: argparse.Namespace, timeout: float) -> None:
+    """Wait until the observer's Zenoh config is there, and its secrets set complete if it is in one
+    (compose starts the view beside the bridge, which makes the set on its first start): the view's
+    servers are up meanwhile, before the flight starts."""
+    from quadcascade.secrets import SecretsSet
+
+    path = Path(ns.zenoh_config) if getattr(ns, "zenoh_config", None) else None
+    if path is None:
+        return
+    in_set = SecretsSet(path.parent.parent)
+
+    def there() -> bool:
+        return path.exists() and (in_set.complete() or not (in_set.root / "tls").is_dir())  # a set: complete
+
+    if there():
+        return
+    print(f"[view] waiting for {path} (the bridge makes the credentials)", file=sys.stderr, flush=True)
+    deadline = time.monotonic() + timeout
+    while not there():
+        if time.monotonic() > deadline:
+            raise ViewError(f"{path} did not appear within {timeout:g} s: is the bridge running, with the same "
+                            "secrets?")
+        time.sleep(0.2)
 
 
 def _fresh(path: Path, since: float) -> bool:

@@ -278,6 +278,29 @@ def test_a_mission_is_uploaded_item_by_item_acknowledged_and_flown(cfg: Config) 
     assert reached == [0, 1, 2, 3] and f.v.steering.mode == "LAND" and len(f.sent) == 4
 
 
+def test_a_base_mode_alone_is_read_as_px4_reads_it_auto_is_the_mission(cfg: Config) -> None:
+    """DO_SET_MODE without CUSTOM_MODE_ENABLED (MAVProxy's ``mode 4`` for a PX4 autopilot, whose ``mode AUTO``
+    is no PX4 name): AUTO_ENABLED starts the mission, MANUAL_INPUT + GUIDED is POSCTL, a stick mode is denied."""
+    f = Fly(cfg)
+    f.at((0.0, 0.0, -1.0))
+    upload(f, [item(0, mavlink.MAV_CMD_NAV_WAYPOINT, 2.0, 0, -1.0, cfg)])
+    f.ask(cmd(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mav.PX4_MAIN_AUTO,
+              mav.PX4_AUTO_LOITER))
+    assert f.v.steering.mode == "HOLD"
+    auto = cmd(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_AUTO_ENABLED, 0, 0)
+    got = f.ask(auto)
+    assert acks(got) == [(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)], texts(got)
+    assert f.v.steering.mode == "MISSION" and np.allclose(f.sent[-1].p, (2.0, 0, -1.0), atol=0.01)
+    guided = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    assert acks(f.ask(cmd(mavlink.MAV_CMD_DO_SET_MODE, guided, 0, 0)))[0][1] == mavlink.MAV_RESULT_ACCEPTED
+    assert f.v.steering.mode == "POSITION"
+    for base, why in ((mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, "does not fly"), (300, "not a base mode"),
+                      (math.nan, "not a base mode")):
+        got = f.ask(cmd(mavlink.MAV_CMD_DO_SET_MODE, base, 0, 0))
+        assert acks(got)[0][1] == mavlink.MAV_RESULT_DENIED and why in texts(got)[0], (base, texts(got))
+    assert f.v.steering.mode == "POSITION"  # the refusals changed nothing
+
+
 @pytest.mark.parametrize(("bad", "result", "why"), [
     (lambda c: mavlink.MAVLink_mission_item_int_message(1, 1, 1, 6, mavlink.MAV_CMD_DO_SET_SERVO, 0, 1, 1, 1500, 0, 0,
                                                         0, 0, 0), mavlink.MAV_MISSION_UNSUPPORTED, "command 183"),

@@ -74,6 +74,59 @@ def test_a_receiver_slow_to_read_an_input_is_not_locked_out() -> None:
     assert w.decide(1000 + 101) == "future"
 
 
+def test_a_window_whose_anchor_came_late_re_anchors_on_two_agreeing_inputs() -> None:
+    """The position stage's first sample state (300) read 250 ms late (its loop stalled): the timely
+    600 is beyond the window, refused and counted; the timely 900 agrees with it, so the anchor, not
+    the sender, was off: 900 is taken and the window follows the sender again (it used to refuse every
+    state for the rest of the run: the position stage lost, the vehicle on its last prediction)."""
+    c = Clock()
+    w = TickWindow(0.001, 0.1, clock=c)
+    w.accept(0)
+    w.accept(300, now=0.55)
+    c.t = 0.6
+    assert w.decide(600) == "future"
+    c.t = 0.9
+    assert w.decide(900) == "accept" and w.resyncs == 1
+    w.accept(900)
+    for tick in range(1200, 3000, 300):
+        c.t = tick * 0.001
+        assert w.decide(tick) == "accept"
+        w.accept(tick)
+    assert w.decide(3000 + 101) == "future"  # the window is as tight as before
+
+
+def test_only_agreeing_inputs_near_the_window_re_anchor_it() -> None:
+    c = Clock()
+    w = TickWindow(0.001, 0.1, clock=c)
+    w.accept(0)
+    for tick in range(2, 1000, 2):
+        c.t = tick * 0.001
+        w.accept(tick)
+    assert [w.decide(FAR), w.decide(FAR + 1), w.decide(FAR + 2)] == ["future"] * 3  # never near enough
+    assert w.decide(1500) == "future"
+    assert w.decide(1500 + 300) == "future"  # further past the first than the wall clock allows (none since)
+    w.accept(1000)  # a timely input between two beyond the window: they are not in a row
+    assert w.decide(1801) == "future" and w.resyncs == 0
+    assert w.decide(1000 + 100 + 1001) == "future" and w.decide(2102) == "future"  # over resync beyond it
+    assert w.resyncs == 0
+    assert TickWindow(0.001, 0.1, max_step=300).resync_ticks == 1000
+
+
+def test_position_stage_with_a_late_first_sample_flies_on(cfg: Config) -> None:
+    """The handler over the window: one refused state (counted), an event, then every sample solved."""
+    c = Clock()
+    pos = PositionHandler(cfg, get("hover").setpoint, "realtime", clock=c)
+    assert pos.on_state(st(0)) is not None
+    c.t = cfg.ticks_p * cfg.sim.dt + 0.25  # its first sample state read 250 ms late
+    assert pos.on_state(st(cfg.ticks_p)) is not None
+    solved = []
+    for k in range(2, 8):
+        c.t = k * cfg.ticks_p * cfg.sim.dt
+        solved.append(pos.on_state(st(k * cfg.ticks_p)) is not None)
+    assert solved == [False, True, True, True, True, True] and pos.counter.counts() == {"future": 1}
+    assert any("re-anchored" in e for e in pos.events), pos.events
+
+
 def test_lockstep_window_has_no_clock() -> None:
     w = TickWindow(0.001, 0.1, max_step=300, clock=lambda: 0.0)
     w.accept(0)

@@ -50,10 +50,11 @@ def image() -> str:
 
 
 class Project:
-    """One compose project (its own name, results folder and FMU folder); ``down`` in the end."""
+    """One compose project (its own name, results folder and FMU folder, its profiles); ``down`` in the end."""
 
     def __init__(self, tmp: Path, **env: str) -> None:
         self.name = f"qctest{uuid.uuid4().hex[:8]}"
+        self.profiles: list[str] = []  #: ``--profile NAME`` for every call (``down`` too: see with_profile)
         self.results = tmp / "results"
         self.results.mkdir()
         self.env = {**os.environ, "RESULTS_DIR": str(self.results), "FMU_DIR": str(tmp / "fmus"),
@@ -61,11 +62,17 @@ class Project:
         (tmp / "fmus").mkdir(exist_ok=True)
 
     def run(self, *args: str, timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess[str]:
-        r = subprocess.run([*compose_cmd(), "-p", self.name, "-f", str(ROOT / "docker-compose.yml"), *args],
+        r = subprocess.run([*compose_cmd(), "-p", self.name, "-f", str(ROOT / "docker-compose.yml"), *self.profiles,
+                            *args],
                            cwd=ROOT, env=self.env, capture_output=True, text=True, timeout=timeout)
         if check:
             assert r.returncode == 0, f"compose {' '.join(args)}: {r.stderr[-3000:]}"
         return r
+
+    def with_profile(self, name: str) -> Project:
+        """Every call (``up`` .. ``down``) with ``--profile name``: its services are the project's too."""
+        self.profiles += ["--profile", name]
+        return self
 
     def down(self) -> None:
         self.run("down", "-v", "--remove-orphans", "-t", "5", check=False)
@@ -131,6 +138,75 @@ def bridge_exit(p: Project) -> str:
 def in_process_mse(duration: float) -> float:
     r = cosim.run(Config(), get("step"), "cascade", duration=duration)
     return metrics.mse_cm2(r.X[:, 0:3], r.P_ref)
+
+
+@pytest.fixture(scope="module")
+def view_image(image: str) -> str:
+    """The view image (``docker/build.sh --view``: the image plus Rerun) for the compose profile "view"."""
+    r = subprocess.run(["bash", str(ROOT / "docker" / "build.sh"), "--view"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=3600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return "quadcascade-view:latest"
+
+
+def free_ports(n: int) -> list[int]:
+    import socket
+
+    socks = [socket.socket() for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def test_the_view_profile_serves_the_viewer_and_records_the_flight(
+        tmp_path: Path, project: list[Project], view_image: str) -> None:
+    """``GCS=udpout:view:14550 docker-compose --profile view up -d`` as docker-compose.yml documents it: the
+    web viewer answers on 127.0.0.1 while the vehicle flies, the view records the flight (poses from the
+    bridge's ground-station stream, every prediction from Zenoh as the observer, the records and the
+    verdict once written) in flight.rrd, read back with Rerun's own reader; the flight's verdict is ok."""
+    import urllib.request
+
+    from quadcascade import view
+
+    web, grpc = free_ports(2)
+    p = Project(tmp_path, SCENARIO="step", DURATION="6", RUN_MODE="realtime",
+                GCS="udpout:view:14550", VIEW_PORT=str(web), VIEW_GRPC_PORT=str(grpc), VIEW_LINGER="1",
+                **beside_the_host()).with_profile("view")
+    project.append(p)
+    p.run("up", "-d", timeout=900)
+    info = inspect(container(p, "view"))
+    assert info["Config"]["Image"] == view_image and info["HostConfig"]["CpuShares"] == 1024
+    assert info["HostConfig"]["ReadonlyRootfs"] is True and info["HostConfig"]["CapDrop"] == ["ALL"]
+    published = {k: [b["HostIp"] for b in v] for k, v in info["HostConfig"]["PortBindings"].items()}
+    assert published == {f"{web}/tcp": ["127.0.0.1"], f"{grpc}/tcp": ["127.0.0.1"]}, published
+    wait_for_line(p.results / "logs" / "plant.log", "clock started", timeout=120)
+    with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as r:  # the viewer, while it flies
+        page = r.read().decode(errors="replace")
+    assert r.status == 200 and "<html" in page.lower(), page[:500]
+    rc = bridge_exit(p)
+    m = json.loads((p.results / "metrics.json").read_text())
+    assert rc == "0", m["verdict"]
+    view_rc = subprocess.run(["docker", "wait", container(p, "view")], capture_output=True, text=True,
+                             timeout=180).stdout.strip()
+    log = p.run("logs", "view").stdout
+    assert view_rc == "0" and "Traceback" not in log, log[-3000:]
+    assert f"http://127.0.0.1:{web}/" in log and "no ground-station stream" not in log, log[-3000:]
+    ticks = view.rrd_ticks(p.results / view.RRD)
+    poses = ticks["/world/ned/vehicle"]
+    # 6 s at the stream's 20 Hz of the wall clock: at least 2 a second of flight, each tick once, in order
+    assert poses == sorted(set(poses)) and len(poses) >= 12, len(poses)
+    assert ticks["/world/ned/setpoint"] and ticks["/world/ned/trail"]
+    with np.load(p.results / "position.npz") as z:
+        sent = sorted(int(k) for k in z["ticks"])
+    assert sent and ticks["/world/ned/prediction"] == sent  # every prediction the position stage sent
+    cfg = Config()
+    every = max(1, round(1.0 / (view.POSE_HZ * cfg.sim.dt)))
+    assert [k for k in ticks["/motors/omega_0"] if k >= 0] == list(range(0, round(6.0 / cfg.sim.dt), every))
+    assert [k for k in ticks["/latency/control_us"] if k >= 0]  # realtime: the plant's hop records
+    assert view.rrd_texts(p.results / view.RRD, "/verdict") == ["verdict ok"]
 
 
 def test_compose_up_flies_the_step_in_realtime(tmp_path: Path, project: list[Project]) -> None:

@@ -24,7 +24,9 @@ from packaging.utils import canonicalize_name
 
 DOCKERFILE = ROOT / "Dockerfile"
 DEPS_DOCKERFILE = ROOT / "docker" / "deps.Dockerfile"
+VIEW_DOCKERFILE = ROOT / "docker" / "view.Dockerfile"
 LOCK = ROOT / "docker" / "requirements.lock"
+VIEW_LOCK = ROOT / "docker" / "view-requirements.lock"
 NOT_INSTALLED = ROOT / "docker" / "not-installed.txt"
 SCRIPTS = [ROOT / "docker" / n for n in ("build-base-image.sh", "make-wheelhouse.sh", "build.sh", "compose-init.sh",
                                          "check-context.sh")]
@@ -41,9 +43,9 @@ def _packages() -> list[str]:
     return [p.rstrip("*") for p in _pyproject()["tool"]["setuptools"]["packages"]["find"]["include"]]
 
 
-def _lock() -> dict[str, str]:
+def _lock(path: Path = LOCK) -> dict[str, str]:
     pins: dict[str, str] = {}
-    for line in LOCK.read_text().splitlines():
+    for line in path.read_text().splitlines():
         line = line.split("#", 1)[0].strip()
         if line:
             name, sep, version = line.partition("==")
@@ -77,7 +79,7 @@ def test_base_image_defaults_to_the_registry_free_base():
 
 def test_dockerfiles_use_no_buildkit_only_syntax():
     """docker-compose 1.29 and a docker CLI without buildx build with the legacy builder."""
-    for path in (DOCKERFILE, DEPS_DOCKERFILE):
+    for path in (DOCKERFILE, DEPS_DOCKERFILE, VIEW_DOCKERFILE):
         text = path.read_text()
         assert not re.search(r"^#\s*syntax\s*=", text, re.M)
         for ins in _instructions(path):
@@ -155,6 +157,22 @@ def test_lock_pins_every_dependency_within_pyproject_bounds():
         assert req.specifier.contains(pins[name], prereleases=True), f"{name}=={pins[name]} vs {req}"
 
 
+def test_the_view_lock_pins_the_view_extra_on_top_of_the_main_lock():
+    """The view image (compose profile "view") adds the "view" extra's wheels to the image's venv: its lock
+    pins every requirement of the extra within its bounds and nothing the main lock pins (the same venv)."""
+    main, view = _lock(), _lock(VIEW_LOCK)
+    assert view and not set(view) & set(main), set(view) & set(main)
+    for spec in _pyproject()["project"]["optional-dependencies"]["view"]:
+        req = Requirement(spec)
+        name = canonicalize_name(req.name)
+        assert name in view, f"{name} not in {VIEW_LOCK.name}: docker/make-wheelhouse.sh --update-lock --extra view"
+        assert req.specifier.contains(view[name], prereleases=True), f"{name}=={view[name]} vs {req}"
+    # installed in a stage of the deps image, copied onto the image in one layer (no pip on the 1 GB image)
+    ins = _instructions(VIEW_DOCKERFILE)
+    assert [i for i in ins if i.startswith("FROM")] == ["FROM ${DEPS_IMAGE} AS extra", "FROM ${QC_IMAGE}"]
+    assert ins[-1] == "COPY --from=extra /extra/ /opt/venv/"
+
+
 def _dockerignore() -> list[str]:
     lines = (ROOT / ".dockerignore").read_text().splitlines()
     return [ln.strip() for ln in lines if ln.strip() and not ln.startswith("#")]
@@ -184,6 +202,7 @@ def test_dockerignore_keeps_what_the_build_needs():
     for path in needed:
         assert not _ignored(path, patterns), f"{path} must stay in the build context"
     for path in ("wheelhouse/casadi-3.8.2-cp311-abi3-manylinux_2_28_x86_64.whl", "wheelhouse", "results/x",
+                 "wheelhouse-view", "wheelhouse-view/rerun_sdk-0.47.0-cp310-abi3-manylinux_2_28_x86_64.whl",
                  "docker-compose.yml", ".env", "fmus/variant.fmu", "docker/build.sh"):
         assert _ignored(path, patterns), f"{path} must stay out of the build context"
 

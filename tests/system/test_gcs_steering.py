@@ -1,6 +1,6 @@
 """Steering the vehicle from real ground-station software (issue 23, docs/gcs.md), slow: a realtime
 ``quadcascade run --gcs --gcs-trust 127.0.0.1`` flown by MAVSDK (PyPI ``mavsdk``, its library in
-process) and by MAVProxy (a mission: ``wp load``, ``mode MISSION``), on a trusted address; the
+process) and by MAVProxy (a mission: ``wp load``, ``mode 4``), on a trusted address; the
 refusals (an untrusted address, a set point outside the envelope, a malformed mission item) leave
 the flight as it was.
 
@@ -302,9 +302,9 @@ def waypoints(cfg: Config, items: list[tuple[int, tuple[float, float, float]]]) 
 
 
 @pytest.mark.slow
-def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_on_mission_start(tmp_path: Path) -> None:
-    """MAVProxy (``wp load``, then ``long MISSION_START``) on a trusted address: every item requested
-    and acknowledged, then flown in order, the track at rest within 0.2 m of each item."""
+def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_in_auto_mode(tmp_path: Path) -> None:
+    """MAVProxy (``wp load``, then ``mode 4``: AUTO, as PX4 reads a base mode) on a trusted address: every
+    item requested and acknowledged, then flown in order, the track at rest within 0.2 m of each item."""
     from test_gcs import MAVProxy
 
     cfg = Config()
@@ -327,12 +327,13 @@ def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_on_mission_start(t
                 assert time.monotonic() < deadline, proxy.text[-3000:]
                 proxy.say("arm throttle")
                 time.sleep(2.0)
-        while "MISSION_START: ACCEPTED" not in proxy.text:  # denied until the flight's first state
+        while "DO_SET_MODE: ACCEPTED" not in proxy.text:  # denied until the flight's first state
             assert time.monotonic() < deadline, proxy.text[-3000:]
-            proxy.say("long MISSION_START")
+            proxy.say("mode 4")
             time.sleep(2.0)
-        # MAV_CMD_MISSION_START (MAVProxy's `mode MISSION` fails for a PX4 autopilot: it sends pymavlink's
-        # mode tuple as DO_SET_MODE's param1, "required argument is not a float")
+        # `mode 4`: DO_SET_MODE with the base mode AUTO_ENABLED, which PX4 reads as AUTO.MISSION; MAVProxy's
+        # `mode AUTO` is no PX4 mode name ("Unknown mode") and its `mode MISSION` fails for a PX4 autopilot
+        # (it sends pymavlink's mode tuple as DO_SET_MODE's param1, "required argument is not a float")
     finally:
         rc, m, _ = finish(run, out)
         proxy.close()
@@ -348,7 +349,7 @@ def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_on_mission_start(t
         err_m = float(np.linalg.norm(p[window] - np.array(goal), axis=1).max())
         print(f"at rest before {end:.2f} s: within {err_m:.3f} m of {goal}")
         assert err_m < AT_REST_M, (goal, err_m)
-    refused = m["services"]["attitude"]["rejected"]["gcs"]  # only the MISSION_STARTs before the first state
+    refused = m["services"]["attitude"]["rejected"]["gcs"]  # only the mode changes before the first state
     assert m["rejected_inputs"] == 0 and set(refused) <= {"command"} and m["rejected_gcs"] == sum(refused.values())
     assert rc == 0 and m["verdict"]["ok"], m["verdict"]
 
