@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -35,3 +37,35 @@ def rejected_by(m: dict[str, Any], service: str) -> dict[str, int]:
                 out[k] = out.get(k, 0) + n
     add(stats["rejected"])
     return out
+
+
+@contextlib.contextmanager
+def acl_router(folder: Path) -> Iterator[tuple[Any, Callable[[str], Any], Any]]:
+    """A fresh secrets set in ``folder``, the bridge's Zenoh router on a free loopback TLS port with its
+    ACL, and ``client(identity)`` opening a session as one of the set's identities: ``(router, client,
+    keys)``; every session closed at the end."""
+    import socket
+
+    import zenoh
+
+    from bridge.keys import keys
+    from bridge.session import build_config, load_config
+    from quadcascade import secrets
+    from quadcascade.launch import free_ports
+
+    s = secrets.init(folder)
+    endpoint = f"tls/127.0.0.1:{free_ports(socket.SOCK_STREAM, 1)[0]}"
+    router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0,
+                                     base=load_config(s.zenoh("bridge"))))
+    sessions: list[Any] = []
+
+    def client(identity: str) -> Any:
+        sessions.append(zenoh.open(build_config("client", [endpoint], [], base=load_config(s.zenoh(identity)))))
+        return sessions[-1]
+
+    try:
+        yield router, client, keys()
+    finally:
+        for c in sessions:
+            c.close()
+        router.close()

@@ -149,29 +149,19 @@ def view_image(image: str) -> str:
     return "quadcascade-view:latest"
 
 
-def free_ports(n: int) -> list[int]:
-    import socket
-
-    socks = [socket.socket() for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
 def test_the_view_profile_serves_the_viewer_and_records_the_flight(
         tmp_path: Path, project: list[Project], view_image: str) -> None:
     """``GCS=udpout:view:14550 docker-compose --profile view up -d`` as docker-compose.yml documents it: the
     web viewer answers on 127.0.0.1 while the vehicle flies, the view records the flight (poses from the
     bridge's ground-station stream, every prediction from Zenoh as the observer, the records and the
     verdict once written) in flight.rrd, read back with Rerun's own reader; the flight's verdict is ok."""
+    import socket
     import urllib.request
 
     from quadcascade import view
+    from quadcascade.launch import free_ports
 
-    web, grpc = free_ports(2)
+    web, grpc = free_ports(socket.SOCK_STREAM, 2)
     p = Project(tmp_path, SCENARIO="step", DURATION="6", RUN_MODE="realtime",
                 GCS="udpout:view:14550", VIEW_PORT=str(web), VIEW_GRPC_PORT=str(grpc), VIEW_LINGER="1",
                 **beside_the_host()).with_profile("view")

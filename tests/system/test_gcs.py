@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import ROOT
+from helpers import ROOT, acl_router
 
 from attitude_ctrl import vehicle
 from bridge import mavlink_codec as mc
@@ -429,23 +429,7 @@ def test_a_listener_sees_the_vehicle_heartbeat_at_1_hz_the_telemetry_the_paramet
 
 def test_only_the_bridge_speaks_for_the_ground_station_and_only_the_attitude_stage_for_the_vehicle(
         tmp_path: Path) -> None:
-    import zenoh
-
-    from bridge.keys import keys
-    from bridge.session import build_config, load_config
-    from quadcascade import secrets
-
-    s = secrets.init(tmp_path / "s")
-    k = keys()
-    endpoint = f"tls/127.0.0.1:{free_ports(socket.SOCK_STREAM, 1)[0]}"
-    router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0,
-                                     base=load_config(s.zenoh("bridge"))))
-    sessions: list[Any] = []
-    try:
-        def client(identity: str) -> Any:
-            sessions.append(zenoh.open(build_config("client", [endpoint], [], base=load_config(s.zenoh(identity)))))
-            return sessions[-1]
-
+    with acl_router(tmp_path / "s") as (router, client, k):
         up: list[bytes] = []
         down: list[bytes] = []
         attitude, position, observer = client("attitude"), client("position"), client("observer")
@@ -463,10 +447,6 @@ def test_only_the_bridge_speaks_for_the_ground_station_and_only_the_attitude_sta
         assert up == [b"bridge"] and down == [b"attitude"], (up, down)
         for sub in subs:
             sub.undeclare()
-    finally:
-        for c in sessions:
-            c.close()
-        router.close()
 
 
 @pytest.mark.slow

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import acl_router
 
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_codec import MavCodec
@@ -358,23 +359,7 @@ def test_only_the_attitude_stage_puts_set_points_and_the_position_stage_hears_th
     """The Zenoh ACL (bridge/session.py rights): ``setpoint`` is the vehicle's (the attitude stage)
     alone among the clients; the position stage subscribes to it; the observer's put never arrives
     (a session's own put reaches its own subscribers without the router: not a case of the ACL)."""
-    import zenoh
-
-    from bridge.keys import keys
-    from bridge.session import build_config, load_config
-    from quadcascade import secrets
-
-    s = secrets.init(tmp_path / "s")
-    k = keys()
-    endpoint = f"tls/127.0.0.1:{free_ports(socket.SOCK_STREAM, 1)[0]}"
-    router = zenoh.open(build_config("router", [], [endpoint], scouting_delay_ms=0,
-                                     base=load_config(s.zenoh("bridge"))))
-    sessions: list[Any] = []
-    try:
-        def client(identity: str) -> Any:
-            sessions.append(zenoh.open(build_config("client", [endpoint], [], base=load_config(s.zenoh(identity)))))
-            return sessions[-1]
-
+    with acl_router(tmp_path / "s") as (_router, client, k):
         heard: list[bytes] = []
         attitude, position, observer = client("attitude"), client("position"), client("observer")
         sub = position.declare_subscriber(k.setpoint, lambda x: heard.append(x.payload.to_bytes()))
@@ -387,7 +372,3 @@ def test_only_the_attitude_stage_puts_set_points_and_the_position_stage_hears_th
         time.sleep(0.3)
         assert heard == [b"attitude"], heard
         sub.undeclare()
-    finally:
-        for c in sessions:
-            c.close()
-        router.close()
