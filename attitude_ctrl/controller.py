@@ -33,6 +33,11 @@ class AttitudeController:
         self.ref_tick = None
         self.last = None
 
+    def reset_warm_start(self) -> None:
+        """Forget the RTI's previous solution (its next step linearises around the reference)."""
+        self.rti.reset()
+        self.last = None
+
     def set_reference(self, traj: Prediction) -> None:
         """Use the prediction ``traj`` (computed from the state at ``traj.tick``) from now on."""
         self.resampler.set_trajectory(traj.X, traj.U)

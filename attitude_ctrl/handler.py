@@ -21,6 +21,15 @@ the window of :class:`foundation.window.TickWindow` and references no later than
 state the plant can have published. Inputs from the future and stale ones are rejected and
 counted by reason (``future``, ``stale``) in :attr:`AttitudeHandler.counter`.
 
+**Touchdown** (docs/conventions.md, "The ground"): with a ground (``ground_z``, the scenarios that
+start on it), a state that has touched down (it would touch the ground at most :data:`TOUCHED_DOWN`
+fast with idle motors: on it, or just off it) while the active prediction is a landing (flagged
+:data:`~foundation.state.PREDICTION_LANDING`: its reference is on the ground from its next node on)
+idles the motors at once, without a step, as a flight controller's land detector does; the
+position stage's next sample then sees the vehicle landed and predicts the rest. Without it the
+plan's braking thrust, h_p long, lifted the vehicle off the ground it touched between two nodes,
+higher at each bounce (up to 0.9 m, touchdowns at 1.7 m/s).
+
 ``controller="monolithic"`` is the baseline over the same wires: the first control of each
 reference is passed through and held until the next reference (no RTI).
 """
@@ -42,15 +51,19 @@ from foundation.record import Column
 from foundation.rejects import RejectCounter
 from foundation.runargs import CONTROLLERS, Controller, RunMode
 from foundation.runend import control_fits
-from foundation.state import PREDICTION_SHIFTED, Prediction
+from foundation.state import PREDICTION_LANDING, PREDICTION_SHIFTED, Prediction
 from foundation.window import TickWindow
-from model import quadrotor
+from model import ground, quadrotor
 
 #: a control counts as outside the motor limits above this excess (in units of omega_max^2)
 MOTOR_LIMIT_TOL = 1e-6
 #: the position stage is lost when no new reference arrived in the last this many position samples
 #: (a slow stage whose solves overrun h_p still delivers: it is an overrun, not a lost stage)
 SILENT_SAMPLES = 4
+#: m/s: on a landing, a vehicle that would touch down at most this fast with its motors idle has touched
+#: down (on the ground, or off it by micrometres since a touchdown between two of this stage's states:
+#: the plant steps every 1 ms, this stage sees every h_a); the descents themselves (0.25 m/s) are faster
+TOUCHED_DOWN = 0.1
 
 
 @dataclass
@@ -72,6 +85,7 @@ class AttitudeRecord:
     lost_since_tick: int | None = None  #: flying a prediction older than 2 h_p since this tick (None: not)
     last_reference_at: int = -1  #: the newest state tick when the newest reference arrived
     silent_since_tick: int | None = None  #: at the end: no new reference since this tick (a lost stage)
+    landed_ticks: int = 0  #: commands that idled the motors on the ground (touched down on a landing; attitude.json)
 
     @property
     def commands(self) -> int:
@@ -91,7 +105,7 @@ class AttitudeRecord:
 class AttitudeHandler:
     def __init__(self, cfg: Config, controller: Controller, mode: RunMode, *,
                  counter: RejectCounter | None = None, clock: Callable[[], float] = time.monotonic,
-                 record_dir: Path | None = None) -> None:
+                 record_dir: Path | None = None, ground_z: float | None = None) -> None:
         if controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {controller!r}; use cascade or monolithic")
         self.cfg = cfg
@@ -103,6 +117,9 @@ class AttitudeHandler:
         self.controller = controller
         self.mode = mode
         self.ctrl = AttitudeController(cfg) if controller == "cascade" else None
+        self.ground_z = ground_z  #: the ground the vehicle can land on (None: none near, free air)
+        self._active: Prediction | None = None
+        self._landed = False
         self.rec = AttitudeRecord()
         if record_dir is not None:  # a service: spill the commands to the results folder as it flies
             record_dir.mkdir(parents=True, exist_ok=True)
@@ -219,7 +236,7 @@ class AttitudeHandler:
             return False  # not on this stage's grid (cannot happen with our position stage)
         if self.ctrl is not None:
             self.ctrl.set_reference(ref)
-        self._active_tick = ref.tick
+        self._active, self._active_tick = ref, ref.tick
         return True
 
     def _try(self, now_ns: int) -> ActuatorMsg | None:
@@ -233,7 +250,9 @@ class AttitudeHandler:
         switched = self._activate(tick)
         if self._active_tick >= 0:
             self._watch_age(tick)
-            if self.ctrl is not None and tick % self.cfg.ticks_a == 0:
+            if self._touched_down(tick, st.x):
+                self._u = np.zeros(quadrotor.NU)
+            elif self.ctrl is not None and tick % self.cfg.ticks_a == 0:
                 sol = self.ctrl.step(tick, st.x)
                 self.rec.solve_ms.append(sol.solve_ms)
                 self.rec.qp_failures += 0 if sol.ok else 1
@@ -248,6 +267,21 @@ class AttitudeHandler:
             self.rec.motor_limit_violations += 1
         self._last_cmd = cmd
         return cmd
+
+    def _touched_down(self, tick: int, x: np.ndarray) -> bool:
+        """On the ground on a landing plan (see the module's "Touchdown"): idle; the RTI's warm start
+        is dropped once, at the touchdown (a take-off linearises around its reference)."""
+        gz, pred = self.ground_z, self._active
+        landed = (gz is not None and pred is not None and bool(pred.flags & PREDICTION_LANDING)
+                  and ground.idle_touchdown_speed(x, gz, self.cfg.airframe.g) <= TOUCHED_DOWN)
+        if landed and not self._landed:
+            self.rec.events.append(f"tick {tick} (t = {tick * self.cfg.sim.dt:.3f} s): landed (on the ground on a "
+                                   "landing): motors idle")
+            if self.ctrl is not None:
+                self.ctrl.reset_warm_start()
+        self._landed = landed
+        self.rec.landed_ticks += landed
+        return landed
 
     def prepare_next(self) -> None:
         """After a command has gone out: resample what the next RTI step will need, so that it

@@ -48,7 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ns, spec, rt = runtime.start("attitude", build_parser(), argv, lambda ns: zenoh_default(ns, "connect"))
     cfg = spec.config
-    h = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out)
+    sc = scenarios.get(spec.scenario)
+    h = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out,
+                        ground_z=sc.ground_z if sc.ground_constraint else None)
     sg = security.signing(ns, mav.ATTITUDE_CTRL)  # no key, no Zenoh credentials: one line, before any socket
     keys, zenoh_security = zenoh_start(ns)
     rx = MavConnection(ns.mav_listen, mav.ATTITUDE_CTRL, impairment=spec.impairment("attitude"), signing=sg,
@@ -61,7 +63,6 @@ def main(argv: list[str] | None = None) -> int:
     put_setpoint = publisher(session, keys.setpoint)  # the ground station's set points -> the position stage
     # the MAVLink vehicle the ground station sees (docs/gcs.md): armed, flying its scenario (MISSION), or,
     # in a scenario flown from a ground station (`gcs`), disarmed on the plant's ground, holding, waiting
-    sc = scenarios.get(spec.scenario)
     vehicle = Vehicle(cfg, log=rt.log, publish=lambda sp: put_setpoint(encode(sp)), armed=not sc.steered,
                       mode="HOLD" if sc.steered else "MISSION", ground=sc.landed)
     relay = AttitudeRelay(rt, h, rx, tx, vehicle, ticks_for(cfg, spec.run_duration),

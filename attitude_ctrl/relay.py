@@ -41,7 +41,7 @@ def stats(h: AttitudeHandler, counter: RejectCounter, ref_counter: RejectCounter
             "qp_failures": rec.qp_failures, "references": rec.references, "events": rec.events,
             "commands": rec.commands, "motor_limit_violations": rec.motor_limit_violations,
             "fallback_references": rec.fallback_references, "hold_s": rec.hold_s,
-            "max_reference_age_s": rec.max_reference_age_s,
+            "max_reference_age_s": rec.max_reference_age_s, "landed_commands": rec.landed_ticks,
             "reference_lost": None if rec.silent_since_tick is None else {
                 "tick": rec.silent_since_tick, "t": rec.silent_since_tick * dt},
             "last_state_tick": h.newest_state_tick,

@@ -30,7 +30,8 @@ StateMsg fits a MAVLink TUNNEL payload. Version 2 dropped the controller's wrenc
 ActuatorMsg (the plant needs only motor speeds); version 3 added the Prediction's ``flags`` (a
 shifted fallback, unconverged, late) and the run-control message, which replaced free-form
 STATUSTEXT / text events that any sender could forge; version 4 the ground station's set point
-(:class:`SetpointMsg`). A change of layout bumps :data:`VERSION`.
+(:class:`SetpointMsg`); version 5 the Prediction's ``landing`` flag (a receiver of version 4 would
+refuse it as an unknown bit). A change of layout or meaning bumps :data:`VERSION`.
 
 :func:`decode` validates everything and raises :class:`bridge.schema.MessageError` (a
 ``ValueError``) with a short machine-readable ``reason`` (one of :data:`REJECT_REASONS`) and a
@@ -56,6 +57,7 @@ from foundation.state import (
     NMOTORS,
     NU,
     NX,
+    PREDICTION_LANDING,
     PREDICTION_LATE,
     PREDICTION_SHIFTED,
     PREDICTION_UNCONVERGED,
@@ -67,7 +69,7 @@ from foundation.state import (
 )
 
 MAGIC = b"QC"  #: first two bytes of every encoded message
-VERSION = 4  #: wire-format version written by :func:`encode`; :func:`decode` accepts only this
+VERSION = 5  #: wire-format version written by :func:`encode`; :func:`decode` accepts only this
 TYPE_STATE = 1  #: type byte of :class:`StateMsg`
 TYPE_REFERENCE = 2  #: type byte of :class:`foundation.state.Prediction`
 TYPE_ACTUATOR = 3  #: type byte of :class:`ActuatorMsg`
@@ -222,8 +224,8 @@ PREDICTION = Schema(TYPE_REFERENCE, Prediction, (
     Field("h", "float64", (), "s", AtLeast(0.0, "sample_time", strict=True), "sample time h_p of the prediction"),
     Field("solve_ms", "float64", (), "ms", AtLeast(0.0, "solve_time"), "wall-clock solver time of this solution"),
     Field("flags", "int64", (), "", Bits({PREDICTION_SHIFTED: "shifted", PREDICTION_UNCONVERGED: "unconverged",
-                                          PREDICTION_LATE: "late"}, "flags"),
-          "how the stage came by it (0: a converged solve, in time)"),
+                                          PREDICTION_LATE: "late", PREDICTION_LANDING: "landing"}, "flags"),
+          "how the stage came by it (0: a converged solve, in time, not landing)"),
     Field("x0", "float64", (NX,), "as `x`", UnitQuaternion(Q, QUAT_NORM_TOL), "the state it was computed from"),
     Field("X", "float64", (N + 1, NX), "as `x`", UnitQuaternion(Q, PREDICTION_QUAT_NORM_TOL),
           "predicted states at t = tick dt + k h, k = 0..N (RK4 at h_p lets the quaternion norm drift)"),

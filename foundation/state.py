@@ -81,7 +81,10 @@ PREDICTION_SHIFTED = 1
 PREDICTION_UNCONVERGED = 2
 #: Prediction.flags: the solve took longer than h_p (realtime)
 PREDICTION_LATE = 4
-PREDICTION_FLAGS_ALL = PREDICTION_SHIFTED | PREDICTION_UNCONVERGED | PREDICTION_LATE
+#: Prediction.flags: a landing: the reference is on the ground from the next node on (a vehicle that is on the
+#: ground then is landed: the flight controller idles its motors, docs/conventions.md "The ground")
+PREDICTION_LANDING = 8
+PREDICTION_FLAGS_ALL = PREDICTION_SHIFTED | PREDICTION_UNCONVERGED | PREDICTION_LATE | PREDICTION_LANDING
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,6 +132,10 @@ class Prediction:
     def restamped(self, stamp_ns: int) -> Prediction:
         """The same prediction with a new send time (stamped just before sending)."""
         return Prediction(self.tick, stamp_ns, self.h, self.x0, self.X, self.U, self.solve_ms, self.flags)
+
+    def flagged(self, flags: int) -> Prediction:
+        """The same prediction with the PREDICTION_* bits ``flags`` set as well."""
+        return Prediction(self.tick, self.stamp_ns, self.h, self.x0, self.X, self.U, self.solve_ms, self.flags | flags)
 
     def shifted(self, tick: int, x0: ArrayLike, samples: int, solve_ms: float, flags: int) -> Prediction:
         """This prediction moved ``samples`` samples on, to ``tick`` (the last sample repeated at the

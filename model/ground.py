@@ -28,6 +28,8 @@ by :func:`touchdown_speed`: the vertical speed of the last state above the groun
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -63,6 +65,16 @@ def with_ground(step: ca.Function, name: str) -> ca.Function:
 def on_ground(x: np.ndarray, ground_z: float) -> bool:
     """Is the state ``x`` on the ground (at or below the plane ``z = ground_z``)?"""
     return bool(x[Z] >= ground_z)
+
+
+def idle_touchdown_speed(x: np.ndarray, ground_z: float, g: float) -> float:
+    """How fast the vehicle in state ``x`` would touch the ground ``ground_z`` with its motors idle (a free
+    fall under ``g``, m/s^2): ``sqrt(vz^2 + 2 g h)`` from the height ``h`` above it (an upward speed rises
+    first and falls back as fast); 0 on the ground. The land detectors of both stages weigh it."""
+    if on_ground(x, ground_z):
+        return 0.0
+    vz, height = float(x[VZ]), ground_z - float(x[Z])
+    return math.sqrt(vz * vz + 2.0 * g * height)
 
 
 def touchdown_speed(x_before: np.ndarray, x_after: np.ndarray, ground_z: float) -> float | None:

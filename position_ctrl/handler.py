@@ -30,7 +30,7 @@ from foundation.runargs import RunMode
 from foundation.runend import control_fits
 from foundation.scenarios import Setpoint
 from foundation.setpoints import SetpointPlan, envelope_violation
-from foundation.state import PREDICTION_LATE, PREDICTION_UNCONVERGED, Prediction
+from foundation.state import PREDICTION_LANDING, PREDICTION_LATE, PREDICTION_UNCONVERGED, Prediction
 from foundation.window import TickWindow
 from position_ctrl.controller import PositionController
 
@@ -193,17 +193,17 @@ class PositionHandler:
             self.solver_failures += 1
             if last is not None:
                 samples = (msg.tick - last.tick) // self.cfg.ticks_p
-                pred = last.shifted(last.tick + samples * self.cfg.ticks_p, msg.x, samples, pred.solve_ms, flags)
+                pred = last.shifted(last.tick + samples * self.cfg.ticks_p, msg.x, samples, pred.solve_ms,
+                                    flags | (pred.flags & PREDICTION_LANDING))
                 what = f"flying the previous solution shifted by {samples} sample(s)"
             else:
-                pred = Prediction(pred.tick, 0, pred.h, pred.x0, pred.X, pred.U, pred.solve_ms,
-                                  flags | PREDICTION_UNCONVERGED)
+                pred = pred.flagged(flags | PREDICTION_UNCONVERGED)
                 what = "no previous solution to shift: sending the iterate, flagged unconverged"
             self._event(self.solver_failures, f"t = {t:.3f} s: position solve did not converge ({info.status}, "
                                               f"{info.iterations} iterations): {what} "
                                               f"(failure {self.solver_failures})")
         elif flags:
-            pred = Prediction(pred.tick, 0, pred.h, pred.x0, pred.X, pred.U, pred.solve_ms, flags)
+            pred = pred.flagged(flags)
         self._next_due = (msg.tick // self.cfg.ticks_p + 1) * self.cfg.ticks_p
         self._last = pred
         return pred

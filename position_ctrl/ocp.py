@@ -25,7 +25,7 @@ import numpy as np
 
 from foundation import strategies
 from foundation.config import Airframe, PositionStage
-from foundation.state import Prediction
+from foundation.state import PREDICTION_LANDING, Prediction
 from position_ctrl.problem import PositionProblem, PositionSolver, SolveInfo
 
 #: how a landed sample "went": not solved, the rest predicted (PositionProblem.at_rest)
@@ -60,4 +60,4 @@ class PositionOCP:
             self.info = LANDED
             return self.problem.rest(x0, tick)
         pred, self.info = self.solver.solve(x0, X_ref, U_ref, tick)
-        return pred
+        return pred.flagged(PREDICTION_LANDING) if self.problem.landing(X_ref) else pred

@@ -44,7 +44,7 @@ import numpy as np
 
 from foundation.config import Airframe, PositionStage
 from foundation.errors import RunError
-from foundation.state import Prediction
+from foundation.state import PREDICTION_LANDING, Prediction
 from model import ground, quadrotor
 
 #: m/s: a vehicle that would touch down at most this fast with its motors idle, its reference on the ground,
@@ -131,14 +131,19 @@ class PositionProblem:
         gz = self.ground_z
         if gz is None or not bool(np.all(X_ref[:, ground.Z] >= gz)):
             return False
-        if ground.on_ground(x0, gz):
-            return True
-        vz, height = float(x0[ground.VZ]), gz - float(x0[ground.Z])
-        return vz * vz + 2.0 * self.airframe.g * height <= LAND_SPEED * LAND_SPEED
+        return ground.idle_touchdown_speed(x0, gz, self.airframe.g) <= LAND_SPEED
+
+    def landing(self, X_ref: np.ndarray) -> bool:
+        """A landing: there is a ground and the reference is on it from the next node on (``X_ref (N+1, 13)``,
+        nodes 1 .. N): flagged :data:`~foundation.state.PREDICTION_LANDING`, the flight controller idles the
+        motors once the vehicle is on the ground (a touchdown between two nodes)."""
+        gz = self.ground_z
+        return gz is not None and bool(np.all(X_ref[1:, ground.Z] >= gz))
 
     def rest(self, x0: np.ndarray, tick: int) -> Prediction:
-        """The prediction of a landed vehicle: ``x0`` held at every node, zero controls (motors idle)."""
-        return Prediction(tick, 0, self.h, x0, np.tile(x0, (self.N + 1, 1)), np.zeros((self.N, quadrotor.NU)), 0.0)
+        """The prediction of a landed vehicle: ``x0`` held at every node, zero controls (motors idle), a landing."""
+        return Prediction(tick, 0, self.h, x0, np.tile(x0, (self.N + 1, 1)), np.zeros((self.N, quadrotor.NU)), 0.0,
+                          PREDICTION_LANDING)
 
     def checked(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
         """``x0`` as 13 floats, or :class:`SolverError` if it or the reference ``(X_ref (N+1, 13),

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import contextlib
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from foundation import errors
 
 #: the repository's root (tests live in folders below tests/)
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,6 +40,28 @@ def rejected_by(m: dict[str, Any], service: str) -> dict[str, int]:
                 out[k] = out.get(k, 0) + n
     add(stats["rejected"])
     return out
+
+
+#: what a starved host explains beside its own verdict: solves it slowed past h_p
+STARVED_HOST = ("host_overloaded", "overruns")
+
+
+def flight_verdict(rc: int, m: dict[str, Any], kinds: list[str], code: int = errors.EXIT_OK, *,
+                   first: bool = False) -> None:
+    """Assert a realtime run's verdict: its kinds, in order, are ``kinds`` (``first``: begin with them) and its
+    exit code ``code``. On a
+    host that did not keep real time (``host_overloaded``, a true verdict: another job starved it) the
+    run's exit code is that one's, and the kinds the starvation explains (:data:`STARVED_HOST`) are set
+    aside, with a warning in pytest's summary: the flight's own reasons must still be exactly ``kinds``."""
+    got = list(dict.fromkeys(r["kind"] for r in m["verdict"]["reasons"]))
+    if "host_overloaded" in got:
+        warnings.warn(f"the host did not keep real time in this run: {m['verdict']['reasons'][0]['detail'][:300]}",
+                      stacklevel=2)
+        flight = [k for k in got if k not in STARVED_HOST]
+        code = errors.EXIT_HOST_OVERLOADED
+    else:
+        flight = got
+    assert (flight[:len(kinds)] if first else flight) == kinds and rc == code, (rc, m["verdict"])
 
 
 @contextlib.contextmanager

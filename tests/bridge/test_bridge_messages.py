@@ -108,7 +108,7 @@ def test_sizes_and_layout() -> None:
     assert len(encode(reference_msg(30))) == reference_size(30) == 48 + 8 * (26 + 17 * 30)
     assert len(encode(ControlMsg(5000, CONTROL_COMPLETE, 5000))) == CONTROL_SIZE == 32
     data = encode(state_msg())
-    assert data[:2] == b"QC" and data[2] == 1 and data[3] == VERSION == 4
+    assert data[:2] == b"QC" and data[2] == 1 and data[3] == VERSION == 5
 
 
 def test_decoded_arrays_are_read_only_and_messages_frozen() -> None:
@@ -209,7 +209,7 @@ def bad_inputs() -> list[tuple[str, bytes]]:
         ("tick", _patch(c, 8, "<q", -1)),
         ("control", _patch(c, 16, "<q", 7)),  # unknown kind
         ("control", _patch(c, 24, "<q", -1)),  # negative planned ticks
-        ("flags", _patch(r, 40, "<q", 8)),  # an unknown Prediction flag
+        ("flags", _patch(r, 40, "<q", 16)),  # an unknown Prediction flag
         ("version", r[:3] + bytes([0]) + r[4:]),
         ("header", _patch(s, 4, "<I", 3)),
         ("horizon", _patch(r, 4, "<I", 0)),

@@ -60,3 +60,34 @@ def test_hop_with_the_monolithic_controller_lands_as_well() -> None:
     assert r.X[:, 2].min() < -0.95 and r.X[-1, 2] == 0.0 and np.all(r.X[-1, 3:6] == 0.0)
     assert max(v for _, v in r.touchdowns) < 0.5
     assert metrics.judge(r).ok
+
+
+def _landing(descent_start: float) -> scenarios.Scenario:
+    """``hop``, its descent started ``descent_start`` s into the run (the phase of the landing against h_p)."""
+    def setpoint(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        up = np.clip((t - scenarios.HOP_START) * scenarios.HOP_CLIMB, 0.0, scenarios.HOP_HEIGHT)
+        down = np.clip((t - descent_start) * scenarios.HOP_DESCENT, 0.0, scenarios.HOP_HEIGHT)
+        p = np.zeros((t.size, 3))
+        p[:, 2] = scenarios.HOME_GROUND_Z - (up - down)
+        return p, np.zeros(t.size)
+    return scenarios.Scenario("landing", descent_start + 7.0, setpoint, "hop, its descent at another phase",
+                              ground_z=scenarios.HOME_GROUND_Z, landed=True)
+
+
+@pytest.mark.parametrize("phase", [k * 0.025 for k in range(12)])
+def test_a_landing_at_any_phase_of_h_p_touches_down_once_and_stays(phase: float) -> None:
+    """The set point reaches the ground anywhere between two position samples (h_p = 0.3 s): the vehicle
+    touches down softly and stays. Before the attitude stage's land detector (attitude_ctrl.handler,
+    "Touchdown") a touchdown between two nodes with the plan's braking thrust on bounced it, higher at
+    each bounce: at the phases 0.25-0.4 s up to 0.9 m, touchdowns at 1.5-1.7 m/s."""
+    cfg = Config()
+    start = scenarios.HOP_LAND + phase
+    r = cosim.run(cfg, _landing(start), "cascade")
+    z, dt = r.X[:, 2], cfg.sim.dt
+    first = next(t for t, _ in r.touchdowns if t > start)  # the landing's first touchdown
+    k = round(first / dt)
+    assert z[k:].min() > -0.001, f"bounced {-z[k:].min():.3f} m off the ground"  # a micrometre lift at most
+    assert max(v for t, v in r.touchdowns if t >= first) < 0.5  # ArduCopter's final descent, LAND_SPEED
+    assert np.all(z[k + 10:] == 0.0) and np.all(r.omega[k + 2:] == 0.0)  # on the ground, idle from the next command
+    assert metrics.judge(r).ok

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from foundation.config import Config
-from foundation.state import hover_state
+from foundation.state import PREDICTION_LANDING, hover_state
+from model import ground
 from position_ctrl import ocp as ocp_mod
 from position_ctrl import shooting
 from position_ctrl.ocp import PositionOCP
@@ -70,3 +71,31 @@ def test_landed_the_stage_predicts_the_rest_with_the_motors_idle(solver: str) ->
     x0[2], x0[5] = 0.0, 0.0
     ocp.step(x0, X_ref, U_ref)
     assert ocp.info is not ocp_mod.LANDED
+
+
+def test_a_reference_on_the_ground_from_the_next_node_on_is_flagged_a_landing() -> None:
+    """PREDICTION_LANDING (the attitude stage's land detector reads it): the rest, and a solve whose reference
+    is on the ground from node 1 on (node 0 may still be above: the set point reaches the ground within this
+    sample); not a reference that leaves it, nor any prediction without a ground."""
+    ocp = PositionOCP(CFG.airframe, CFG.position, ground_z=0.0)
+    x0, X_ref, U_ref = diving()
+    x0[5] = 0.25
+    X_ref[0, 2] = -0.02  # 2 cm above the ground now, on it from the next node
+    assert ocp.step(x0, X_ref, U_ref).flags == PREDICTION_LANDING and ocp.info is not ocp_mod.LANDED
+    x0[2], x0[5], X_ref[0, 2] = 0.0, 0.0, 0.0  # landed (its reference on the ground): the rest, a landing too
+    assert ocp.step(x0, X_ref, U_ref).flags == PREDICTION_LANDING and ocp.info is ocp_mod.LANDED
+    X_ref[-1, 2] = -1.0  # it leaves the ground within the horizon: the take-off
+    assert ocp.step(x0, X_ref, U_ref).flags == 0
+    free = PositionOCP(CFG.airframe, CFG.position)
+    x0, X_ref, U_ref = diving()
+    assert free.step(x0, X_ref, U_ref).flags == 0
+
+
+def test_the_idle_touchdown_speed_is_the_free_fall_from_the_state() -> None:
+    x = hover_state((0.0, 0.0, -0.05))
+    g = CFG.airframe.g
+    assert ground.idle_touchdown_speed(x, 0.0, g) == pytest.approx(np.sqrt(2 * g * 0.05))
+    x[5] = -0.4  # rising: up and back, as fast as the fall from its peak
+    assert ground.idle_touchdown_speed(x, 0.0, g) == pytest.approx(np.sqrt(0.16 + 2 * g * 0.05))
+    x[2] = 0.0
+    assert ground.idle_touchdown_speed(x, 0.0, g) == 0.0  # on the ground

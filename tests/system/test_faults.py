@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import rejected_by
+from helpers import STARVED_HOST, rejected_by
 
 from foundation import errors
 from foundation.config import Config
@@ -186,7 +186,12 @@ def test_ten_percent_loss_in_realtime_never_deadlocks(tmp_path: Path) -> None:
         rc, m, err = quadcascade(out, "run", "--mode", "realtime", "--duration", "3", "--seed", str(seed),
                                  "--inject", "loss:0.1")
         assert m["complete"], (seed, m["verdict"], err[-1500:])
-        assert rc in (0, errors.EXIT_STAGE_LOST) or kinds(m) == ["rejected_input"], m["verdict"]
+        flight = [k for k in kinds(m) if k not in STARVED_HOST]  # a starved host's verdict stands apart
+        # what to look at if it fails (a one-off in CI: the plant's failsafe 250 ms without a valid command)
+        why = (seed, m["verdict"], m["events"][-12:], {s: rejected_by(m, s) for s in ("plant", "attitude")},
+               {s: v.get("host", {}).get("stalls") for s, v in m["services"].items()})
+        assert flight in ([], ["rejected_input"]) or flight[0] == "stage_lost", why
+        assert (rc == 0) == m["verdict"]["ok"], why
         completed += 1
         ages = m["services"]["attitude"]["max_reference_age_s"]
         assert ages < 2.0  # reference gaps bounded by the stage's period plus retransmission, not seconds

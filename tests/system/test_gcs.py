@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import ROOT, acl_router
+from helpers import ROOT, acl_router, flight_verdict
 
 from attitude_ctrl import vehicle
 from bridge import mavlink_codec as mc
@@ -285,7 +285,7 @@ def test_mavproxy_sees_system_1_online_armed_in_mission_downloads_every_paramete
     assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["complete"]
     # refused at the ground-station link, before the flight: counted apart, the run is ok (issue 22)
     assert m["rejected_gcs"] == 1 and m["rejected_inputs"] == 0
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    flight_verdict(rc, m, [])
 
 
 @pytest.mark.slow
@@ -324,7 +324,7 @@ def test_mavproxy_signing_with_the_ground_station_key_disarms_and_arms_the_vehic
     assert idle.sum() > 500 and not omega[idle].any()  # the motors at zero while disarmed
     again = omega[steps > on + 0.01]  # turning again once armed (the controller catching the fall may idle some)
     assert len(again) > 100 and again.any(axis=1).mean() > 0.95 and again.mean() > 300
-    assert rc == errors.EXIT_DISARMED and m["verdict"]["reasons"][0]["kind"] == "disarmed", m["verdict"]
+    flight_verdict(rc, m, ["disarmed"], errors.EXIT_DISARMED, first=True)
     assert not m["services"]["bridge"]["rejected"]["gcs"].get("mavlink_bad_signature")
 
 
@@ -422,7 +422,7 @@ def test_a_listener_sees_the_vehicle_heartbeat_at_1_hz_the_telemetry_the_paramet
     after = steps > d["disarmed_at"][0] + 0.002
     assert after.sum() > 500 and not omega[after].any() and omega[~after][:100].all()
     assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_unsigned": 1}
-    assert rc == errors.EXIT_DISARMED and m["verdict"]["reasons"][0]["kind"] == "disarmed", m["verdict"]
+    flight_verdict(rc, m, ["disarmed"], errors.EXIT_DISARMED, first=True)
     events = (out / "events.log").read_text()
     assert "disarmed by the ground station" in events
 
@@ -484,7 +484,7 @@ def test_a_signed_disarm_captured_before_the_run_is_refused_as_a_replay_and_coun
     assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_replay": 3}, m["services"]["bridge"]["rejected"]
     assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["complete"]
     assert m["rejected_gcs"] == 3 and m["rejected_inputs"] == 0  # refused before the flight: counted apart
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    flight_verdict(rc, m, [])
 
 
 # -- the edges hold (issue 22): a flood, honest ground stations, an unsigned arm ------------------
@@ -622,7 +622,7 @@ def test_a_parameter_list_flood_on_the_ground_station_port_degrades_the_ground_s
         assert flood_gap <= MAX_GAP_MS, (flood_gap, quiet_gap)
     else:  # this machine stalls the run by itself (a loaded host): its own stall is the floor
         assert flood_gap <= quiet_gap + MAX_GAP_MS, (flood_gap, quiet_gap)
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    flight_verdict(rc, m, [])
     assert m["failsafe"] is None and m["plant_stats"]["failsafe"] is None, m["failsafe"]
     assert m["rejected_inputs"] == 0 and m["plant_stats"]["disarmed"]["ticks"] == 0
     # the limits held: most of the flood dropped at the bridge before parsing, the rest bounded
@@ -654,7 +654,7 @@ def test_an_unsigned_arm_from_the_ground_station_is_denied_with_a_statustext(tmp
     assert (text.get_srcSystem(), text.get_srcComponent()) == (1, 1) and "unsigned" in text.text, text
     assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_unsigned_command": 1}
     assert m["plant_stats"]["disarmed"]["ticks"] == 0 and m["rejected_gcs"] == 1 and m["rejected_inputs"] == 0
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    flight_verdict(rc, m, [])
 
 
 @pytest.mark.slow
@@ -677,7 +677,7 @@ def test_a_passive_mavproxy_on_a_clean_run_leaves_the_verdict_ok(tmp_path: Path)
         bridge["gcs_heard"]["FILE_TRANSFER_PROTOCOL"], bridge
     assert bridge["gcs_heard"]["FILE_TRANSFER_PROTOCOL"] < 32  # answered: no retries until a timeout
     assert m["rejected_inputs"] == 0 and m["complete"]
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    flight_verdict(rc, m, [])
 
 
 @pytest.mark.slow
@@ -711,4 +711,4 @@ def test_a_passive_mavsdk_reads_the_telemetry_of_a_clean_run_and_leaves_the_verd
     assert abs(positions[-1].position.east_m - 1.0) < 0.2, positions[-1]  # hover's set point (0, 1, 0)
     bridge = m["services"]["bridge"]
     assert m["rejected_inputs"] == 0 and m["complete"], bridge
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    flight_verdict(rc, m, [])

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import acl_router
+from helpers import acl_router, flight_verdict
 
 from bridge import mavlink_mapping as mav
 from bridge.mavlink_codec import MavCodec
@@ -150,7 +150,15 @@ def test_mavsdk_arms_takes_off_goes_2_m_and_lands_on_a_trusted_address(tmp_path:
         print(f"at rest before {end:.2f} s: within {err_m:.3f} m of {goal}")
         assert err_m < AT_REST_M, (goal, err_m)
     assert m["rejected_inputs"] == 0 and m["complete"], m["services"]["bridge"]
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    # the landing touched down (below 0.5 m/s) and stayed: the flight controller idled the motors there
+    # (its land detector; before it, a touchdown between two position samples bounced: 0.75 m, 1.64 m/s)
+    if GROUND:
+        landing = [d for d in m["touchdowns"] if d["t"] > sp[-1]["t0"]]
+        assert landing and max(d["speed_m_s"] for d in landing) < 0.5, m["touchdowns"]
+        assert p[t >= landing[0]["t"], 2].min() > -0.001  # no lift off the ground after it (a micrometre at most)
+        assert m["services"]["attitude"]["landed_commands"] > 0
+        assert any("landed (on the ground on a landing): motors idle" in e for e in m["events"]), m["events"]
+    flight_verdict(rc, m, [])
 
 
 @pytest.mark.slow
@@ -198,7 +206,8 @@ def test_mavsdk_offboard_flies_position_set_points_and_one_outside_the_envelope_
     assert [tuple(s["p"]) for s in sp] == [(1.0, 1.0, -1.0), (0.0, 2.0, -1.5)], sp
     assert m["services"]["attitude"]["rejected"]["gcs"].get("envelope", 0) >= 1
     assert m["services"]["attitude"]["vehicle"]["mode"] == "HOLD"
-    assert m["rejected_inputs"] == 0 and rc == 0 and m["verdict"]["ok"], m["verdict"]
+    assert m["rejected_inputs"] == 0
+    flight_verdict(rc, m, [])
 
 
 class Link:
@@ -287,7 +296,7 @@ def test_refusals_are_answered_with_their_reason_counted_and_leave_the_flight_as
     assert m["services"]["bridge"]["rejected"]["gcs"] == {"mavlink_unsigned_command": 1}
     assert m["rejected_gcs"] == 4 and m["rejected_inputs"] == 0
     assert att["vehicle"]["setpoints"] == [] and att["vehicle"]["mode"] == "MISSION"  # the flight as it was
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    flight_verdict(rc, m, [])
 
 
 WPL = "QGC WPL 110\n{}\n"  #: MAVProxy's waypoint file: seq current frame command p1 p2 p3 p4 lat lon alt autocontinue
@@ -352,7 +361,7 @@ def test_mavproxy_uploads_a_mission_with_wp_load_and_flies_it_in_auto_mode(tmp_p
         assert err_m < AT_REST_M, (goal, err_m)
     refused = m["services"]["attitude"]["rejected"]["gcs"]  # only the mode changes before the first state
     assert m["rejected_inputs"] == 0 and set(refused) <= {"command"} and m["rejected_gcs"] == sum(refused.values())
-    assert rc == 0 and m["verdict"]["ok"], m["verdict"]
+    flight_verdict(rc, m, [])
 
 
 def test_only_the_attitude_stage_puts_set_points_and_the_position_stage_hears_them(tmp_path: Path) -> None:
