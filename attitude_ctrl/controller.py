@@ -29,9 +29,8 @@ class AttitudeController:
         self.last: AttitudeSolution | None = None
 
     def reset(self) -> None:
-        self.rti.reset()
+        self.reset_warm_start()
         self.ref_tick = None
-        self.last = None
 
     def reset_warm_start(self) -> None:
         """Forget the RTI's previous solution (its next step linearises around the reference)."""

@@ -64,6 +64,9 @@ SILENT_SAMPLES = 4
 #: down (on the ground, or off it by micrometres since a touchdown between two of this stage's states:
 #: the plant steps every 1 ms, this stage sees every h_a); the descents themselves (0.25 m/s) are faster
 TOUCHED_DOWN = 0.1
+#: the control of idle motors (no thrust, no torque): read-only, shared by every landed command
+IDLE = np.zeros(quadrotor.NU)
+IDLE.setflags(write=False)
 
 
 @dataclass
@@ -118,7 +121,7 @@ class AttitudeHandler:
         self.mode = mode
         self.ctrl = AttitudeController(cfg) if controller == "cascade" else None
         self.ground_z = ground_z  #: the ground the vehicle can land on (None: none near, free air)
-        self._active: Prediction | None = None
+        self._active: Prediction | None = None  #: the prediction flown (None before the first)
         self._landed = False
         self.rec = AttitudeRecord()
         if record_dir is not None:  # a service: spill the commands to the results folder as it flies
@@ -126,7 +129,6 @@ class AttitudeHandler:
             self.rec.controls = Column(1 + quadrotor.NU, record_dir / ".attitude.U.f64")
         self._pending: StateMsg | None = None
         self._newest_ref: Prediction | None = None
-        self._active_tick = -1
         self._u = quadrotor.hover_control(cfg.airframe)
         self._last_cmd: ActuatorMsg | None = None
         self._lost = False
@@ -137,6 +139,11 @@ class AttitudeHandler:
         if self.mode == "lockstep":
             return None if self._last_cmd is None else self._last_cmd.tick
         return self.states.newest
+
+    @property
+    def _active_tick(self) -> int:
+        """The tick of the prediction flown, -1 before the first."""
+        return -1 if self._active is None else self._active.tick
 
     @property
     def waiting_tick(self) -> int | None:
@@ -236,7 +243,7 @@ class AttitudeHandler:
             return False  # not on this stage's grid (cannot happen with our position stage)
         if self.ctrl is not None:
             self.ctrl.set_reference(ref)
-        self._active, self._active_tick = ref, ref.tick
+        self._active = ref
         return True
 
     def _try(self, now_ns: int) -> ActuatorMsg | None:
@@ -251,7 +258,7 @@ class AttitudeHandler:
         if self._active_tick >= 0:
             self._watch_age(tick)
             if self._touched_down(tick, st.x):
-                self._u = np.zeros(quadrotor.NU)
+                self._u = IDLE
             elif self.ctrl is not None and tick % self.cfg.ticks_a == 0:
                 sol = self.ctrl.step(tick, st.x)
                 self.rec.solve_ms.append(sol.solve_ms)

@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = spec.config
     sc = scenarios.get(spec.scenario)
     h = AttitudeHandler(cfg, spec.controller, spec.mode, record_dir=spec.out,
-                        ground_z=sc.ground_z if sc.ground_constraint else None)
+                        ground_z=sc.near_ground_z)
     sg = security.signing(ns, mav.ATTITUDE_CTRL)  # no key, no Zenoh credentials: one line, before any socket
     keys, zenoh_security = zenoh_start(ns)
     rx = MavConnection(ns.mav_listen, mav.ATTITUDE_CTRL, impairment=spec.impairment("attitude"), signing=sg,

@@ -66,6 +66,12 @@ class Scenario:
         and an inactive inequality still changes IPOPT's and HPIPM's iterates: docs/conventions.md)."""
         return self.landed
 
+    @property
+    def near_ground_z(self) -> float | None:
+        """The ground the stages keep to (the position stage's constraint, the attitude stage's land
+        detector): :attr:`ground_z` where :attr:`ground_constraint` holds, else None (free air)."""
+        return self.ground_z if self.ground_constraint else None
+
     def initial_state(self) -> np.ndarray:
         """The state at tick 0: landed, at rest at home on the ground (level); else hovering at the origin."""
         x = hover_state()
@@ -122,13 +128,16 @@ HOP_DESCENT = 0.25
 HOP_LAND = 4.5  #: s: the descent starts
 
 
-def _hop(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    t = np.atleast_1d(np.asarray(t, dtype=float))
-    up = np.clip((t - HOP_START) * HOP_CLIMB, 0.0, HOP_HEIGHT)
-    down = np.clip((t - HOP_LAND) * HOP_DESCENT, 0.0, HOP_HEIGHT)
-    p = np.zeros((t.size, 3))
-    p[:, 2] = HOME_GROUND_Z - (up - down)  # NED: up is -z
-    return p, np.zeros(t.size)
+def hop_setpoint(descent_start: float = HOP_LAND) -> Setpoint:
+    """``hop``'s set point, its descent starting at ``descent_start`` s (``hop`` itself: :data:`HOP_LAND`)."""
+    def hop(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        up = np.clip((t - HOP_START) * HOP_CLIMB, 0.0, HOP_HEIGHT)
+        down = np.clip((t - descent_start) * HOP_DESCENT, 0.0, HOP_HEIGHT)
+        p = np.zeros((t.size, 3))
+        p[:, 2] = HOME_GROUND_Z - (up - down)  # NED: up is -z
+        return p, np.zeros(t.size)
+    return hop
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -138,9 +147,9 @@ SCENARIOS: dict[str, Scenario] = {
                           "4 m x 4 m square in the Y-Z plane at 1 m/s per edge (paper sec. 6.2)"),
     "gcs": Scenario("gcs", 60.0, _home, "landed at home, disarmed, waiting for the ground station",
                     ground_z=HOME_GROUND_Z, landed=True, steered=True),
-    "hop": Scenario("hop", 12.0, _hop, f"landed at home: take off to {HOP_HEIGHT:g} m at t = {HOP_START:g} s, "
-                    f"hover, land from t = {HOP_LAND:g} s at {HOP_DESCENT:g} m/s", ground_z=HOME_GROUND_Z,
-                    landed=True),
+    "hop": Scenario("hop", 12.0, hop_setpoint(),
+                    f"landed at home: take off to {HOP_HEIGHT:g} m at t = {HOP_START:g} s, "
+                    f"hover, land from t = {HOP_LAND:g} s at {HOP_DESCENT:g} m/s", ground_z=HOME_GROUND_Z, landed=True),
 }
 
 

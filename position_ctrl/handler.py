@@ -30,7 +30,7 @@ from foundation.runargs import RunMode
 from foundation.runend import control_fits
 from foundation.scenarios import Setpoint
 from foundation.setpoints import SetpointPlan, envelope_violation
-from foundation.state import PREDICTION_LANDING, PREDICTION_LATE, PREDICTION_UNCONVERGED, Prediction
+from foundation.state import PREDICTION_LATE, PREDICTION_UNCONVERGED, Prediction
 from foundation.window import TickWindow
 from position_ctrl.controller import PositionController
 
@@ -183,7 +183,7 @@ class PositionHandler:
         info = self.controller.ocp.info
         last = self._last
         t = msg.tick * self.cfg.sim.dt
-        flags = 0
+        flags = pred.flags  # the OCP's (a landing); a late solve's and a failure's added here
         if self.mode == "realtime" and pred.solve_ms > self.cfg.position.h * 1e3:
             self.overruns += 1
             flags |= PREDICTION_LATE
@@ -193,8 +193,7 @@ class PositionHandler:
             self.solver_failures += 1
             if last is not None:
                 samples = (msg.tick - last.tick) // self.cfg.ticks_p
-                pred = last.shifted(last.tick + samples * self.cfg.ticks_p, msg.x, samples, pred.solve_ms,
-                                    flags | (pred.flags & PREDICTION_LANDING))
+                pred = last.shifted(last.tick + samples * self.cfg.ticks_p, msg.x, samples, pred.solve_ms, flags)
                 what = f"flying the previous solution shifted by {samples} sample(s)"
             else:
                 pred = pred.flagged(flags | PREDICTION_UNCONVERGED)
@@ -202,7 +201,7 @@ class PositionHandler:
             self._event(self.solver_failures, f"t = {t:.3f} s: position solve did not converge ({info.status}, "
                                               f"{info.iterations} iterations): {what} "
                                               f"(failure {self.solver_failures})")
-        elif flags:
+        elif flags != pred.flags:
             pred = pred.flagged(flags)
         self._next_due = (msg.tick // self.cfg.ticks_p + 1) * self.cfg.ticks_p
         self._last = pred

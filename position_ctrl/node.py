@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     ns, spec, rt = runtime.start("position", build_parser(), argv, lambda ns: zenoh_default(ns, "connect"))
     sc = scenarios.get(spec.scenario)
     h = PositionHandler(spec.config, sc.setpoint, spec.mode, spec.preview, counter=RejectCounter(),
-                        ground_z=sc.ground_z if sc.ground_constraint else None)
+                        ground_z=sc.near_ground_z)
     keys, zenoh_security = zenoh_start(ns)  # no credentials: one line, exit 2
     session = open_zenoh(ns, rt)
     put_event = publisher(session, keys.event("position"))

@@ -129,9 +129,8 @@ class PositionProblem:
         down at most :data:`LAND_SPEED` fast with the motors idle (free fall: ``sqrt(vz^2 + 2 g h)``
         from the height ``h`` above the ground; on the ground, :func:`model.ground.on_ground`, it is 0)."""
         gz = self.ground_z
-        if gz is None or not bool(np.all(X_ref[:, ground.Z] >= gz)):
-            return False
-        return ground.idle_touchdown_speed(x0, gz, self.airframe.g) <= LAND_SPEED
+        return (gz is not None and self.landing(X_ref) and bool(X_ref[0, ground.Z] >= gz)
+                and ground.idle_touchdown_speed(x0, gz, self.airframe.g) <= LAND_SPEED)
 
     def landing(self, X_ref: np.ndarray) -> bool:
         """A landing: there is a ground and the reference is on it from the next node on (``X_ref (N+1, 13)``,

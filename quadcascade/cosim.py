@@ -65,10 +65,10 @@ def run(cfg: Config, scenario: Scenario, controller: Controller = "cascade", *,
     plant_h = PlantHandler(cfg, plant, "lockstep", n, seed, scenario=scenario)
     link = reference_link(cfg, ref_delay, ref_loss, seed, lambda: plant_h.tick) if impaired else None
     pos_h = PositionHandler(cfg, scenario.setpoint, "lockstep", preview,
-                            ground_z=scenario.ground_z if scenario.ground_constraint else None)
+                            ground_z=scenario.near_ground_z)
     att_h = AttitudeHandler(cfg, controller, "realtime" if impaired else "lockstep",
                             clock=lambda: plant_h.tick * cfg.sim.dt,  # the runner's own clock: sim time
-                            ground_z=scenario.ground_z if scenario.ground_constraint else None)
+                            ground_z=scenario.near_ground_z)
     wire = MemoryWire()
     failsafe = Failsafe(cfg)
     wall0 = time.perf_counter()

@@ -46,21 +46,25 @@ def rejected_by(m: dict[str, Any], service: str) -> dict[str, int]:
 STARVED_HOST = ("host_overloaded", "overruns")
 
 
+def flight_kinds(m: dict[str, Any]) -> list[str]:
+    """A run's verdict kinds, in order, without those a starved host explains (:data:`STARVED_HOST`): on a
+    host that did not keep real time (``host_overloaded``, a true verdict: another job starved it) they
+    are set aside, with a warning in pytest's summary; the rest are the flight's own."""
+    got = list(dict.fromkeys(r["kind"] for r in m["verdict"]["reasons"]))
+    if "host_overloaded" not in got:
+        return got
+    warnings.warn(f"the host did not keep real time in this run: {m['verdict']['reasons'][0]['detail'][:300]}",
+                  stacklevel=3)
+    return [k for k in got if k not in STARVED_HOST]
+
+
 def flight_verdict(rc: int, m: dict[str, Any], kinds: list[str], code: int = errors.EXIT_OK, *,
                    first: bool = False) -> None:
-    """Assert a realtime run's verdict: its kinds, in order, are ``kinds`` (``first``: begin with them) and its
-    exit code ``code``. On a
-    host that did not keep real time (``host_overloaded``, a true verdict: another job starved it) the
-    run's exit code is that one's, and the kinds the starvation explains (:data:`STARVED_HOST`) are set
-    aside, with a warning in pytest's summary: the flight's own reasons must still be exactly ``kinds``."""
-    got = list(dict.fromkeys(r["kind"] for r in m["verdict"]["reasons"]))
-    if "host_overloaded" in got:
-        warnings.warn(f"the host did not keep real time in this run: {m['verdict']['reasons'][0]['detail'][:300]}",
-                      stacklevel=2)
-        flight = [k for k in got if k not in STARVED_HOST]
+    """Assert a realtime run's verdict: its flight's kinds (:func:`flight_kinds`), in order, are ``kinds``
+    (``first``: begin with them) and its exit code ``code``, or on a starved host ``host_overloaded``'s."""
+    flight = flight_kinds(m)
+    if "host_overloaded" in (r["kind"] for r in m["verdict"]["reasons"]):
         code = errors.EXIT_HOST_OVERLOADED
-    else:
-        flight = got
     assert (flight[:len(kinds)] if first else flight) == kinds and rc == code, (rc, m["verdict"])
 
 

@@ -99,7 +99,7 @@ def position_controls(run: PaperRun, r: RunResult) -> tuple[np.ndarray, np.ndarr
 
     s = run.run
     sc = scenarios.get(s.scenario)
-    ctrl = PositionController(s.config, sc.setpoint, s.preview, sc.ground_z if sc.ground_constraint else None)
+    ctrl = PositionController(s.config, sc.setpoint, s.preview, sc.near_ground_z)
     ticks = np.arange(len(r.solve_ms["position"])) * s.config.ticks_p
     U0 = np.array([ctrl.step(int(k), r.X[k]).U[0] for k in ticks]).reshape(-1, 4)
     return ticks * s.config.sim.dt, U0

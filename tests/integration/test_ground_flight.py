@@ -64,14 +64,8 @@ def test_hop_with_the_monolithic_controller_lands_as_well() -> None:
 
 def _landing(descent_start: float) -> scenarios.Scenario:
     """``hop``, its descent started ``descent_start`` s into the run (the phase of the landing against h_p)."""
-    def setpoint(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        up = np.clip((t - scenarios.HOP_START) * scenarios.HOP_CLIMB, 0.0, scenarios.HOP_HEIGHT)
-        down = np.clip((t - descent_start) * scenarios.HOP_DESCENT, 0.0, scenarios.HOP_HEIGHT)
-        p = np.zeros((t.size, 3))
-        p[:, 2] = scenarios.HOME_GROUND_Z - (up - down)
-        return p, np.zeros(t.size)
-    return scenarios.Scenario("landing", descent_start + 7.0, setpoint, "hop, its descent at another phase",
+    return scenarios.Scenario("landing", descent_start + 7.0, scenarios.hop_setpoint(descent_start),
+                              "hop, its descent at another phase",
                               ground_z=scenarios.HOME_GROUND_Z, landed=True)
 
 

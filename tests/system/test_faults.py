@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import STARVED_HOST, rejected_by
+from helpers import flight_kinds, rejected_by
 
 from foundation import errors
 from foundation.config import Config
@@ -186,7 +186,7 @@ def test_ten_percent_loss_in_realtime_never_deadlocks(tmp_path: Path) -> None:
         rc, m, err = quadcascade(out, "run", "--mode", "realtime", "--duration", "3", "--seed", str(seed),
                                  "--inject", "loss:0.1")
         assert m["complete"], (seed, m["verdict"], err[-1500:])
-        flight = [k for k in kinds(m) if k not in STARVED_HOST]  # a starved host's verdict stands apart
+        flight = flight_kinds(m)  # a starved host's verdict stands apart
         # what to look at if it fails (a one-off in CI: the plant's failsafe 250 ms without a valid command)
         why = (seed, m["verdict"], m["events"][-12:], {s: rejected_by(m, s) for s in ("plant", "attitude")},
                {s: v.get("host", {}).get("stalls") for s, v in m["services"].items()})
