@@ -26,21 +26,46 @@ is held, with the last predicted control.
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
 from foundation.config import Airframe
-from model import quadrotor
+from model import codegen, quadrotor
 
 #: states simulated per call beyond the ones a query needs (fewer calls against a shorter longest step)
 AHEAD = 8
 
 
+def _one_step(airframe: Airframe, h_a: float) -> ca.Function:
+    """``f_pa(x, u) -> x_next``: one RK4 step of the full model (eq. 3) over ``h_a``, ``u`` held."""
+    step = quadrotor.rk4(quadrotor.dynamics(airframe), h_a, 1, name="resample_rk4")
+    x = ca.SX.sym("x", quadrotor.NX)
+    u = ca.SX.sym("u", quadrotor.NU)
+    return ca.Function("f_pa", [x, u], [step(x, u, ca.SX.zeros(quadrotor.ND))])
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_step(airframe: Airframe, h_a: float) -> Path | None:
+    """The compiled library of :func:`_one_step` (None without a C compiler), built once per process."""
+    return codegen.compile_functions("qc_resample_step", [_one_step(airframe, h_a)])
+
+
 class Resampler:
-    """Resample one position-stage solution ``(X (N+1, 13), U (N, 4))`` onto the h_a grid."""
+    """Resample one position-stage solution ``(X (N+1, 13), U (N, 4))`` onto the h_a grid.
+
+    ``compiled`` (default): each RK4 step is the generated C of the same step function, called on
+    buffers allocated once (:mod:`model.codegen`; the same floating-point operations in the same
+    order as CasADi's virtual machine, so the same states bit for bit, tested), one call per
+    sample; the CasADi call it replaces cost about 80 us of Python around it per piece. Without a
+    C compiler (or ``compiled=False``) a piece of n samples is one call of the step's
+    ``mapaccum``, evaluated by CasADi.
+    """
 
     def __init__(self, airframe: Airframe, h_a: float, ratio: int, window: int = 0,
-                 ahead: int | None = AHEAD) -> None:
+                 ahead: int | None = AHEAD, compiled: bool = True) -> None:
         """``window``: the number of samples the stage's queries take (its horizon + 1), if known:
         the pieces its first query of a node simulates are then made here, not in flight.
         ``ahead``: simulate a node only this many samples beyond a query's need (None: whole)."""
@@ -48,10 +73,10 @@ class Resampler:
             raise ValueError(f"resampling ahead = {ahead} must be >= 0")
         self.ratio = ratio
         self.ahead = ahead
-        step = quadrotor.rk4(quadrotor.dynamics(airframe), h_a, 1, name="resample_rk4")
-        x = ca.SX.sym("x", quadrotor.NX)
-        u = ca.SX.sym("u", quadrotor.NU)
-        self._one = ca.Function("f_pa", [x, u], [step(x, u, ca.SX.zeros(quadrotor.ND))])
+        self._one = _one_step(airframe, h_a)
+        so = _compiled_step(airframe, h_a) if compiled else None
+        #: the compiled step (None: CasADi's mapaccum per piece)
+        self._step = codegen.load(so, [self._one])[self._one.name()] if so is not None else None
         self._seqs: dict[int, ca.Function] = {}  #: n -> the states after 1..n steps, as columns
         self._X = np.zeros((1, quadrotor.NX))
         self._U = np.zeros((1, quadrotor.NU))
@@ -61,7 +86,7 @@ class Resampler:
             sizes = {ratio - 1}  # every node whole
         else:  # the steady pieces, and a node's first one for a query starting at j0 = 0..2
             sizes = set(range(1, ahead + 2)) | ({window - 1 + ahead + j0 for j0 in range(3)} if window else set())
-        for n in sorted(sizes):  # made before the flight
+        for n in sorted(sizes) if self._step is None else ():  # made before the flight
             if 1 <= n <= ratio - 1:
                 self._seq(n)
 
@@ -93,8 +118,18 @@ class Resampler:
         if upto >= filled:
             rest = self.ratio - filled
             n = rest if self.ahead is None else min(upto - filled + 1 + self.ahead, rest)
-            u = np.tile(self._U[k], (n, 1)).T
-            states[filled:filled + n] = np.asarray(self._seq(n)(states[filled - 1], u)).T
+            if self._step is not None:  # one compiled RK4 step per sample, on its own buffers
+                f = self._step
+                x_in, u_in = f.inputs
+                x_out = f.outputs[0]
+                u_in[:] = self._U[k]
+                for r in range(filled, filled + n):
+                    x_in[:] = states[r - 1]
+                    f.run()
+                    states[r] = x_out
+            else:
+                u = np.tile(self._U[k], (n, 1)).T
+                states[filled:filled + n] = np.asarray(self._seq(n)(states[filled - 1], u)).T
             self._filled[k] = filled + n
         return states
 
@@ -118,11 +153,16 @@ class Resampler:
         """
         if j0 < 0:
             raise ValueError(f"resample window starts before the trajectory (j0 = {j0})")
-        k0 = j0 // self.ratio
-        n_nodes = self._U.shape[0]
-        # the nodes the window spans, stacked once: row r is sample k0 * ratio + r
+        ratio = self.ratio
+        k0, off = divmod(j0, ratio)
         nodes = self._span(j0, count)
-        xs = np.concatenate(nodes) if len(nodes) > 1 else nodes[0]
-        ks = np.minimum(np.arange(j0, j0 + count) // self.ratio, n_nodes - 1)
-        off = j0 - k0 * self.ratio
-        return xs[off:off + count].copy(), self._U[ks]
+        n_u = self._U.shape[0]
+        ks = [min(k, n_u - 1) for k in range(k0, k0 + len(nodes))]  # beyond the prediction: its last control
+        if len(nodes) == 1:
+            xs, counts = nodes[0][off:off + count].copy(), [count]
+        else:  # rows off.. of the first node, every row of those between, the first rows of the last
+            last = j0 + count - (k0 + len(nodes) - 1) * ratio  # rows of the last node
+            xs = np.concatenate([nodes[0][off:], *nodes[1:-1], nodes[-1][:last]])
+            counts = [ratio - off, *[ratio] * (len(nodes) - 2), last]
+        us = self._U[ks].repeat(counts, axis=0)  # sample j takes node j // ratio's control
+        return xs, us

@@ -38,6 +38,7 @@ import hashlib
 import hmac
 import math
 import operator
+import re
 import struct
 import time
 from collections import deque
@@ -136,9 +137,8 @@ QUATERNION_FIELDS: dict[str, tuple[str, ...]] = {
 
 
 _FLOAT_TYPES = ("float", "double")
-#: per message class: a getter of its scalar float fields, and of its float array fields (names too)
-_float_fields_cache: dict[type, tuple[Callable[[Any], tuple[Any, ...]], tuple[str, ...],
-                                      Callable[[Any], tuple[Any, ...]], tuple[str, ...]]] = {}
+#: per message class: its check (:func:`check_mavlink`), made at its first message
+_checks: dict[type, Callable[[Any], None]] = {}
 
 
 def _getter(names: tuple[str, ...]) -> Callable[[Any], tuple[Any, ...]]:
@@ -148,45 +148,48 @@ def _getter(names: tuple[str, ...]) -> Callable[[Any], tuple[Any, ...]]:
     return (lambda m: (get(m),)) if len(names) == 1 else get
 
 
-def _float_fields(m: Any) -> tuple[Callable[[Any], tuple[Any, ...]], tuple[str, ...],
-                                   Callable[[Any], tuple[Any, ...]], tuple[str, ...]]:
-    cls = type(m)
-    plan = _float_fields_cache.get(cls)
-    if plan is None:
-        allowed = NAN_ALLOWED.get(m.get_type(), frozenset())
-        floats = [n for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)
-                  if t in _FLOAT_TYPES and n not in allowed]
-        scalars = tuple(n for n in floats if not isinstance(getattr(m, n), (list, tuple)))
-        arrays = tuple(n for n in floats if isinstance(getattr(m, n), (list, tuple)))
-        plan = (_getter(scalars), scalars, _getter(arrays), arrays)
-        _float_fields_cache[cls] = plan
-    return plan
+def _make_check(m: Any) -> Callable[[Any], None]:
+    """The check of every message of ``m``'s class: its float fields (scalars, arrays), its
+    quaternion and, for a TUNNEL, the exact payload, looked up once for the class."""
+    cls, typ = type(m), m.get_type()
+    allowed = NAN_ALLOWED.get(typ, frozenset())
+    floats = [n for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True) if t in _FLOAT_TYPES and n not in allowed]
+    scalars = tuple(n for n in floats if not isinstance(getattr(m, n), (list, tuple)))
+    arrays = tuple(n for n in floats if isinstance(getattr(m, n), (list, tuple)))
+    get_scalars, get_arrays = _getter(scalars), _getter(arrays)
+    quat = QUATERNION_FIELDS.get(typ)
+    get_quat = None if not quat else operator.attrgetter(quat[0]) if len(quat) == 1 else operator.attrgetter(*quat)
+    tunnel = typ == "TUNNEL"
+    isfinite, sqrt = math.isfinite, math.sqrt
+
+    def check(m: Any) -> None:
+        values = get_scalars(m)
+        if not all(map(isfinite, values)):
+            name = next(n for n, v in zip(scalars, values, strict=True) if not isfinite(v))
+            raise MessageError("mavlink_nonfinite", f"{typ}.{name} = {getattr(m, name)!r} is not finite")
+        for name, v in zip(arrays, get_arrays(m), strict=True):
+            if not all(map(isfinite, v)):
+                raise MessageError("mavlink_nonfinite", f"{typ}.{name} = {v!r} is not finite")
+        if get_quat is not None:
+            n = sqrt(sum([c * c for c in get_quat(m)]))
+            if abs(n - 1.0) > QUAT_NORM_TOL:
+                raise MessageError("mavlink_quaternion", f"{typ} quaternion norm {n:.6g} is not within "
+                                                         f"{QUAT_NORM_TOL:g} of 1")
+        if tunnel and m.payload_type == TUNNEL_PAYLOAD_TYPE:
+            try:
+                from_tunnel(m)
+            except MessageError as exc:
+                raise MessageError("mavlink_tunnel", f"exact payload rejected: {exc}") from None
+    return check
 
 
 def check_mavlink(m: Any) -> None:
     """Raise :class:`MessageError` if a decoded MAVLink message carries NaN/Inf (outside
     :data:`NAN_ALLOWED`), a non-unit quaternion, or (exact TUNNEL) an invalid payload."""
-    typ = m.get_type()
-    get_scalars, scalars, get_arrays, arrays = _float_fields(m)
-    values = get_scalars(m)
-    if not all(map(math.isfinite, values)):
-        name = next(n for n, v in zip(scalars, values, strict=True) if not math.isfinite(v))
-        raise MessageError("mavlink_nonfinite", f"{typ}.{name} = {getattr(m, name)!r} is not finite")
-    for name, v in zip(arrays, get_arrays(m), strict=True):
-        if not all(map(math.isfinite, v)):
-            raise MessageError("mavlink_nonfinite", f"{typ}.{name} = {v!r} is not finite")
-    fields = QUATERNION_FIELDS.get(typ)
-    if fields:
-        comps = list(getattr(m, fields[0])) if len(fields) == 1 else [getattr(m, f) for f in fields]
-        n = math.sqrt(sum(c * c for c in comps))
-        if abs(n - 1.0) > QUAT_NORM_TOL:
-            raise MessageError("mavlink_quaternion", f"{typ} quaternion norm {n:.6g} is not within "
-                                                     f"{QUAT_NORM_TOL:g} of 1")
-    if typ == "TUNNEL" and m.payload_type == TUNNEL_PAYLOAD_TYPE:
-        try:
-            from_tunnel(m)
-        except MessageError as exc:
-            raise MessageError("mavlink_tunnel", f"exact payload rejected: {exc}") from None
+    check = _checks.get(type(m))
+    if check is None:
+        check = _checks[type(m)] = _make_check(m)
+    check(m)
 
 
 def _bad_data_reason(text: str) -> str:
@@ -210,45 +213,68 @@ _SIG_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 
 
 class _Plan:
-    """How one message type's payload unpacks into its constructor's arguments (as pymavlink does)."""
+    """How one message type's payload packs from, and unpacks into, its constructor's arguments
+    (the bytes and objects pymavlink makes). A ``uint8_t`` array (TUNNEL's 128-byte payload) is
+    packed and unpacked as one bytes object (``Ns``, not ``NB``: the same bytes, one argument
+    instead of N); the other arrays are spliced in and out of the flat tuple."""
 
     def __init__(self, cls: Any) -> None:
         self.cls = cls
-        self.unpacker: struct.Struct = cls.unpacker
         self.size = cls.unpacker.size
         self.crc_extra = bytes([cls.crc_extra])
-        # (start, length) in the unpacked tuple for each constructor argument; length 0: a scalar
-        self.fields: list[tuple[int, int]] = []
-        for order in cls.orders:
-            length = cls.lengths[order]
-            start = sum(cls.lengths[:order])
-            self.fields.append((start, 0 if length == 1 else length))
-
-        self._kinds: list[tuple[int, int]] | None = None  # fields, with -1 for strings (see make)
+        tokens = re.findall(r"(\d*)([a-zA-Z?])", cls.unpacker.format[1:])
+        if len(tokens) != len(cls.ordered_fieldnames):
+            raise ValueError(f"{cls.msgname}: struct format {cls.unpacker.format} is not one token per field")
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        fmt, starts, at = [], [], 0  # per field in wire order: its token and its start in the unpacked tuple
+        blobs, arrays, strings = [], [], []  # wire-order field indices
+        for i, ((count, code), name, length) in enumerate(zip(tokens, cls.ordered_fieldnames, cls.lengths,
+                                                              strict=True)):
+            starts.append(at)
+            if code == "s":
+                strings.append(i)
+            elif length > 1 and types[name] == "uint8_t":
+                blobs.append(i)
+                code = "s"
+            elif length > 1:
+                arrays.append(i)
+            fmt.append(count + code)
+            at += length if code != "s" and length > 1 else 1
+        self.unpacker = struct.Struct("<" + "".join(fmt))
+        if self.unpacker.size != self.size:
+            raise ValueError(f"{cls.msgname}: repacked format {self.unpacker.format} is not {self.size} bytes")
         self.ordered = operator.attrgetter(*cls.ordered_fieldnames)
-        self.arrays = any(n > 1 for n in cls.lengths)
+        self._one = len(cls.ordered_fieldnames) == 1
+        self._blobs = tuple(blobs)
+        self._splice = tuple(reversed(arrays))  # spliced from the end: earlier positions stay put
+        # unpacking: constructor argument j is wire field orders[j]
+        self._take = operator.itemgetter(*(starts[o] for o in cls.orders))
+        where = {o: j for j, o in enumerate(cls.orders)}
+        self._lists = tuple((where[i], starts[i], starts[i] + cls.lengths[i]) for i in arrays)
+        self._bytes_lists = tuple(where[i] for i in blobs)
+        self._strings = tuple(where[i] for i in strings)
 
     def payload(self, m: Any) -> bytes:
         """The untruncated payload of message ``m`` (the fields in wire order)."""
-        if not self.arrays:
-            return self.unpacker.pack(*self.ordered(m))
-        flat: list[Any] = []
-        for v in self.ordered(m):
-            if isinstance(v, list | tuple):
-                flat.extend(v)
-            else:
-                flat.append(v)
-        return self.unpacker.pack(*flat)
+        vals = [self.ordered(m)] if self._one else list(self.ordered(m))
+        for i in self._blobs:
+            vals[i] = bytes(vals[i])
+        for i in self._splice:
+            vals[i:i + 1] = vals[i]
+        return self.unpacker.pack(*vals)
 
     def make(self, payload: bytes) -> Any:
         if len(payload) < self.size:  # MAVLink 2 drops trailing zero bytes
             payload = payload + bytes(self.size - len(payload))
         t = self.unpacker.unpack(payload)
-        kinds = self._kinds
-        if kinds is None:  # first message: which arguments are strings (char arrays unpack as bytes)
-            kinds = self._kinds = [(a, -1 if isinstance(t[a], bytes) else n) for a, n in self.fields]
-        return self.cls(*[t[a] if n == 0 else t[a].rstrip(b"\x00") if n < 0 else list(t[a:a + n])
-                          for a, n in kinds])
+        args = list(self._take(t)) if len(self.cls.orders) > 1 else [self._take(t)]
+        for j, a, b in self._lists:
+            args[j] = list(t[a:b])
+        for j in self._bytes_lists:
+            args[j] = list(args[j])
+        for j in self._strings:
+            args[j] = args[j].rstrip(b"\x00")
+        return self.cls(*args)
 
 
 _PLANS: dict[int, _Plan] = {i: _Plan(mavlink.mavlink_map[i]) for i in FAST_IDS}

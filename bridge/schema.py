@@ -101,6 +101,11 @@ class AtLeast(Valid):
     def compile(self, msg: str, f: Field, i: int) -> Check:
         lo, op, what = self.lo, ">" if self.strict else ">=", f"{msg}.{f.name}"
         bad: Callable[[Any, Any], bool] = operator.le if self.strict else operator.lt
+        if f.shape and all(isinstance(d, int) for d in f.shape) and f.count(0) <= _SMALL:
+            def check_small(vals: Values) -> None:  # Python's min over a few numbers beats numpy's reduction
+                if bad(min(vals[i].tolist()), lo):
+                    raise MessageError(self.reason, f"{what} = {vals[i].tolist()} has an entry not {op} {lo:g}")
+            return check_small
         if f.shape:
             def check_array(vals: Values) -> None:
                 if bad(float(vals[i].min()), lo):

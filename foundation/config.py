@@ -37,6 +37,7 @@ is checked by :mod:`plant.fmu.mapping`, which turns the section into an ``FmuMap
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from collections.abc import Mapping
@@ -462,17 +463,17 @@ class Config:
             raise ConfigError(f"[position] h = {self.position.h!r} s must be a whole multiple of "
                               f"[attitude] h = {self.attitude.h!r} s")
 
-    @property
+    @functools.cached_property  # read every tick: computed once (the config is frozen)
     def ticks_a(self) -> int:
         """Plant ticks per attitude sample."""
         return round(self.attitude.h / self.sim.dt)
 
-    @property
+    @functools.cached_property  # read every tick: computed once (the config is frozen)
     def ticks_p(self) -> int:
         """Plant ticks per position sample."""
         return round(self.position.h / self.sim.dt)
 
-    @property
+    @functools.cached_property  # read every tick: computed once (the config is frozen)
     def ratio(self) -> int:
         """``h_p / h_a``: attitude samples per position sample (a whole number >= 1, checked here)."""
         return self.ticks_p // self.ticks_a

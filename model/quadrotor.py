@@ -280,7 +280,9 @@ def mix(af: Airframe, u: np.ndarray) -> tuple[np.ndarray, float]:
     vals = s.tolist()  # 4 numbers: Python's min and max are cheaper than numpy's reductions
     if not all(map(math.isfinite, vals)):
         return np.sqrt(np.clip(s, 0.0, w2)), math.inf  # NaN stays NaN: the plant refuses the command
-    return np.sqrt(np.minimum(np.maximum(s, 0.0), w2)), max(0.0, -(min(vals) / w2), max(vals) / w2 - 1.0)
+    sqrt = math.sqrt  # 4 numbers: correctly rounded as numpy's, without its dispatch
+    return (np.array([sqrt(min(max(v, 0.0), w2)) for v in vals]),
+            max(0.0, -(min(vals) / w2), max(vals) / w2 - 1.0))
 
 
 def control_from_motor_speeds(af: Airframe, omega: np.ndarray) -> np.ndarray:

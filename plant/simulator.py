@@ -189,7 +189,7 @@ class BuiltinPlant:
             x = fn.outputs[0].copy()
         q = x[quadrotor.Q]
         q /= math.sqrt(q.dot(q))  # np.linalg.norm's own sum, without its dispatch
-        if not math.isfinite(float(x.sum())):  # the fast test; check_state names the culprit
+        if not math.isfinite(sum(x.tolist())):  # the fast test (NaN or inf anywhere); check_state names the culprit
             check_state(x, f"plant state at tick {self.tick + 1}")
         self._x = x
         self.tick += 1

@@ -145,8 +145,8 @@ def table2(cfg: Config, runs: int, progress: bool = False, solvers: tuple[str, .
             "paper_ms": {k: dict(zip(("median", "q1", "q3", "min", "max"), v, strict=True))
                          for k, v in PAPER_TABLE2.items()},
             "ratio_cascade_position_to_monolithic": ratio,
-            "mse_cm2": {"monolithic": med(mse[paper_cases["monolithic"]]),
-                        "cascade": med(mse[paper_cases["cascade"]])}}
+            # the paper's configuration's tracking: flown only when IPOPT is among the solvers
+            "mse_cm2": {k: med(mse[c]) if c in mse else None for k, c in paper_cases.items()}}
 
 
 def _f(v: Any, fmt: str = "8.3f") -> str:

@@ -116,11 +116,13 @@ def test_resampling_reproduces_the_prediction_between_nodes(
     np.testing.assert_array_equal(same.window(0, 31)[0], X)
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled-steps", "casadi-mapaccum"])
 def test_resampling_in_pieces_gives_the_whole_node_simulation_bit_for_bit(
-        cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
+        cfg: Config, step_solution: tuple[np.ndarray, np.ndarray], compiled: bool) -> None:
     """Windows as a realtime stage asks for them (one sample on each step, a late reference that
     starts mid-node, a window across two nodes, one beyond the prediction) against each node
-    simulated whole, h_p / h_a RK4 steps at once, as eq. 8 reads."""
+    simulated whole, h_p / h_a RK4 steps at once by CasADi's virtual machine, as eq. 8 reads: the
+    compiled step (one call per sample) and CasADi's pieces give its states bit for bit."""
     import casadi as ca
 
     X, U = step_solution
@@ -138,7 +140,9 @@ def test_resampling_in_pieces_gives_the_whole_node_simulation_bit_for_bit(
     n = cfg.attitude.N + 1
     starts = [*range(0, 2 * ratio + 3), 3 * ratio + 77, 3 * ratio + 78, 5 * ratio - 3, len(U) * ratio + 4]
     for ahead in (None, 0, AHEAD):
-        check_pieces(Resampler(cfg.airframe, cfg.attitude.h, ratio, n, ahead), X, U, full, starts, n)
+        rs = Resampler(cfg.airframe, cfg.attitude.h, ratio, n, ahead, compiled=compiled)
+        assert (rs._step is not None) == compiled
+        check_pieces(rs, X, U, full, starts, n)
 
 
 def check_pieces(rs: Resampler, X: np.ndarray, U: np.ndarray, full: np.ndarray, starts: list[int], n: int) -> None:

@@ -60,6 +60,17 @@ def test_table2_discards_warmup_and_takes_ratios_within_the_run(monkeypatch: pyt
     assert "cascade sqp_rti/daqp" in text and "faster" in text and "paper: median" in text
 
 
+def test_table2_without_ipopt_has_no_paper_rows_and_no_traceback() -> None:
+    """``quadcascade bench --solvers sqp_rti``: the paper's configuration (IPOPT) is not flown, so its
+    rows and tracking are absent (None), not a KeyError."""
+    res = bench.table2(CFG, 1, solvers=("sqp_rti",))
+    json.dumps(res)
+    assert sorted(res["cases"]) == ["cascade sqp_rti/daqp", "monolithic sqp_rti"]
+    assert res["solve_ms"] == {} and res["mse_cm2"] == {"monolithic": None, "cascade": None}
+    assert res["ratio_cascade_position_to_monolithic"] is None and res["vs_ipopt"] == {}
+    assert "cascade sqp_rti/daqp" in bench.format_table2(res)
+
+
 @pytest.mark.slow
 def test_scaling_fits_the_loglog_slope_of_its_medians() -> None:
     res = bench.scaling(CFG, position_N=(5, 10), attitude_N=(3, 6), solvers=("ipopt", "sqp_rti"),
