@@ -156,13 +156,14 @@ class Resampler:
         ratio = self.ratio
         k0, off = divmod(j0, ratio)
         nodes = self._span(j0, count)
-        n_u = self._U.shape[0]
-        ks = [min(k, n_u - 1) for k in range(k0, k0 + len(nodes))]  # beyond the prediction: its last control
-        if len(nodes) == 1:
-            xs, counts = nodes[0][off:off + count].copy(), [count]
-        else:  # rows off.. of the first node, every row of those between, the first rows of the last
-            last = j0 + count - (k0 + len(nodes) - 1) * ratio  # rows of the last node
-            xs = np.concatenate([nodes[0][off:], *nodes[1:-1], nodes[-1][:last]])
-            counts = [ratio - off, *[ratio] * (len(nodes) - 2), last]
-        us = self._U[ks].repeat(counts, axis=0)  # sample j takes node j // ratio's control
+        U = self._U
+        last_u = U.shape[0] - 1  # beyond the prediction: its last control
+        if len(nodes) == 1:  # sample j takes node j // ratio's control
+            k = min(k0, last_u)
+            return nodes[0][off:off + count].copy(), U[k:k + 1].repeat(count, axis=0)
+        # rows off.. of the first node, every row of those between, the first rows of the last
+        last = j0 + count - (k0 + len(nodes) - 1) * ratio  # rows of the last node
+        xs = np.concatenate([nodes[0][off:], *nodes[1:-1], nodes[-1][:last]])
+        ks = [min(k, last_u) for k in range(k0, k0 + len(nodes))]
+        us = U[ks].repeat([ratio - off, *[ratio] * (len(nodes) - 2), last], axis=0)
         return xs, us

@@ -328,7 +328,9 @@ class _FastFrames:
             m._msgbuf = bytearray(data[pos:end])
             m._payload = m._msgbuf[6:-(2 + (_SIG_LEN if signed else 0))]
             m._crc = crc
-            m._header = mavlink.MAVLink_header(plan.cls.id, incompat, compat, mlen, seq, sysid, compid)
+            h = m._header  # made by the message's constructor with its id: the frame's header fields
+            h.incompat_flags, h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent = (
+                incompat, compat, mlen, seq, sysid, compid)
             out.append(m)
             pos = end
         for stream, stamp in stamps.items():

@@ -165,24 +165,32 @@ def _unit(q: Sequence[float], what: str) -> np.ndarray:
 _NAN_COV = [math.nan] + [0.0] * 20  # "covariance unknown" by the ODOMETRY spec
 
 
+def _to_body(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    """``R(q).T @ v``: a world vector in the body frame, in Python floats (no numpy dispatch for
+    3 numbers; the entries of :func:`rotation_matrix`, each column's dot product left to right)."""
+    w, x, y, z = q
+    v0, v1, v2 = v
+    return ((1 - 2 * (y * y + z * z)) * v0 + 2 * (x * y + w * z) * v1 + 2 * (x * z - w * y) * v2,
+            2 * (x * y - w * z) * v0 + (1 - 2 * (x * x + z * z)) * v1 + 2 * (y * z + w * x) * v2,
+            2 * (x * z + w * y) * v0 + 2 * (y * z - w * x) * v1 + (1 - 2 * (x * x + y * y)) * v2)
+
+
 def state_to_odometry(state: StateMsg, dt_us: int, *,
                       velocity_frame: int = mavlink.MAV_FRAME_BODY_FRD) -> mavlink.MAVLink_odometry_message:
     """ODOMETRY of ``state`` (float32 on the wire). ``velocity_frame`` is the child frame:
     ``MAV_FRAME_BODY_FRD`` (default; v rotated into the body) or ``MAV_FRAME_LOCAL_NED``."""
-    x = state.x
+    x = state.x.tolist()  # 13 Python floats, read once
+    q = x[6:10]
     if velocity_frame == mavlink.MAV_FRAME_BODY_FRD:
-        vel = rotation_matrix(x[Q]).T @ x[V]
+        vel = _to_body(q, x[3:6])
     elif velocity_frame == mavlink.MAV_FRAME_LOCAL_NED:
-        vel = x[V]
+        vel = (x[3], x[4], x[5])
     else:
         raise ValueError(f"velocity_frame must be MAV_FRAME_BODY_FRD ({mavlink.MAV_FRAME_BODY_FRD}) or "
                          f"MAV_FRAME_LOCAL_NED ({mavlink.MAV_FRAME_LOCAL_NED}), got {velocity_frame}")
-    p, om = x[P], x[W]
     return mavlink.MAVLink_odometry_message(
-        sim_time_us(state.tick, dt_us), mavlink.MAV_FRAME_LOCAL_NED, velocity_frame,
-        float(p[0]), float(p[1]), float(p[2]), [float(c) for c in x[Q]],
-        float(vel[0]), float(vel[1]), float(vel[2]), float(om[0]), float(om[1]), float(om[2]),
-        _NAN_COV, _NAN_COV, 0, mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, 100)
+        sim_time_us(state.tick, dt_us), mavlink.MAV_FRAME_LOCAL_NED, velocity_frame, x[0], x[1], x[2], q,
+        vel[0], vel[1], vel[2], x[10], x[11], x[12], _NAN_COV, _NAN_COV, 0, mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, 100)
 
 
 def odometry_to_state(m: Any, dt_us: int) -> StateMsg:

@@ -170,9 +170,8 @@ class UnitQuaternion(Valid):
     def compile(self, msg: str, f: Field, i: int) -> Check:
         rows, tol, name = self.rows, self.tol, f.name
         if len(f.shape) == 1:
-            def check_one(vals: Values) -> None:
-                qa = vals[i][rows]
-                n = math.sqrt(float(qa.dot(qa)))
+            def check_one(vals: Values) -> None:  # 4 numbers: Python floats, no numpy dispatch
+                n = math.sqrt(sum([c * c for c in vals[i].tolist()[rows]]))
                 if abs(n - 1.0) > tol:
                     raise MessageError(self.reason, f"{name} quaternion norm {n:.6g} is not within {tol:g} of 1")
             return check_one

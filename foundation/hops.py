@@ -52,7 +52,7 @@ class HopLog:
         return self._col.rows
 
     def add(self, *values: float) -> None:
-        self._col.append(np.asarray(values, dtype=float))
+        self._col.append(values)  # numpy converts the row as it stores it
 
     def save(self, path: Path) -> None:
         """Write the rows as ``path`` (one array per column name), then drop the spill file."""

@@ -10,6 +10,7 @@ streams the files into ``plant.npz`` without loading them.
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
@@ -30,7 +31,7 @@ class Column:
         self._path = spill
         self._file: IO[bytes] | None = open(spill, "wb") if spill is not None else None
 
-    def append(self, row: np.ndarray) -> None:
+    def append(self, row: np.ndarray | Sequence[float]) -> None:
         self._buf[self._fill] = row
         self._advance()
 

@@ -20,6 +20,8 @@ from attitude_ctrl import rti
 from attitude_ctrl.problem import AttitudeProblem, AttitudeSolution
 from model import codegen, quadrotor
 
+_sum, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce
+
 #: above this N_a the compiled RTI condenses stage by stage (:func:`attitude_ctrl.rti._folded_qp_data`):
 #: the straight-line condensing's generated code grows as N_a^3 (37 MB of C at N_a = 40), the folded
 #: one's as N_a
@@ -84,7 +86,9 @@ class Solver:
         X, U = self._b_X, self._b_U
         box = np.dot(self._A_con, self._b_U.reshape(-1), out=self._b_box)
         # a NaN or inf in the box fails one of its bounds (NaN compares false), so only X needs its own check
-        ok = rc == 0 and math.isfinite(float(X.sum())) and box.min() >= -1e-7 and box.max() <= 1 + 1e-7
+        # the ufuncs' reductions themselves (what X.sum(), box.min() and box.max() call, without their Python layer)
+        ok = (rc == 0 and math.isfinite(_sum(X, axis=None)) and _min(box, axis=None) >= -1e-7
+              and _max(box, axis=None) <= 1 + 1e-7)
         if ok:
             self._b_Xh[:], self._b_Uh[:] = self._b_Xs, self._b_Us
             self._warm = True

@@ -153,8 +153,30 @@ def check_pieces(rs: Resampler, X: np.ndarray, U: np.ndarray, full: np.ndarray, 
             rs.set_trajectory(X, U)
         if j0 % 3 == 0:
             rs.prepare(j0 + 1, n)  # as the service does after a command: the next step's samples, early
-        xs, _ = rs.window(j0, n)
+        xs, us = rs.window(j0, n)
         assert xs.tobytes() == full[j0:j0 + n].tobytes(), (rs.ahead, j0)
+        assert us.tobytes() == U[np.minimum(np.arange(j0, j0 + n) // rs.ratio, len(U) - 1)].tobytes(), j0
+
+
+def test_a_window_of_any_length_takes_each_samples_node_and_control(
+        cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
+    """Windows within one node, across two and across several, and beyond the prediction: the
+    states of the nodes simulated whole, stacked, and each sample's node's control (the last
+    one beyond the prediction), as eq. 8 reads."""
+    X, U = step_solution
+    ratio = cfg.ticks_p // cfg.ticks_a
+    whole = Resampler(cfg.airframe, cfg.attitude.h, ratio, ahead=None)
+    whole.set_trajectory(X, U)
+    full = np.vstack([whole.window(k * ratio, ratio)[0] for k in range(len(U) + 4)])
+    rs = Resampler(cfg.airframe, cfg.attitude.h, ratio, cfg.attitude.N + 1)
+    rs.set_trajectory(X, U)
+    for j0 in (0, 1, ratio - 1, ratio, 2 * ratio + 7, (len(U) - 1) * ratio + 3, len(U) * ratio + 9):
+        for count in (1, 21, ratio - 1, ratio + 1, 2 * ratio + 5):
+            xs, us = rs.window(j0, count)
+            assert xs.shape == (count, quadrotor.NX) and us.shape == (count, quadrotor.NU)
+            assert xs.tobytes() == full[j0:j0 + count].tobytes(), (j0, count)
+            ks = np.minimum(np.arange(j0, j0 + count) // ratio, len(U) - 1)
+            assert us.tobytes() == U[ks].tobytes(), (j0, count)
 
 
 def test_resampled_quaternions_stay_unit(cfg: Config, step_solution: tuple[np.ndarray, np.ndarray]) -> None:
