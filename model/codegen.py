@@ -1,8 +1,8 @@
 """CasADi functions generated as C, compiled by gcc, cached by source hash and called without CasADi.
 
 One mechanism for everything quadcascade compiles: the FMU builds (:mod:`plant.fmu.build`), the
-built-in plant's step (:mod:`plant.simulator`), the attitude RTI and the position stage's
-SQP-RTI. CasADi's code generator writes the C; gcc compiles it with :data:`CFLAGS` into a shared
+built-in plant's step (:mod:`plant.simulator`), the attitude RTI, the resampling's RK4 step
+(:mod:`attitude_ctrl.resample`) and the position stage's SQP-RTI. CasADi's code generator writes the C; gcc compiles it with :data:`CFLAGS` into a shared
 library under ``~/.cache/quadcascade/<kind>/<hash>/`` (``$XDG_CACHE_HOME`` honoured), the hash
 taken over the generated sources, the compiler, its version, the flags and the machine, so an
 identical build never runs gcc twice and a fresh clone builds at first use. Libraries built
