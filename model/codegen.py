@@ -2,10 +2,11 @@
 
 One mechanism for everything quadcascade compiles: the FMU builds (:mod:`plant.fmu.build`), the
 built-in plant's step (:mod:`plant.simulator`), the attitude RTI, the resampling's RK4 step
-(:mod:`attitude_ctrl.resample`) and the position stage's SQP-RTI. CasADi's code generator writes the C; gcc compiles it with :data:`CFLAGS` into a shared
-library under ``~/.cache/quadcascade/<kind>/<hash>/`` (``$XDG_CACHE_HOME`` honoured), the hash
-taken over the generated sources, the compiler, its version, the flags and the machine, so an
-identical build never runs gcc twice and a fresh clone builds at first use. Libraries built
+(:mod:`attitude_ctrl.resample`) and the position stage's SQP-RTI. CasADi's code generator writes
+the C; gcc compiles it with :data:`CFLAGS` into a shared library under
+``~/.cache/quadcascade/<kind>/<hash>/`` (``$XDG_CACHE_HOME`` honoured), the hash taken over the
+generated sources, the compiler, its version, the flags and the machine, so an identical build
+never runs gcc twice and a fresh clone builds at first use. Libraries built
 beforehand (``quadcascade prebuild``; the container image's) are found through ``$QC_PREBUILT_CACHE``.
 
 :class:`CompiledFunction` calls a generated function through :mod:`ctypes` with every buffer
