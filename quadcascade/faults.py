@@ -368,7 +368,7 @@ class Injector:
                          (identity, "foreign", f"as {identity} with another CA's certificate")]
         attempts.append((identity, "own", f"as {identity}"))
         for who, tls, label in attempts:
-            puts = self._zenoh_forgery(what, self._tick, keys)
+            sent: set[bytes] = set()
             try:
                 s = self._open(who, retry=False, tls=tls) if (who or self.secrets is not None) else None
                 if s is None:  # insecure run: an unauthenticated session is just a session
@@ -377,15 +377,19 @@ class Injector:
                 out[label] = {"refused": str(exc).splitlines()[0][:160], "sent": 0, "delivered": 0}
                 continue
             try:
+                n = 0
+                # each copy made for the run's tick when it goes out: in the window of that moment (opening the
+                # session takes a while; a lockstep run at 3x real time passes a position sample in 0.1 s)
                 for _ in range(COPIES):
-                    for key, payload in puts:
+                    for key, payload in self._zenoh_forgery(what, self.now(), keys):
                         s.put(key, payload)
+                        sent.add(payload)
+                        n += 1
                     time.sleep(0.01)
                 time.sleep(0.3)  # time for a delivered put to reach the observer
             finally:
                 s.close()
-            sent = {p for _, p in puts}
-            out[label] = {"refused": None, "sent": COPIES * len(puts),
+            out[label] = {"refused": None, "sent": n,
                           "delivered": sum(1 for p in list(self._seen) if p in sent)}
         return {"zenoh": out}
 
