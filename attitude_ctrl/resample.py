@@ -82,13 +82,14 @@ class Resampler:
         self._U = np.zeros((1, quadrotor.NU))
         self._nodes: dict[int, np.ndarray] = {}  #: k -> (ratio, 13), rows 0..filled-1 simulated
         self._filled: dict[int, int] = {}
-        if ahead is None:
-            sizes = {ratio - 1}  # every node whole
-        else:  # the steady pieces, and a node's first one for a query starting at j0 = 0..2
-            sizes = set(range(1, ahead + 2)) | ({window - 1 + ahead + j0 for j0 in range(3)} if window else set())
-        for n in sorted(sizes) if self._step is None else ():  # made before the flight
-            if 1 <= n <= ratio - 1:
-                self._seq(n)
+        if self._step is None:  # CasADi's pieces, made before the flight
+            if ahead is None:
+                sizes = {ratio - 1}  # every node whole
+            else:  # the steady pieces, and a node's first one for a query starting at j0 = 0..2
+                sizes = set(range(1, ahead + 2)) | ({window - 1 + ahead + j0 for j0 in range(3)} if window else set())
+            for n in sorted(sizes):
+                if 1 <= n <= ratio - 1:
+                    self._seq(n)
 
     def set_trajectory(self, X: np.ndarray, U: np.ndarray) -> None:
         """A new position-stage prediction; drops the cached nodes."""

@@ -142,14 +142,17 @@ def tick_from_time_us(time_usec: int, dt_us: int) -> int:
 # State <-> ODOMETRY
 
 
+def _rotation_rows(w: float, x: float, y: float, z: float) -> tuple[tuple[float, float, float], ...]:
+    """The rows of the rotation matrix (body -> world) of the unit quaternion (w, x, y, z), as floats."""
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
 def rotation_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix (body -> world) of a unit quaternion (w, x, y, z)."""
     w, x, y, z = (float(c) for c in q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(_rotation_rows(w, x, y, z))
 
 
 def _unit(q: Sequence[float], what: str) -> np.ndarray:
@@ -168,11 +171,10 @@ _NAN_COV = [math.nan] + [0.0] * 20  # "covariance unknown" by the ODOMETRY spec
 def _to_body(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
     """``R(q).T @ v``: a world vector in the body frame, in Python floats (no numpy dispatch for
     3 numbers; the entries of :func:`rotation_matrix`, each column's dot product left to right)."""
-    w, x, y, z = q
+    r0, r1, r2 = _rotation_rows(*q)
     v0, v1, v2 = v
-    return ((1 - 2 * (y * y + z * z)) * v0 + 2 * (x * y + w * z) * v1 + 2 * (x * z - w * y) * v2,
-            2 * (x * y - w * z) * v0 + (1 - 2 * (x * x + z * z)) * v1 + 2 * (y * z + w * x) * v2,
-            2 * (x * z + w * y) * v0 + 2 * (y * z - w * x) * v1 + (1 - 2 * (x * x + y * y)) * v2)
+    return (r0[0] * v0 + r1[0] * v1 + r2[0] * v2, r0[1] * v0 + r1[1] * v1 + r2[1] * v2,
+            r0[2] * v0 + r1[2] * v1 + r2[2] * v2)
 
 
 def state_to_odometry(state: StateMsg, dt_us: int, *,
@@ -180,11 +182,11 @@ def state_to_odometry(state: StateMsg, dt_us: int, *,
     """ODOMETRY of ``state`` (float32 on the wire). ``velocity_frame`` is the child frame:
     ``MAV_FRAME_BODY_FRD`` (default; v rotated into the body) or ``MAV_FRAME_LOCAL_NED``."""
     x = state.x.tolist()  # 13 Python floats, read once
-    q = x[6:10]
+    q = x[Q]
     if velocity_frame == mavlink.MAV_FRAME_BODY_FRD:
-        vel = _to_body(q, x[3:6])
+        vel = _to_body(q, x[V])
     elif velocity_frame == mavlink.MAV_FRAME_LOCAL_NED:
-        vel = (x[3], x[4], x[5])
+        vel = tuple(x[V])
     else:
         raise ValueError(f"velocity_frame must be MAV_FRAME_BODY_FRD ({mavlink.MAV_FRAME_BODY_FRD}) or "
                          f"MAV_FRAME_LOCAL_NED ({mavlink.MAV_FRAME_LOCAL_NED}), got {velocity_frame}")
